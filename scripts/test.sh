@@ -1,0 +1,9 @@
+#!/usr/bin/env bash
+# The test command of the README: sets up .venv if needed, then runs the suite (slow tests excluded
+# unless VERONICA_SLOW=1). Extra arguments go to pytest.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+bash scripts/setup_venv.sh
+marker=(-m "not slow")
+[ "${VERONICA_SLOW:-0}" = 1 ] && marker=()
+exec .venv/bin/python -m pytest "${marker[@]}" "$@"

@@ -1,0 +1,8 @@
+"""torchrl_veronica: smooth, robust neural control policies from trajectory optimization.
+
+Implements VERONICA (adversarially regularized policy learning guided by trajectory optimization)
+on TorchRL: batched box-DDP teachers, ADMM coupling, smoothness-regularized behaviour cloning
+losses, and disturbed PyBullet evaluation.
+"""
+
+__version__ = "0.1.0"
