@@ -1,0 +1,81 @@
+import json
+import re
+
+import torch
+
+from torchrl_veronica.config import VARIANT_LABELS
+from torchrl_veronica.evaluation import build_report, format_number, make_plots, write_report
+
+
+def _fake_results():
+    g = torch.Generator().manual_seed(0)
+    b = 20
+    base_cost = torch.rand(b, generator=g) + 1.0  # max < 2
+    rollouts = {}
+    for cond in ("undisturbed", "sensor_noise"):
+        rollouts[cond] = {}
+        for k, variant in enumerate(("gaussian", "stackelberg")):
+            cost = torch.rand(b, generator=g) * 3 + 0.5 * k
+            rollouts[cond][variant] = {
+                "cost": cost,
+                "task_error": torch.rand(b, generator=g) * 0.1,
+                "total_variation": torch.rand(b, generator=g),
+                "lipschitz": torch.rand(b, generator=g),
+            }
+    traces = {
+        name: {"action": torch.randn(30, 1, generator=g), "state": torch.randn(31, 4, generator=g)}
+        for name in ("baseline", "gaussian", "stackelberg")
+    }
+    return {
+        "baseline": {"cost": base_cost, "task_error": torch.rand(b, generator=g)},
+        "rollouts": rollouts,
+        "traces": traces,
+    }
+
+
+def test_report_files_hold_the_json_numbers(tmp_path):
+    results = _fake_results()
+    hist = {"gaussian": [{"iteration": 1, "q_bc": 0.3}, {"iteration": 2, "q_bc": 0.2}]}
+    report = build_report(results, unstable_factor=2.0, admm_history=hist)
+    write_report(report, tmp_path)
+    js = json.loads((tmp_path / "report.json").read_text())
+    md = (tmp_path / "report.md").read_text()
+    # unstable % recomputed independently
+    base_max = results["baseline"]["cost"].max().item()
+    for cond, per in results["rollouts"].items():
+        for variant, m in per.items():
+            expected = 100.0 * (m["cost"] > 2.0 * base_max).double().mean().item()
+            assert js["results"][cond][variant]["unstable_percent"] == expected
+            te = m["task_error"].double()
+            assert (
+                abs(js["results"][cond][variant]["task_error"]["mean"] - te.mean().item()) < 1e-12
+            )
+    # Table 1 rows in the markdown hold exactly the JSON numbers
+    section = md.split("## Task error (mean ± std)")[1].split("##")[0]
+    rows = [r for r in section.splitlines() if r.startswith("| ") and "---" not in r]
+    header = [c.strip() for c in rows[0].strip("|").split("|")]
+    assert header[1:] == [VARIANT_LABELS["gaussian"], VARIANT_LABELS["stackelberg"]]
+    for row in rows[1:]:
+        cells = [c.strip() for c in row.strip("|").split("|")]
+        cond = cells[0]
+        for variant, cell in zip(("gaussian", "stackelberg"), cells[1:], strict=True):
+            e = js["results"][cond][variant]["task_error"]
+            assert cell == f"{format_number(e['mean'])} ± {format_number(e['std'])}"
+            mean_txt = re.match(r"(\S+) ±", cell).group(1)
+            assert abs(float(mean_txt) - e["mean"]) <= 0.006 * abs(e["mean"])
+    unstable = md.split("## Unstable rollouts (%)")[1].split("##")[0]
+    for cond in results["rollouts"]:
+        line = next(r for r in unstable.splitlines() if r.startswith(f"| {cond} |"))
+        vals = [float(c) for c in line.strip("|").split("|")[1:]]
+        want = [js["results"][cond][v]["unstable_percent"] for v in ("gaussian", "stackelberg")]
+        assert vals == [round(w, 1) for w in want]
+
+
+def test_plots_written(tmp_path):
+    results = _fake_results()
+    hist = {"gaussian": [{"iteration": 1, "q_bc": 0.3}, {"iteration": 2, "q_bc": 0.2}]}
+    paths = make_plots(results, tmp_path / "plots", admm_history=hist, joint_index=1)
+    names = sorted(p.name for p in paths)
+    assert names == ["controls.png", "cost_percentiles.png", "q_bc.png"]
+    for p in paths:
+        assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

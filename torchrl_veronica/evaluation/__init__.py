@@ -1,0 +1,31 @@
+"""Evaluation: per-rollout metrics, aggregates, reports and plots (paper Section 4)."""
+
+from .metrics import (
+    DEFAULT_PERCENTILES,
+    cumulative_cost,
+    local_lipschitz,
+    percentile_curve,
+    summarize,
+    total_variation,
+    unstable_mask,
+)
+from .plots import make_plots, plot_controls, plot_cost_percentiles, plot_qbc
+from .report import build_report, format_number, render_markdown, write_report
+
+__all__ = [
+    "DEFAULT_PERCENTILES",
+    "build_report",
+    "cumulative_cost",
+    "format_number",
+    "local_lipschitz",
+    "make_plots",
+    "percentile_curve",
+    "plot_controls",
+    "plot_cost_percentiles",
+    "plot_qbc",
+    "render_markdown",
+    "summarize",
+    "total_variation",
+    "unstable_mask",
+    "write_report",
+]

@@ -1,0 +1,120 @@
+"""PNG plots of an evaluation (paper Figures: cost percentiles, control smoothness, Q_BC/ADMM).
+
+Uses matplotlib's non-interactive ``Agg`` backend; every function writes one PNG and returns
+its path.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import torch
+
+from .metrics import percentile_curve
+
+__all__ = ["make_plots", "plot_controls", "plot_cost_percentiles", "plot_qbc"]
+
+
+def _label(variant: str) -> str:
+    from ..config import VARIANT_LABELS
+
+    return VARIANT_LABELS.get(variant, variant)
+
+
+def _save(fig, path: str | os.PathLike) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def plot_cost_percentiles(
+    results: dict, path: str | os.PathLike, *, unstable_factor: float = 2.0
+) -> Path:
+    """Cost-percentile curves per condition, all variants + TO baseline, capped at the cap."""
+    conditions = list(results["rollouts"])
+    base = torch.as_tensor(results["baseline"]["cost"]).double()
+    cap = unstable_factor * float(base.max())
+    fig, axes = plt.subplots(1, len(conditions), figsize=(4 * len(conditions), 3.5), squeeze=False)
+    for ax, cond in zip(axes[0], conditions, strict=True):
+        pct, val = percentile_curve(base)
+        ax.plot(pct, val.clamp(max=cap), "k--", label="TO baseline")
+        for variant, m in results["rollouts"][cond].items():
+            c = torch.as_tensor(m["cost"]).double().nan_to_num(nan=cap, posinf=cap)
+            pct, val = percentile_curve(c)
+            ax.plot(pct, val.clamp(max=cap), label=_label(variant))
+        ax.set_ylim(0, cap * 1.05)
+        ax.set_title(cond)
+        ax.set_xlabel("percentile (%)")
+        ax.set_ylabel("cumulative cost")
+    axes[0][0].legend(fontsize=7)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def plot_controls(traces: dict, path: str | os.PathLike, *, joint_index: int = 0) -> Path:
+    """Control vs time and control vs joint angle for one initial condition (undisturbed)."""
+    first = next(iter(traces.values()))
+    nu = torch.as_tensor(first["action"]).shape[-1]
+    fig, axes = plt.subplots(nu, 2, figsize=(9, 3 * nu), squeeze=False)
+    for name, tr in traces.items():
+        u = torch.as_tensor(tr["action"]).double()
+        x = torch.as_tensor(tr["state"]).double()[: u.shape[0]]
+        style = "k--" if name == "baseline" else "-"
+        label = "TO baseline" if name == "baseline" else _label(name)
+        for j in range(nu):
+            axes[j][0].plot(u[:, j], style, label=label)
+            axes[j][1].plot(x[:, joint_index], u[:, j], style, label=label)
+    for j in range(nu):
+        axes[j][0].set_xlabel("time step")
+        axes[j][0].set_ylabel(f"u[{j}]")
+        axes[j][1].set_xlabel(f"state[{joint_index}]")
+        axes[j][1].set_ylabel(f"u[{j}]")
+    axes[0][0].legend(fontsize=7)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def plot_qbc(admm_history: dict, path: str | os.PathLike) -> Path:
+    """Q_BC vs ADMM iteration, one line per variant (paper Appendix D)."""
+    fig, ax = plt.subplots(figsize=(5, 3.5))
+    for variant, hist in admm_history.items():
+        ax.plot(
+            [h["iteration"] for h in hist], [h["q_bc"] for h in hist], "o-", label=_label(variant)
+        )
+    ax.set_xlabel("ADMM iteration")
+    ax.set_ylabel("Q_BC")
+    ax.set_yscale("log")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def make_plots(
+    results: dict,
+    plot_dir: str | os.PathLike,
+    *,
+    admm_history: dict | None = None,
+    unstable_factor: float = 2.0,
+    joint_index: int = 0,
+) -> list[Path]:
+    """Write every plot into ``plot_dir``; return their paths."""
+    plot_dir = Path(plot_dir)
+    paths = [
+        plot_cost_percentiles(
+            results, plot_dir / "cost_percentiles.png", unstable_factor=unstable_factor
+        )
+    ]
+    if results.get("traces"):
+        paths.append(
+            plot_controls(results["traces"], plot_dir / "controls.png", joint_index=joint_index)
+        )
+    if admm_history:
+        paths.append(plot_qbc(admm_history, plot_dir / "q_bc.png"))
+    return paths

@@ -1,0 +1,152 @@
+"""``report.json`` and ``report.md`` from evaluation results (paper Table 1 layout).
+
+Evaluation results (what :func:`torchrl_veronica.collectors.evaluate_policies` returns) are a dict::
+
+    {"baseline": {"cost": [B], "task_error": [B], ...},
+     "rollouts": {condition: {variant: {"cost": [B], "task_error": [B],
+                                        "total_variation": [B], "lipschitz": [B]}}}}
+
+The report holds, per condition × variant, aggregates of every metric plus the unstable
+percentage (cost above ``unstable_factor`` × the TO baseline's maximum cost).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from pathlib import Path
+
+import torch
+
+from .._utils import atomic_write
+from .metrics import summarize, unstable_mask
+
+__all__ = ["build_report", "format_number", "render_markdown", "write_report"]
+
+_METRICS = ("task_error", "cost", "total_variation", "lipschitz")
+
+
+def format_number(x: float) -> str:
+    """Scientific notation with 3 significant digits, as in Table 1 (``6.39e-02``)."""
+    if x is None or (isinstance(x, float) and math.isnan(x)):
+        return "nan"
+    return f"{x:.2e}"
+
+
+def _label(variant: str) -> str:
+    from ..config import VARIANT_LABELS
+
+    return VARIANT_LABELS.get(variant, variant)
+
+
+def build_report(
+    results: dict, *, unstable_factor: float = 2.0, admm_history: dict | None = None
+) -> dict:
+    """Aggregate evaluation results into the JSON-able report dict.
+
+    Args:
+        results: evaluation results (see module docstring).
+        unstable_factor: threshold factor on the baseline's maximum cost.
+        admm_history: optional ``{variant: [{"iteration": p, "q_bc": ...}, ...]}``.
+    """
+    if "baseline" not in results or "rollouts" not in results:
+        raise KeyError("results must hold 'baseline' and 'rollouts'")
+    base = results["baseline"]
+    baseline_max = float(torch.as_tensor(base["cost"]).max())
+    report: dict = {
+        "unstable_factor": float(unstable_factor),
+        "baseline": {
+            "max_cost": baseline_max,
+            "cost": summarize(torch.as_tensor(base["cost"])),
+            "task_error": summarize(torch.as_tensor(base["task_error"])),
+        },
+        "conditions": list(results["rollouts"]),
+        "variants": [],
+        "results": {},
+    }
+    for cond, per_variant in results["rollouts"].items():
+        report["results"][cond] = {}
+        for variant, m in per_variant.items():
+            if variant not in report["variants"]:
+                report["variants"].append(variant)
+            entry = {k: summarize(torch.as_tensor(m[k])) for k in _METRICS if k in m}
+            unstable = unstable_mask(torch.as_tensor(m["cost"]), baseline_max, unstable_factor)
+            entry["unstable_percent"] = 100.0 * unstable.double().mean().item()
+            entry["num_rollouts"] = int(unstable.numel())
+            report["results"][cond][variant] = entry
+    if admm_history:
+        report["admm"] = admm_history
+    return report
+
+
+def _table(report: dict, cell) -> list[str]:
+    variants = report["variants"]
+    lines = [
+        "| | " + " | ".join(_label(v) for v in variants) + " |",
+        "|---|" + "---|" * len(variants),
+    ]
+    for cond in report["conditions"]:
+        row = report["results"][cond]
+        cells = [cell(row[v]) if v in row else "—" for v in variants]
+        lines.append(f"| {cond} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def render_markdown(report: dict) -> str:
+    """Markdown: Table 1 (task error mean ± std), unstable %, cost and smoothness tables."""
+    b = report["baseline"]
+    out = [
+        "# VERONICA evaluation report",
+        "",
+        f"TO baseline (open loop, undisturbed): task error "
+        f"{format_number(b['task_error']['mean'])} ± {format_number(b['task_error']['std'])}, "
+        f"cost max {format_number(b['max_cost'])}. A rollout is unstable when its cost exceeds "
+        f"{report['unstable_factor']:g} × the baseline maximum.",
+        "",
+        "## Task error (mean ± std)",
+        "",
+        *_table(
+            report,
+            lambda e: (
+                f"{format_number(e['task_error']['mean'])} ± "
+                f"{format_number(e['task_error']['std'])}"
+            ),
+        ),
+        "",
+        "## Unstable rollouts (%)",
+        "",
+        *_table(report, lambda e: f"{e['unstable_percent']:.1f}"),
+        "",
+        "## Cumulative cost (median)",
+        "",
+        *_table(report, lambda e: format_number(e["cost"]["median"])),
+    ]
+    first = report["results"][report["conditions"][0]] if report["conditions"] else {}
+    if any("total_variation" in e for e in first.values()):
+        out += [
+            "",
+            "## Smoothness: control total variation (mean)",
+            "",
+            *_table(report, lambda e: format_number(e["total_variation"]["mean"])),
+            "",
+            "## Smoothness: local Lipschitz constant along the rollout (median)",
+            "",
+            *_table(report, lambda e: format_number(e["lipschitz"]["median"])),
+        ]
+    if report.get("admm"):
+        out += ["", "## ADMM: Q_BC per iteration", ""]
+        for variant, hist in report["admm"].items():
+            vals = ", ".join(format_number(h["q_bc"]) for h in hist)
+            out.append(f"* {_label(variant)}: {vals}")
+    return "\n".join(out) + "\n"
+
+
+def write_report(report: dict, run_dir: str | os.PathLike) -> tuple[Path, Path]:
+    """Write ``report.json`` and ``report.md`` into ``run_dir`` (atomically)."""
+    run_dir = Path(run_dir)
+    text = json.dumps(report, indent=2)
+    js = atomic_write(run_dir / "report.json", lambda p: p.write_text(text))
+    md_text = render_markdown(report)
+    md = atomic_write(run_dir / "report.md", lambda p: p.write_text(md_text))
+    return md, js
