@@ -1,0 +1,8 @@
+"""Policy networks (paper App. C) returned as TorchRL ``TensorDictModule``s by ``make_policy``."""
+
+from .mlp import MLP
+from .policy import POLICY_KINDS, make_policy
+from .residual_mlp import ResidualMLP
+from .squash import TanhSquash
+
+__all__ = ["MLP", "POLICY_KINDS", "ResidualMLP", "TanhSquash", "make_policy"]

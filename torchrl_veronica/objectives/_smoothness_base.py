@@ -1,0 +1,212 @@
+"""Shared plumbing of the VERONICA LossModules: actor handling, keys, input checks.
+
+Not public: the public classes are re-exported by :mod:`torchrl_veronica.objectives`.
+
+Two rules every loss here follows:
+
+* The actor is evaluated on a *fresh* TensorDict holding only its own in-keys (the observation,
+  possibly perturbed, plus any other in-key copied from the input), never on the input
+  TensorDict itself. So an actor that writes ``"action"`` cannot overwrite or be confused with
+  the expert ``"action"`` of a demonstration batch, and the input is never mutated.
+* Losses are scalars: per-sample terms are summed over the action dimension and averaged over
+  every leading (batch) dimension.
+"""
+
+from __future__ import annotations
+
+import abc
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import ClassVar
+
+import torch
+from tensordict import TensorDict, TensorDictBase, TensorDictParams
+from tensordict.nn import TensorDictModuleBase
+from tensordict.utils import NestedKey
+from torch import Tensor
+from torchrl.objectives.common import LossModule
+
+from .._utils import check_finite as _check_finite_tensor
+from .._utils import check_nonnegative
+
+__all__ = ["SmoothnessRegularizer"]
+
+
+def _check_bool(name: str, value) -> bool:
+    if not isinstance(value, bool):
+        raise ValueError(f"{name} must be True or False, got {value!r}")
+    return value
+
+
+def _check_generator(generator) -> torch.Generator | None:
+    if generator is not None and not isinstance(generator, torch.Generator):
+        raise ValueError(f"generator must be a torch.Generator or None, got {generator!r}")
+    return generator
+
+
+def _check_num_steps(value) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+        raise ValueError(f"num_steps must be an integer >= 0, got {value!r}")
+    return value
+
+
+class _ActorLoss(LossModule):
+    """Base of every loss here: stores the actor functionally and evaluates it safely."""
+
+    actor_network: TensorDictModuleBase
+    actor_network_params: TensorDictParams
+    target_actor_network_params: TensorDictParams
+
+    def __init__(self, actor_network: TensorDictModuleBase, *, check_finite: bool = True) -> None:
+        if not isinstance(actor_network, TensorDictModuleBase):
+            raise ValueError(
+                "actor_network must be a tensordict.nn.TensorDictModule (reading "
+                f"'observation', writing 'action'), got {type(actor_network).__name__}"
+            )
+        super().__init__()
+        self.check_finite = _check_bool("check_finite", check_finite)
+        self.convert_to_functional(actor_network, "actor_network")
+
+    def _forward_value_estimator_keys(self, **kwargs) -> None:
+        pass
+
+    @property
+    def in_keys(self) -> list[NestedKey]:
+        keys = list(self.actor_network.in_keys)
+        for name in self.tensor_keys.__dataclass_fields__:
+            key = getattr(self.tensor_keys, name)
+            if name != "policy_action" and key not in keys:
+                keys.append(key)
+        return keys
+
+    @in_keys.setter
+    def in_keys(self, values) -> None:  # LossModule/TensorDictModuleBase may assign it
+        pass
+
+    # --- inputs --------------------------------------------------------------------------
+    def _get_float(self, tensordict: TensorDictBase, key: NestedKey, what: str) -> Tensor:
+        if not isinstance(tensordict, TensorDictBase):
+            raise ValueError(
+                f"{type(self).__name__} expects a TensorDict, got {type(tensordict).__name__}"
+            )
+        value = tensordict.get(key, None)
+        if value is None:
+            raise KeyError(
+                f"{type(self).__name__}: the input TensorDict has no {what} key {key!r} "
+                f"(keys: {list(tensordict.keys(True, True))}); use set_keys({what}=...) to remap"
+            )
+        if not isinstance(value, Tensor) or not value.is_floating_point() or value.dim() < 1:
+            raise ValueError(
+                f"{what} {key!r} must be a floating-point tensor [..., dim], got "
+                f"{getattr(value, 'dtype', type(value).__name__)} with shape "
+                f"{tuple(getattr(value, 'shape', ()))}"
+            )
+        if self.check_finite and not bool(torch.isfinite(value).all()):
+            bad = int((~torch.isfinite(value)).sum())
+            raise ValueError(
+                f"{what} {key!r} has {bad} non-finite entries (NaN or Inf); clean the data or "
+                "pass check_finite=False"
+            )
+        return value
+
+    def _observation(self, tensordict: TensorDictBase) -> Tensor:
+        return self._get_float(tensordict, self.tensor_keys.observation, "observation")
+
+    def _policy_fn(self, tensordict: TensorDictBase) -> Callable[[Tensor], Tensor]:
+        """A batched function obs -> π(obs), evaluating the actor on a fresh TensorDict.
+
+        Must be called inside ``self.actor_network_params.to_module(self.actor_network)``.
+        In-keys of the actor other than the observation are copied (unperturbed) from the input.
+        """
+        actor = self.actor_network
+        obs_key = self.tensor_keys.observation
+        out_key = self.tensor_keys.policy_action
+        extras = {}
+        for key in actor.in_keys:
+            if key == obs_key:
+                continue
+            value = tensordict.get(key, None)
+            if value is None:
+                raise KeyError(
+                    f"{type(self).__name__}: the actor reads {key!r}, which the input "
+                    "TensorDict does not have"
+                )
+            extras[key] = value
+        if obs_key not in actor.in_keys:
+            raise KeyError(
+                f"{type(self).__name__}: the actor does not read the observation key {obs_key!r} "
+                f"(actor in_keys: {list(actor.in_keys)}); use set_keys(observation=...)"
+            )
+
+        def policy(obs: Tensor) -> Tensor:
+            td = TensorDict(batch_size=obs.shape[:-1], device=None)
+            for key, value in extras.items():
+                td.set(key, value)
+            td.set(obs_key, obs)
+            out = actor(td)
+            action = out.get(out_key, None)
+            if action is None:
+                raise KeyError(
+                    f"{type(self).__name__}: the actor did not write the policy_action key "
+                    f"{out_key!r} (actor out_keys: {list(actor.out_keys)}); use "
+                    "set_keys(policy_action=...)"
+                )
+            return action
+
+        return policy
+
+    def _finish(self, out: dict[str, Tensor]) -> TensorDict:
+        if self.check_finite:
+            for key, value in out.items():
+                if key.startswith("loss_"):
+                    _check_finite_tensor(f"{type(self).__name__} output {key!r}", value)
+        return TensorDict(out, batch_size=[])
+
+
+class SmoothnessRegularizer(_ActorLoss):
+    """Base of the smoothness regularizers: ``loss_smooth = α · mean_i r_i`` plus diagnostics.
+
+    Subclasses implement :meth:`terms`, which :class:`VeronicaLoss` also calls with its own
+    policy function and clean prediction π(x) (so π(x) is computed once for BC and smoothness).
+    """
+
+    @dataclass
+    class _AcceptedKeys:
+        """Configurable keys (``set_keys``).
+
+        Attributes:
+            observation: input key of the observation x that is perturbed.
+                Defaults to ``"observation"``.
+            policy_action: key at which the actor writes its prediction π(x).
+                Defaults to ``"action"``.
+        """
+
+        observation: NestedKey = "observation"
+        policy_action: NestedKey = "action"
+
+    tensor_keys: _AcceptedKeys
+    default_keys = _AcceptedKeys
+    out_keys: ClassVar[list[str]] = ["loss_smooth"]
+
+    def __init__(
+        self,
+        actor_network: TensorDictModuleBase,
+        *,
+        alpha: float = 1.0,
+        check_finite: bool = True,
+    ) -> None:
+        super().__init__(actor_network, check_finite=check_finite)
+        self.alpha = check_nonnegative("alpha", alpha)
+
+    @abc.abstractmethod
+    def terms(self, policy, obs: Tensor, clean_action: Tensor) -> dict[str, Tensor]:
+        """``loss_smooth`` (already multiplied by α, on the graph) and detached diagnostics."""
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDict:
+        """Compute ``loss_smooth`` and diagnostics for a batch with an ``observation`` entry."""
+        obs = self._observation(tensordict)
+        with self.actor_network_params.to_module(self.actor_network):
+            policy = self._policy_fn(tensordict)
+            clean = policy(obs)
+            out = self.terms(policy, obs, clean)
+        return self._finish(out)
