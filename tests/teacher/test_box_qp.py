@@ -1,0 +1,72 @@
+"""Batched projected-Newton box QP against scipy's bounded L-BFGS-B."""
+
+import numpy as np
+import pytest
+import torch
+from scipy.optimize import minimize
+
+from torchrl_veronica.teacher import box_qp
+from torchrl_veronica.teacher.box_qp import free_subspace_solve
+
+
+def _scipy_qp(H, g, lo, hi):
+    res = minimize(
+        lambda x: 0.5 * x @ H @ x + g @ x,
+        np.zeros_like(g),
+        jac=lambda x: H @ x + g,
+        bounds=list(zip(lo, hi, strict=True)),
+        method="L-BFGS-B",
+        options={"ftol": 1e-15, "gtol": 1e-12, "maxiter": 10000},
+    )
+    return res.x
+
+
+def test_box_qp_matches_scipy_on_random_problems():
+    rng = np.random.default_rng(0)
+    M, n = 40, 4
+    A = rng.normal(size=(M, n, n))
+    H = A @ A.transpose(0, 2, 1) + 0.1 * np.eye(n)
+    g = rng.normal(size=(M, n)) * 3
+    lo = -rng.uniform(0.1, 1.0, size=(M, n))
+    hi = rng.uniform(0.1, 1.0, size=(M, n))
+    lo[0] = -np.inf  # one problem with one-sided / infinite bounds
+    hi[1] = np.inf
+    x0 = rng.normal(size=(M, n))
+    r = box_qp(*(torch.tensor(a) for a in (H, g, lo, hi, x0)))
+    x = r.solution.numpy()
+    assert r.ok.all()
+    assert (x >= lo - 1e-12).all() and (x <= hi + 1e-12).all()
+    n_clamped = 0
+    for i in range(M):
+        ref = _scipy_qp(H[i], g[i], lo[i], hi[i])
+        np.testing.assert_allclose(x[i], ref, atol=1e-6)
+        at_bound = np.isclose(ref, lo[i], atol=1e-7) | np.isclose(ref, hi[i], atol=1e-7)
+        grad = H[i] @ ref + g[i]
+        # Strictly active bounds (non-zero multiplier) must be reported clamped.
+        strictly = at_bound & (np.abs(grad) > 1e-5)
+        assert not r.free[i].numpy()[strictly].any()
+        n_clamped += int(strictly.sum())
+    assert n_clamped > 10  # the test really exercises clamping
+
+
+def test_free_subspace_factor_inverts_free_block():
+    rng = np.random.default_rng(1)
+    n = 3
+    A = rng.normal(size=(n, n))
+    H = A @ A.T + np.eye(n)
+    g = np.array([-100.0, 0.1, 0.2])  # first coordinate hits its upper bound
+    r = box_qp(torch.tensor(H)[None], torch.tensor(g)[None], -torch.ones(1, n), torch.ones(1, n))
+    free = r.free[0].numpy()
+    assert not free[0] and free[1:].all()
+    rhs = rng.normal(size=(n, 2))
+    out = free_subspace_solve(r.cholesky, r.free, torch.tensor(rhs)[None])[0].numpy()
+    expected = np.zeros((n, 2))
+    expected[1:] = np.linalg.solve(H[1:, 1:], rhs[1:])
+    np.testing.assert_allclose(out, expected, atol=1e-12)
+
+
+def test_box_qp_bad_input():
+    with pytest.raises(ValueError, match="lower"):
+        box_qp(torch.eye(2)[None], torch.zeros(1, 2), torch.ones(1, 2), -torch.ones(1, 2))
+    with pytest.raises(ValueError, match="g must"):
+        box_qp(torch.eye(2)[None], torch.zeros(2), -torch.ones(1, 2), torch.ones(1, 2))

@@ -1,0 +1,367 @@
+"""Batched control-limited DDP (paper Appendix A; Tassa, Mansard & Todorov 2014).
+
+Solves B trajectory optimization problems (eq. TO, with the ADMM residual terms of eq. admm_to)
+at once: one ``dynamics.linearize`` call on the whole ``[B, T]`` nominal trajectory per
+iteration, a backward pass over time with a batched box-QP per step, and a forward pass with a
+per-problem backtracking line search. Regularization, acceptance and convergence are per problem;
+converged problems are frozen while the others keep iterating.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from tensordict import TensorDict
+
+from .. import keys
+from .._utils import check_nonnegative, check_positive
+from ..systems.dynamics import Dynamics
+from .box_qp import box_qp, free_subspace_solve
+from .quadratic_cost import QuadraticCost
+
+__all__ = ["BoxDDP"]
+
+_DEFAULT_ALPHAS = tuple(0.5**i for i in range(11))
+
+
+class BoxDDP:
+    """Control-limited iterative LQR/DDP over a batch of problems.
+
+    Args:
+        dynamics: batched differentiable :class:`~torchrl_veronica.systems.Dynamics`; its dtype
+            and device are used for all computations.
+        cost: :class:`QuadraticCost`.
+        horizon: number of control steps ``T``.
+        control_low, control_high: ``[nu]`` bounds (default: the dynamics' limits; may be inf).
+        max_iterations: DDP iterations per problem.
+        tolerance: convergence threshold on the expected reduction ``−(ΔV₁ + ΔV₂)`` of the
+            backward pass and on the accepted cost decrease, both relative to ``1 + |J|``.
+        rho_x, rho_u: ADMM penalties of eq. admm_to (used when ``targets`` are given).
+        mu_init, mu_min, mu_max, mu_factor: Levenberg–Marquardt schedule on ``Q_uu + μI``:
+            ``μ ← max(μ·factor, μ_min)`` on failure, ``μ ← μ/factor`` (0 below ``μ_min``) on
+            success; a problem whose ``μ`` exceeds ``μ_max`` stops (not converged).
+        line_search: step sizes ``α`` tried in order.
+        armijo: accept ``α`` when ``J_old − J_new ≥ armijo · expected(α)``.
+
+    Examples:
+        >>> class Int(Dynamics):
+        ...     def __init__(self):
+        ...         super().__init__(state_dim=1, control_dim=1, dt=1.0,
+        ...                          control_low=torch.tensor([-1.0]),
+        ...                          control_high=torch.tensor([1.0]))
+        ...     def step(self, x, u):
+        ...         return x + u
+        >>> ddp = BoxDDP(Int(), QuadraticCost([1.0], [0.1], [1.0]), 5)
+        >>> out = ddp.solve(torch.tensor([[3.0]]))
+        >>> out["action"].shape, bool(out["action"].abs().max() <= 1.0)
+        (torch.Size([1, 5, 1]), True)
+    """
+
+    def __init__(
+        self,
+        dynamics: Dynamics,
+        cost: QuadraticCost,
+        horizon: int,
+        *,
+        control_low=None,
+        control_high=None,
+        max_iterations: int = 100,
+        tolerance: float = 1e-6,
+        rho_x: float = 0.0,
+        rho_u: float = 0.0,
+        mu_init: float = 0.0,
+        mu_min: float = 1e-6,
+        mu_max: float = 1e10,
+        mu_factor: float = 10.0,
+        line_search: Sequence[float] = _DEFAULT_ALPHAS,
+        armijo: float = 1e-4,
+    ) -> None:
+        if not isinstance(dynamics, Dynamics):
+            raise ValueError(f"dynamics must be a Dynamics, got {type(dynamics).__name__}")
+        if not isinstance(cost, QuadraticCost):
+            raise ValueError(f"cost must be a QuadraticCost, got {type(cost).__name__}")
+        if cost.state_dim != dynamics.state_dim or cost.control_dim != dynamics.control_dim:
+            raise ValueError(
+                f"cost dims (nx={cost.state_dim}, nu={cost.control_dim}) do not match dynamics "
+                f"(nx={dynamics.state_dim}, nu={dynamics.control_dim})"
+            )
+        if int(horizon) < 1:
+            raise ValueError(f"horizon must be >= 1, got {horizon!r}")
+        if int(max_iterations) < 1:
+            raise ValueError(f"max_iterations must be >= 1, got {max_iterations!r}")
+        self.dynamics = dynamics
+        self.cost = cost
+        self.horizon = int(horizon)
+        self.max_iterations = int(max_iterations)
+        self.tolerance = check_nonnegative("tolerance", tolerance)
+        self.rho_x = check_nonnegative("rho_x", rho_x)
+        self.rho_u = check_nonnegative("rho_u", rho_u)
+        self.mu_init = check_nonnegative("mu_init", mu_init)
+        self.mu_min = check_positive("mu_min", mu_min)
+        self.mu_max = check_positive("mu_max", mu_max)
+        self.mu_factor = check_positive("mu_factor", mu_factor)
+        if self.mu_factor <= 1:
+            raise ValueError(f"mu_factor must be > 1, got {mu_factor!r}")
+        alphas = [float(a) for a in line_search]
+        if not alphas or any(not (0 < a <= 1) for a in alphas):
+            raise ValueError(
+                f"line_search must be a non-empty list of steps in (0, 1], got {alphas}"
+            )
+        self.line_search = alphas
+        self.armijo = check_nonnegative("armijo", armijo)
+        ref = dynamics.control_low
+        low = dynamics.control_low if control_low is None else torch.as_tensor(control_low)
+        high = dynamics.control_high if control_high is None else torch.as_tensor(control_high)
+        low = low.to(ref).reshape(-1)
+        high = high.to(ref).reshape(-1)
+        if low.shape != (dynamics.control_dim,) or high.shape != (dynamics.control_dim,):
+            raise ValueError(
+                f"control_low/high must have shape ({dynamics.control_dim},), "
+                f"got {tuple(low.shape)} and {tuple(high.shape)}"
+            )
+        if bool((low > high).any()):
+            raise ValueError("control_low must be <= control_high")
+        self.control_low = low
+        self.control_high = high
+
+    # ------------------------------------------------------------------ helpers
+    @property
+    def dtype(self) -> torch.dtype:
+        return self.dynamics.control_low.dtype
+
+    @property
+    def device(self) -> torch.device:
+        return self.dynamics.control_low.device
+
+    def _bounds(self):
+        return self.control_low.to(self.dynamics.control_low), self.control_high.to(
+            self.dynamics.control_low
+        )
+
+    def _clamp(self, u):
+        low, high = self._bounds()
+        return torch.maximum(torch.minimum(u, high), low)
+
+    def rollout(self, x0: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """Open-loop states ``[B, T+1, nx]`` from ``x0 [B, nx]`` and ``actions [B, T, nu]``."""
+        xs = [x0]
+        for t in range(actions.shape[1]):
+            xs.append(self.dynamics.step(xs[-1], actions[:, t]))
+        return torch.stack(xs, 1)
+
+    def _closed_loop(self, x0, X, U, k, K, alpha):
+        xs, us = [x0], []
+        for t in range(U.shape[1]):
+            dx = xs[-1] - X[:, t]
+            u = self._clamp(U[:, t] + alpha * k[:, t] + (K[:, t] @ dx.unsqueeze(-1)).squeeze(-1))
+            us.append(u)
+            xs.append(self.dynamics.step(xs[-1], u))
+        return torch.stack(xs, 1), torch.stack(us, 1)
+
+    def _backward(self, fx, fu, X, U, goal, x_ref, u_ref, mu, k_warm):
+        """One backward pass for a batch; returns ``k, K, dV1, dV2, ok``."""
+        b, T = U.shape[:2]
+        nu = U.shape[-1]
+        rx, ru = self.rho_x, self.rho_u
+        xr_s = None if x_ref is None else x_ref[:, :-1]
+        l_x, l_u, l_xx, l_uu, l_ux = self.cost.stage_derivatives(
+            X[:, :-1], U, goal, xr_s, u_ref, rx, ru
+        )
+        xr_f = None if x_ref is None else x_ref[:, -1]
+        Vx, Vxx = self.cost.terminal_derivatives(X[:, -1], goal, xr_f, rx)
+        Vxx = Vxx.expand(b, *Vxx.shape[-2:])
+        low, high = self._bounds()
+        eye_u = torch.eye(nu, dtype=U.dtype, device=U.device)
+        k = torch.zeros_like(U)
+        K = torch.zeros(b, T, nu, X.shape[-1], dtype=U.dtype, device=U.device)
+        dV1 = torch.zeros(b, dtype=U.dtype, device=U.device)
+        dV2 = torch.zeros_like(dV1)
+        ok = torch.ones(b, dtype=torch.bool, device=U.device)
+        for t in range(T - 1, -1, -1):
+            A, Bm = fx[:, t], fu[:, t]
+            At, Bt = A.transpose(-1, -2), Bm.transpose(-1, -2)
+            Qx = l_x[:, t] + (At @ Vx.unsqueeze(-1)).squeeze(-1)
+            Qu = l_u[:, t] + (Bt @ Vx.unsqueeze(-1)).squeeze(-1)
+            VB = Vxx @ Bm
+            Qxx = l_xx + At @ Vxx @ A
+            Quu = l_uu + Bt @ VB
+            Qux = l_ux + VB.transpose(-1, -2) @ A
+            Quu = 0.5 * (Quu + Quu.transpose(-1, -2))
+            H = Quu + mu.view(b, 1, 1) * eye_u
+            res = box_qp(H, Qu, low - U[:, t], high - U[:, t], k_warm[:, t])
+            ok = ok & res.ok & torch.isfinite(res.solution).all(-1)
+            kt = torch.where(ok.unsqueeze(-1), res.solution, torch.zeros_like(res.solution))
+            Kt = -free_subspace_solve(res.cholesky, res.free, Qux)
+            Kt = torch.where(ok.view(b, 1, 1), Kt, torch.zeros_like(Kt))
+            k[:, t], K[:, t] = kt, Kt
+            dV1 = dV1 + (kt * Qu).sum(-1)
+            dV2 = dV2 + 0.5 * torch.einsum("bi,bij,bj->b", kt, Quu, kt)
+            KtT = Kt.transpose(-1, -2)
+            QuuK = Quu @ Kt
+            Vx = (
+                Qx
+                + (KtT @ (Quu @ kt.unsqueeze(-1))).squeeze(-1)
+                + (KtT @ Qu.unsqueeze(-1)).squeeze(-1)
+                + (Qux.transpose(-1, -2) @ kt.unsqueeze(-1)).squeeze(-1)
+            )
+            Vxx = Qxx + KtT @ QuuK + KtT @ Qux + Qux.transpose(-1, -2) @ Kt
+            Vxx = 0.5 * (Vxx + Vxx.transpose(-1, -2))
+        return k, K, dV1, dV2, ok
+
+    # ------------------------------------------------------------------ solve
+    @torch.no_grad()
+    def solve(
+        self,
+        x0: torch.Tensor,
+        u_init: torch.Tensor | None = None,
+        targets: TensorDict | None = None,
+        x_goal: torch.Tensor | None = None,
+    ) -> TensorDict:
+        """Solve ``B`` problems from ``x0 [B, nx]``.
+
+        Args:
+            x0: initial states ``[B, nx]``.
+            u_init: warm start ``[B, T, nu]`` (clipped into the bounds); zeros by default.
+            targets: TensorDict[B] with ``state_pl [B,T+1,nx]``, ``action_pl [B,T,nu]``,
+                ``dual_state``, ``dual_action`` (same shapes): adds the ADMM residual terms of
+                eq. admm_to with the solver's ``rho_x``, ``rho_u``.
+            x_goal: goal state ``[nx]`` or ``[B, nx]`` overriding the cost's.
+
+        Returns:
+            TensorDict[B] with ``state [B,T+1,nx]``, ``action [B,T,nu]``, ``feedback_gain
+            [B,T,nu,nx]``, ``feedforward [B,T,nu]``, ``cost [B]`` (the objective minimized,
+            residual terms included), ``task_cost [B]`` (without residual terms), ``converged
+            [B]``, ``iterations [B]``.
+        """
+        dyn = self.dynamics
+        nx, nu, T = dyn.state_dim, dyn.control_dim, self.horizon
+        x0 = torch.as_tensor(x0)
+        if x0.ndim != 2 or x0.shape[-1] != nx:
+            raise ValueError(f"x0 must have shape [B, {nx}], got {tuple(x0.shape)}")
+        x0 = x0.to(dtype=self.dtype, device=self.device)
+        B = x0.shape[0]
+        if u_init is None:
+            U = torch.zeros(B, T, nu, dtype=self.dtype, device=self.device)
+        else:
+            u_init = torch.as_tensor(u_init)
+            if u_init.shape != (B, T, nu):
+                raise ValueError(f"u_init must have shape {(B, T, nu)}, got {tuple(u_init.shape)}")
+            U = self._clamp(u_init.to(x0))
+        x_ref = u_ref = None
+        if targets is not None:
+            for key, shape in (
+                (keys.STATE_PL, (B, T + 1, nx)),
+                (keys.DUAL_STATE, (B, T + 1, nx)),
+                (keys.ACTION_PL, (B, T, nu)),
+                (keys.DUAL_ACTION, (B, T, nu)),
+            ):
+                if key not in targets.keys():
+                    raise KeyError(f"targets is missing key {key!r}")
+                if tuple(targets[key].shape) != shape:
+                    raise ValueError(
+                        f"targets[{key!r}] must have shape {shape}, got {tuple(targets[key].shape)}"
+                    )
+            x_ref = (targets[keys.STATE_PL] - targets[keys.DUAL_STATE]).to(x0)
+            u_ref = (targets[keys.ACTION_PL] - targets[keys.DUAL_ACTION]).to(x0)
+        goal = None
+        if x_goal is not None:
+            goal = torch.as_tensor(x_goal).to(x0)
+            if goal.shape not in ((nx,), (B, nx)):
+                raise ValueError(
+                    f"x_goal must have shape [{nx}] or [{B}, {nx}], got {tuple(goal.shape)}"
+                )
+        elif self.cost.x_goal is not None:
+            goal = self.cost.x_goal.to(x0)
+            if goal.ndim == 2 and goal.shape[0] != B:
+                raise ValueError(f"cost.x_goal has {goal.shape[0]} problems, x0 has {B}")
+        if goal is not None and goal.ndim == 1:
+            goal = goal.expand(B, nx)
+
+        def sub(t, idx):
+            return None if t is None else t[idx]
+
+        def total(Xs, Us, idx):
+            return self.cost.total(
+                Xs, Us, sub(goal, idx), sub(x_ref, idx), sub(u_ref, idx), self.rho_x, self.rho_u
+            )
+
+        all_idx = torch.arange(B, device=self.device)
+        X = self.rollout(x0, U)
+        J = total(X, U, all_idx)
+        mu = torch.full((B,), self.mu_init, dtype=self.dtype, device=self.device)
+        k = torch.zeros_like(U)
+        K = torch.zeros(B, T, nu, nx, dtype=self.dtype, device=self.device)
+        active = torch.isfinite(J)
+        converged = torch.zeros(B, dtype=torch.bool, device=self.device)
+        iterations = torch.zeros(B, dtype=torch.long, device=self.device)
+        for _ in range(self.max_iterations):
+            idx = active.nonzero().squeeze(-1)
+            if idx.numel() == 0:
+                break
+            iterations[idx] += 1
+            Xa, Ua, Ja, mua = X[idx], U[idx], J[idx], mu[idx]
+            with torch.enable_grad():
+                fx, fu = dyn.linearize(Xa[:, :-1], Ua)
+            fx, fu = fx.detach(), fu.detach()
+            ga, xra, ura = sub(goal, idx), sub(x_ref, idx), sub(u_ref, idx)
+            ka, Ka, dV1, dV2, ok = self._backward(fx, fu, Xa, Ua, ga, xra, ura, mua, k[idx])
+            # Retry failed backward passes with more regularization (only those problems).
+            retry = (~ok).nonzero().squeeze(-1)
+            while retry.numel() > 0:
+                mua[retry] = torch.clamp(mua[retry] * self.mu_factor, min=self.mu_min)
+                retry = retry[mua[retry] <= self.mu_max]
+                if retry.numel() == 0:
+                    break
+                r = self._backward(
+                    fx[retry], fu[retry], Xa[retry], Ua[retry], sub(ga, retry), sub(xra, retry),
+                    sub(ura, retry), mua[retry], ka[retry],
+                )  # fmt: skip
+                ka[retry], Ka[retry], dV1[retry], dV2[retry], ok[retry] = r
+                retry = retry[~r[4]]
+            scale = 1.0 + Ja.abs()
+            expected_full = -(dV1 + dV2)
+            conv_now = ok & (expected_full < self.tolerance * scale)
+            # Forward pass with per-problem backtracking line search.
+            accepted = torch.zeros_like(ok)
+            Xn, Un, Jn = Xa.clone(), Ua.clone(), Ja.clone()
+            pending = ok & ~conv_now
+            for alpha in self.line_search:
+                p = pending.nonzero().squeeze(-1)
+                if p.numel() == 0:
+                    break
+                Xt, Ut = self._closed_loop(x0[idx[p]], Xa[p], Ua[p], ka[p], Ka[p], alpha)
+                Jt = total(Xt, Ut, idx[p])
+                expected = -(alpha * dV1[p] + alpha**2 * dV2[p])
+                good = torch.isfinite(Jt) & ((Ja[p] - Jt) >= self.armijo * expected)
+                g = p[good]
+                Xn[g], Un[g], Jn[g] = Xt[good], Ut[good], Jt[good]
+                accepted[g] = True
+                pending[g] = False
+            # Regularization schedule and convergence, per problem.
+            dec = mua / self.mu_factor
+            mua = torch.where(accepted, torch.where(dec < self.mu_min, 0.0, dec), mua)
+            failed = ~accepted & ~conv_now
+            mua = torch.where(failed, torch.clamp(mua * self.mu_factor, min=self.mu_min), mua)
+            small_step = accepted & ((Ja - Jn) < self.tolerance * scale)
+            conv = conv_now | small_step
+            X[idx], U[idx], J[idx], mu[idx] = Xn, Un, Jn, mua
+            k[idx], K[idx] = ka, Ka
+            converged[idx] = conv
+            active[idx] = ~conv & (mua <= self.mu_max)
+
+        task_cost = self.cost.total(X, U, goal)
+        return TensorDict(
+            {
+                keys.STATE: X,
+                keys.ACTION: U,
+                keys.FEEDBACK_GAIN: K,
+                keys.FEEDFORWARD: k,
+                keys.COST: J,
+                "task_cost": task_cost,
+                keys.CONVERGED: converged,
+                keys.ITERATIONS: iterations,
+            },
+            batch_size=[B],
+            device=self.device,
+        )
