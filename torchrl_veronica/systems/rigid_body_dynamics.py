@@ -1,0 +1,156 @@
+"""Discrete-time rigid-body dynamics ``x' = f(x, u)`` integrated exactly as PyBullet integrates.
+
+``x = [q, q̇]``, ``u`` = torques/forces of the actuated joints (paper eq. TO, Appendix A):
+semi-implicit (symplectic) Euler, ``q̇' = q̇ + dt q̈(q, q̇, B u)``, ``q' = q + dt q̇'``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import torch
+from torch.func import jacfwd, vmap
+
+from .dynamics import Dynamics
+from .rigid_body_model import RigidBodyModel
+
+
+class RigidBodyDynamics(Dynamics):
+    """The ``Dynamics`` protocol over a :class:`RigidBodyModel`.
+
+    Args:
+        model: the rigid-body tree (its ``nq`` active joints are the configuration).
+        dt: time step (s), the simulator's ``fixedTimeStep``.
+        control_low, control_high: ``[nu]`` control bounds; default ``∓`` the URDF effort limits
+            of the actuated joints (``±inf`` where the URDF has none).
+        actuated_joints: joints that receive ``u`` (names or indices into ``model.joint_names``);
+            default all. Unactuated joints get zero torque (e.g. the cart-pole's pole).
+        linearize_method: ``"analytic"`` (default: RNEA derivatives by forward-mode AD, then the
+            exact chain rule through the Cholesky solve and the Euler step) or ``"autodiff"``
+            (``vmap(jacrev(step))`` of the base class).
+
+    Examples:
+        >>> import os, pybullet_data
+        >>> path = os.path.join(pybullet_data.getDataPath(), "cartpole.urdf")
+        >>> dyn = RigidBodyDynamics(RigidBodyModel.from_urdf(path), 0.02, actuated_joints=[0],
+        ...                         control_low=[-20.0], control_high=[20.0])
+        >>> dyn.state_dim, dyn.control_dim
+        (4, 1)
+        >>> dyn.step(torch.zeros(8, 4), torch.ones(8, 1)).shape
+        torch.Size([8, 4])
+    """
+
+    def __init__(
+        self,
+        model: RigidBodyModel,
+        dt: float,
+        *,
+        control_low: Sequence[float] | torch.Tensor | None = None,
+        control_high: Sequence[float] | torch.Tensor | None = None,
+        actuated_joints: Sequence[str | int] | None = None,
+        linearize_method: str = "analytic",
+    ) -> None:
+        if not isinstance(model, RigidBodyModel):
+            raise ValueError(f"model must be a RigidBodyModel, got {type(model).__name__}")
+        if linearize_method not in ("analytic", "autodiff"):
+            raise ValueError(
+                f"linearize_method must be 'analytic' or 'autodiff', got {linearize_method!r}"
+            )
+        nq = model.nq
+        if actuated_joints is None:
+            act = list(range(nq))
+        else:
+            act = []
+            for j in actuated_joints:
+                if isinstance(j, str):
+                    if j not in model.joint_names:
+                        raise ValueError(
+                            f"actuated joint {j!r} is not an active joint; choose from "
+                            f"{model.joint_names}"
+                        )
+                    act.append(model.joint_names.index(j))
+                else:
+                    if not 0 <= int(j) < nq:
+                        raise ValueError(f"actuated joint index {j} out of range [0, {nq})")
+                    act.append(int(j))
+            if len(set(act)) != len(act) or not act:
+                raise ValueError(
+                    f"actuated_joints must be distinct and non-empty, got {actuated_joints!r}"
+                )
+        effort = model.effort_limits[act].detach().cpu().double()
+        low = -effort if control_low is None else control_low
+        high = effort if control_high is None else control_high
+        super().__init__(
+            state_dim=2 * nq, control_dim=len(act), dt=dt, control_low=low, control_high=high
+        )
+        if not math.isfinite(self.dt):
+            raise ValueError(f"dt must be finite, got {dt!r}")
+        self.model = model
+        self.nq = nq
+        self.actuated_joints = act
+        sel = torch.zeros(nq, len(act), dtype=torch.float64)
+        sel[act, torch.arange(len(act))] = 1.0
+        self.register_buffer("actuation", sel.to(torch.get_default_dtype()))
+        self.linearize_method = linearize_method
+
+    def joint_torques(self, u: torch.Tensor) -> torch.Tensor:
+        """``τ = B u`` ``[..., nq]`` (the selection of actuated joints)."""
+        if len(self.actuated_joints) == self.nq and self.actuated_joints == list(range(self.nq)):
+            return u
+        return u @ self.actuation.to(u).transpose(0, 1)
+
+    def step(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        """One semi-implicit Euler step of ``dt``: ``q̇' = q̇ + dt q̈``, ``q' = q + dt q̇'``."""
+        self.check_inputs(x, u)
+        q, qd = x[..., : self.nq], x[..., self.nq :]
+        qdd = self.model.forward_dynamics(q, qd, self.joint_torques(u))
+        qd_next = qd + self.dt * qdd
+        return torch.cat([q + self.dt * qd_next, qd_next], -1)
+
+    def linearize(self, x: torch.Tensor, u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``f_x [..., nx, nx]``, ``f_u [..., nx, nu]`` for the whole batch at once.
+
+        Analytic route: from ``ID(q, q̇, q̈) = B u − D q̇``, ``∂q̈/∂q = −H⁻¹ ∂ID/∂q``,
+        ``∂q̈/∂q̇ = −H⁻¹ (∂ID/∂q̇ + D)``, ``∂q̈/∂u = H⁻¹ B``; RNEA's partials come from
+        forward-mode AD (``jacfwd``) of the RNEA at the solved ``q̈``.
+        """
+        if self.linearize_method == "autodiff":
+            return super().linearize(x, u)
+        self.check_inputs(x, u)
+        nq, dt = self.nq, self.dt
+        batch = x.shape[:-1]
+        xf = x.reshape(-1, self.state_dim)
+        uf = u.reshape(-1, self.control_dim)
+        q, qd = xf[:, :nq], xf[:, nq:]
+        model = self.model
+        tau = self.joint_torques(uf)
+        damping = model.joint_damping.to(x)
+        rhs = tau - damping * qd - model.bias_forces(q, qd)
+        chol = torch.linalg.cholesky(model.mass_matrix(q))
+        qdd = torch.cholesky_solve(rhs.unsqueeze(-1), chol).squeeze(-1)
+
+        def rnea(qi, qdi, qddi):
+            return model.inverse_dynamics(qi, qdi, qddi)
+
+        d_q, d_qd = vmap(jacfwd(rnea, argnums=(0, 1)))(q, qd, qdd)  # [N, nq, nq] each
+        d_qd = d_qd + torch.diag_embed(damping.expand_as(qd))
+        sel = self.actuation.to(x).expand(xf.shape[0], nq, self.control_dim)
+        rhs_all = torch.cat([d_q, d_qd, sel], -1)
+        sol = torch.cholesky_solve(rhs_all, chol)
+        a_q = -sol[..., :nq]
+        a_qd = -sol[..., nq : 2 * nq]
+        a_u = sol[..., 2 * nq :]
+        eye = torch.eye(nq, dtype=x.dtype, device=x.device)
+        vq = dt * a_q
+        vqd = eye + dt * a_qd
+        vu = dt * a_u
+        fx = torch.cat([torch.cat([eye + dt * vq, dt * vqd], -1), torch.cat([vq, vqd], -1)], -2)
+        fu = torch.cat([dt * vu, vu], -2)
+        return (
+            fx.reshape(*batch, self.state_dim, self.state_dim),
+            fu.reshape(*batch, self.state_dim, self.control_dim),
+        )
+
+    def extra_repr(self) -> str:
+        return f"dt={self.dt}, nq={self.nq}, actuated={self.actuated_joints}"

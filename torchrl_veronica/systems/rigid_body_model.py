@@ -1,0 +1,673 @@
+"""Fixed-base rigid-body dynamics from a URDF: RNEA, CRBA, forward dynamics, forward kinematics.
+
+The equations of motion ``H(q) q̈ + b(q, q̇) = τ − D q̇`` (the continuous-time system the paper's
+trajectory optimisation (TO) discretises, Appendix A). The kinematic tree (joint types, axes, parent
+links) comes from pytorch-kinematics, the ``<inertial>``, ``<dynamics damping>`` and
+``<limit effort>`` data from the URDF parser it bundles, all origins are rebuilt in float64.
+
+Conventions (Featherstone's spatial algebra written with 3-vectors): every body frame is the URDF
+child-link frame of its joint; motion vectors ``(ω, v)`` give the angular velocity and the velocity
+of the frame origin, both in body coordinates; a body's inertia is kept as its mass ``m``, first
+moment ``h = m c`` and rotational inertia ``I_o`` about the frame origin, which add up when links
+are merged. Links attached by fixed joints, and the subtrees behind locked joints, are merged into
+their parent body. Everything is batched over any leading shape of ``q`` by a Python loop over the
+(few) bodies; there are no in-place updates of tensors that may need gradients, so ``torch.func``
+transforms (``jacrev``, ``jacfwd``, ``vmap``) work through every method.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import pytorch_kinematics as pk
+import torch
+from pytorch_kinematics.urdf_parser_py.urdf import URDF
+
+GRAVITY = (0.0, 0.0, -9.81)
+
+
+def _rpy_matrix(rpy: Sequence[float]) -> np.ndarray:
+    """URDF roll-pitch-yaw: ``R = Rz(yaw) Ry(pitch) Rx(roll)``."""
+    r, p, y = (float(a) for a in rpy)
+    cr, sr, cp, sp, cy, sy = (
+        math.cos(r),
+        math.sin(r),
+        math.cos(p),
+        math.sin(p),
+        math.cos(y),
+        math.sin(y),
+    )
+    rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
+    ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
+    rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
+    return rz @ ry @ rx
+
+
+def _axis_angle_matrix(axis: np.ndarray, angle: float) -> np.ndarray:
+    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    return np.eye(3) + math.sin(angle) * k + (1.0 - math.cos(angle)) * (k @ k)
+
+
+def _pose(origin) -> tuple[np.ndarray, np.ndarray]:
+    if origin is None:
+        return np.eye(3), np.zeros(3)
+    xyz = origin.xyz if origin.xyz is not None else [0.0, 0.0, 0.0]
+    rpy = origin.rpy if origin.rpy is not None else [0.0, 0.0, 0.0]
+    return _rpy_matrix(rpy), np.asarray(xyz, dtype=np.float64)
+
+
+@dataclass
+class _Inertia:
+    """Mass, first moment ``m c`` and inertia about the frame origin, in one frame (float64)."""
+
+    mass: float = 0.0
+    first_moment: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    inertia: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))
+
+    @staticmethod
+    def at_point(mass: float, com: np.ndarray, inertia_com: np.ndarray) -> _Inertia:
+        c = np.asarray(com, dtype=np.float64)
+        i_o = inertia_com + mass * (c @ c * np.eye(3) - np.outer(c, c))
+        return _Inertia(float(mass), mass * c, i_o)
+
+    def moved(self, rot: np.ndarray, pos: np.ndarray) -> _Inertia:
+        """The same inertia expressed in a parent frame where this frame has pose ``(rot, pos)``."""
+        c = rot @ self.first_moment
+        p = pos
+        i_new = (
+            rot @ self.inertia @ rot.T
+            + self.mass * (p @ p * np.eye(3) - np.outer(p, p))
+            - (np.outer(c, p) + np.outer(p, c) - 2.0 * (p @ c) * np.eye(3))
+        )
+        return _Inertia(self.mass, c + self.mass * p, i_new)
+
+    def __add__(self, other: _Inertia) -> _Inertia:
+        return _Inertia(
+            self.mass + other.mass,
+            self.first_moment + other.first_moment,
+            self.inertia + other.inertia,
+        )
+
+
+def _cross(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    if a.shape != b.shape:
+        a, b = torch.broadcast_tensors(a, b)
+    return torch.linalg.cross(a, b, dim=-1)
+
+
+def _mv(m: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    """``m @ v`` for matrices ``[..., 3, 3]`` and vectors ``[..., 3]``."""
+    return (m * v.unsqueeze(-2)).sum(-1)
+
+
+def _mtv(m: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    """``mᵀ @ v`` for matrices ``[..., 3, 3]`` and vectors ``[..., 3]``."""
+    return (m * v.unsqueeze(-1)).sum(-2)
+
+
+def _dot(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    return (a * b).sum(-1)
+
+
+class RigidBodyModel(torch.nn.Module):
+    """A fixed-base kinematic tree with inertias: ``H(q) q̈ + b(q, q̇) = τ − D q̇`` (paper App. A).
+
+    Build it with :meth:`from_urdf`. Only the active joints are state; all other movable joints are
+    locked (held at their locked position, merged into the parent body). ``q``, ``qd``, ``qdd``,
+    ``tau`` have shape ``[..., nq]``; the model is an ``nn.Module`` so ``.double()``/``.to()``
+    move every buffer.
+
+    Attributes:
+        nq: number of active joints.
+        joint_names: URDF names of the active joints, in state order.
+        joint_types: ``"revolute"`` or ``"prismatic"`` per active joint.
+        pybullet_joint_indices: PyBullet joint index of every active joint (depth-first order of
+            the URDF tree, fixed joints included, as PyBullet numbers them).
+        joint_damping: ``[nq]`` viscous joint damping ``d`` (URDF ``<dynamics damping>``), applied
+            as ``τ_damp = −d q̇`` in :meth:`forward_dynamics` only.
+        effort_limits: ``[nq]`` URDF ``<limit effort>`` (``inf`` where absent or ``0``).
+        locked_positions: ``{joint name: position}`` of every locked movable joint.
+        link_names: every URDF link name :meth:`link_position` accepts.
+
+    Examples:
+        >>> import os, pybullet_data
+        >>> m = RigidBodyModel.from_urdf(os.path.join(pybullet_data.getDataPath(), "cartpole.urdf"))
+        >>> m.nq, m.joint_types
+        (2, ['prismatic', 'revolute'])
+        >>> m.mass_matrix(torch.zeros(4, 2)).shape
+        torch.Size([4, 2, 2])
+    """
+
+    def __init__(
+        self,
+        *,
+        joint_names: list[str],
+        joint_types: list[str],
+        parents: list[int],
+        tree_rotation: np.ndarray,
+        tree_translation: np.ndarray,
+        axes: np.ndarray,
+        mass: np.ndarray,
+        first_moment: np.ndarray,
+        inertia: np.ndarray,
+        joint_damping: np.ndarray,
+        effort_limits: np.ndarray,
+        link_frames: Mapping[str, tuple[int, np.ndarray, np.ndarray]],
+        locked_positions: Mapping[str, float] | None = None,
+        pybullet_joint_indices: list[int] | None = None,
+        joint_lower: np.ndarray | None = None,
+        joint_upper: np.ndarray | None = None,
+        gravity: Sequence[float] = GRAVITY,
+        urdf_path: str | None = None,
+    ) -> None:
+        super().__init__()
+        n = len(joint_names)
+        if n == 0:
+            raise ValueError("a RigidBodyModel needs at least one active joint, got none")
+        for i, p in enumerate(parents):
+            if not -1 <= p < i:
+                raise ValueError(
+                    f"parents must be topologically ordered (-1 = world), got {parents}"
+                )
+        self.nq = n
+        self.joint_names = list(joint_names)
+        self.joint_types = list(joint_types)
+        self.parents = list(parents)
+        self.child_bodies = [[j for j in range(n) if parents[j] == i] for i in range(n)]
+        self.locked_positions = dict(locked_positions or {})
+        self.pybullet_joint_indices = list(pybullet_joint_indices or [])
+        self.urdf_path = urdf_path
+        self._revolute = [t == "revolute" for t in joint_types]
+        dt = torch.float64
+        self.register_buffer("tree_rotation", torch.as_tensor(tree_rotation, dtype=dt))
+        self.register_buffer("tree_translation", torch.as_tensor(tree_translation, dtype=dt))
+        self.register_buffer("axes", torch.as_tensor(axes, dtype=dt))
+        self.register_buffer("mass", torch.as_tensor(mass, dtype=dt))
+        self.register_buffer("first_moment", torch.as_tensor(first_moment, dtype=dt))
+        self.register_buffer("inertia", torch.as_tensor(inertia, dtype=dt))
+        self.register_buffer("joint_damping", torch.as_tensor(joint_damping, dtype=dt))
+        self.register_buffer("effort_limits", torch.as_tensor(effort_limits, dtype=dt))
+        inf = torch.full((n,), math.inf, dtype=dt)
+        self.register_buffer(
+            "joint_lower",
+            inf.neg() if joint_lower is None else torch.as_tensor(joint_lower, dtype=dt),
+        )
+        self.register_buffer(
+            "joint_upper", inf if joint_upper is None else torch.as_tensor(joint_upper, dtype=dt)
+        )
+        self.register_buffer("gravity", torch.as_tensor(gravity, dtype=dt))
+        self.link_names = list(link_frames)
+        self._link_body = {name: int(b) for name, (b, _, _) in link_frames.items()}
+        self.register_buffer(
+            "link_rotation",
+            torch.as_tensor(np.stack([r for _, r, _ in link_frames.values()]), dtype=dt),
+        )
+        self.register_buffer(
+            "link_translation",
+            torch.as_tensor(np.stack([p for _, _, p in link_frames.values()]), dtype=dt),
+        )
+        self._link_row = {name: i for i, name in enumerate(link_frames)}
+        ax = self.axes
+        zero = torch.zeros(n, dtype=dt)
+        skew = torch.stack(
+            [
+                torch.stack([zero, -ax[:, 2], ax[:, 1]], -1),
+                torch.stack([ax[:, 2], zero, -ax[:, 0]], -1),
+                torch.stack([-ax[:, 1], ax[:, 0], zero], -1),
+            ],
+            -2,
+        )
+        self.register_buffer("axis_skew", skew)
+        self.register_buffer("axis_skew2", skew @ skew)
+        # Buffers stay float64 (full precision) until the module is cast; every method casts them
+        # to the dtype/device of its input.
+
+    _PARAMS = (
+        "tree_rotation",
+        "tree_translation",
+        "axes",
+        "axis_skew",
+        "axis_skew2",
+        "mass",
+        "first_moment",
+        "inertia",
+        "joint_damping",
+        "gravity",
+    )
+
+    def _params(self, like: torch.Tensor) -> dict[str, torch.Tensor]:
+        return {k: getattr(self, k).to(device=like.device, dtype=like.dtype) for k in self._PARAMS}
+
+    # ------------------------------------------------------------------ construction
+    @classmethod
+    def from_urdf(
+        cls,
+        path: str | os.PathLike,
+        *,
+        active_joints: Sequence[str | int] | None = None,
+        locked_positions: Mapping[str | int, float] | None = None,
+        payload_mass: float = 0.0,
+        payload_link: str | None = None,
+        payload_offset: Sequence[float] = (0.0, 0.0, 0.0),
+        joint_damping: float | Sequence[float] | None = None,
+        gravity: Sequence[float] = GRAVITY,
+    ) -> RigidBodyModel:
+        """Parse a fixed-base URDF.
+
+        Args:
+            path: URDF file.
+            active_joints: joints kept as state, by URDF name or by index among the movable joints
+                (URDF order); ``None`` = every revolute/continuous/prismatic joint.
+            locked_positions: ``{joint: position}`` for non-active joints (default ``0``).
+            payload_mass: point mass (kg) rigidly attached to ``payload_link`` (pick-and-place).
+            payload_link: link holding the payload; ``None`` = the unique leaf link.
+            payload_offset: payload position in ``payload_link``'s frame (m).
+            joint_damping: override of the URDF damping of the active joints (a scalar or
+                ``[nq]``); the simulator must then be given the same values
+                (``p.changeDynamics(..., jointDamping=d)``).
+            gravity: world gravity vector (default ``(0, 0, -9.81)``).
+
+        Raises:
+            ValueError: unknown joint/link names, unsupported joint types, negative payload mass.
+        """
+        path = os.fspath(path)
+        if not os.path.isfile(path):
+            raise ValueError(f"URDF path {path!r} does not exist")
+        with open(path) as f:
+            text = f.read()
+        robot = URDF.from_xml_string(text)
+        chain = pk.build_chain_from_urdf(text)  # kinematic tree (topology, joint order)
+        payload_mass = float(payload_mass)
+        if not payload_mass >= 0.0:
+            raise ValueError(f"payload_mass must be >= 0, got {payload_mass!r}")
+
+        joints_by_child = {j.child: j for j in robot.joints}
+        links = {link.name: link for link in robot.links}
+        movable = [
+            j.name for j in robot.joints if j.type in ("revolute", "continuous", "prismatic")
+        ]
+        bad = [
+            j.name
+            for j in robot.joints
+            if j.type not in ("revolute", "continuous", "prismatic", "fixed")
+        ]
+        if bad:
+            raise ValueError(
+                f"unsupported joint types for {bad}: only revolute/continuous/prismatic/fixed"
+            )
+
+        def resolve(j: str | int, what: str) -> str:
+            if isinstance(j, (int, np.integer)) and not isinstance(j, bool):
+                if not 0 <= int(j) < len(movable):
+                    raise ValueError(
+                        f"{what} index {j} out of range for {len(movable)} movable joints"
+                    )
+                return movable[int(j)]
+            if j not in movable:
+                raise ValueError(
+                    f"{what} {j!r} is not a movable joint of {path}; choose from {movable}"
+                )
+            return str(j)
+
+        active = (
+            movable
+            if active_joints is None
+            else [resolve(j, "active joint") for j in active_joints]
+        )
+        if len(set(active)) != len(active):
+            raise ValueError(f"active_joints has duplicates: {active_joints!r}")
+        locked_in = {
+            resolve(k, "locked joint"): float(v) for k, v in (locked_positions or {}).items()
+        }
+        clash = set(locked_in) & set(active)
+        if clash:
+            raise ValueError(f"joints {sorted(clash)} are both active and locked")
+        locked = {j: locked_in.get(j, 0.0) for j in movable if j not in active}
+
+        # Depth-first traversal of the pk tree: PyBullet numbers joints in this order.
+        root = chain._root
+        order: list = []
+
+        def walk(frame):
+            for ch in frame.children:
+                order.append(ch)
+                walk(ch)
+
+        walk(root)
+        bullet_index = {fr.joint.name: k for k, fr in enumerate(order)}
+
+        # Body index per link, pose of each link in its body's frame, merged inertia per body.
+        body_of: dict[str, int] = {root.link.name: -1}
+        pose_in_body: dict[str, tuple[np.ndarray, np.ndarray]] = {
+            root.link.name: (np.eye(3), np.zeros(3))
+        }
+        names, types, parents, tree_r, tree_p, axes = [], [], [], [], [], []
+        damping, effort, lower, upper, pb_idx = [], [], [], [], []
+        for fr in order:
+            joint = joints_by_child[fr.link.name]
+            rot_o, pos_o = _pose(joint.origin)
+            par_body = body_of[joint.parent]
+            r_pb, p_pb = pose_in_body[joint.parent]
+            rot = r_pb @ rot_o
+            pos = p_pb + r_pb @ pos_o
+            axis = np.asarray(
+                joint.axis if joint.axis is not None else [1.0, 0.0, 0.0], dtype=np.float64
+            )
+            if joint.type != "fixed":
+                axis = axis / np.linalg.norm(axis)
+            if joint.name in active:
+                body_of[fr.link.name] = len(names)
+                pose_in_body[fr.link.name] = (np.eye(3), np.zeros(3))
+                names.append(joint.name)
+                types.append("prismatic" if joint.type == "prismatic" else "revolute")
+                parents.append(par_body)
+                tree_r.append(rot)
+                tree_p.append(pos)
+                axes.append(axis)
+                d = joint.dynamics.damping if joint.dynamics is not None else None
+                damping.append(float(d) if d else 0.0)
+                lim = joint.limit
+                eff = float(lim.effort) if lim is not None and lim.effort else math.inf
+                effort.append(eff)
+                if joint.type == "continuous" or lim is None or lim.lower is None:
+                    lower.append(-math.inf)
+                    upper.append(math.inf)
+                else:
+                    lower.append(float(lim.lower))
+                    upper.append(float(lim.upper))
+                pb_idx.append(bullet_index[joint.name])
+            else:
+                if joint.name in locked:
+                    val = locked[joint.name]
+                    if joint.type == "prismatic":
+                        pos = pos + rot @ (axis * val)
+                    else:
+                        rot = rot @ _axis_angle_matrix(axis, val)
+                body_of[fr.link.name] = par_body
+                pose_in_body[fr.link.name] = (rot, pos)
+
+        n = len(names)
+        if n == 0:
+            raise ValueError(f"no active joints: {path} has movable joints {movable}")
+        if joint_damping is not None:
+            d_arr = (
+                np.broadcast_to(np.asarray(joint_damping, dtype=np.float64), (n,))
+                if np.ndim(joint_damping) == 0
+                else np.asarray(joint_damping, dtype=np.float64)
+            )
+            if d_arr.shape != (n,) or not np.all(np.isfinite(d_arr)) or np.any(d_arr < 0):
+                raise ValueError(
+                    f"joint_damping must be a number or {n} numbers, finite and >= 0, "
+                    f"got {joint_damping!r}"
+                )
+            damping = [float(v) for v in d_arr]
+        inertias = [_Inertia() for _ in range(n)]
+        for name, link in links.items():
+            if name not in body_of:
+                raise ValueError(f"link {name!r} is not connected to the root {root.link.name!r}")
+            b = body_of[name]
+            if b < 0 or link.inertial is None:
+                continue
+            ine = link.inertial
+            r_i, p_i = _pose(ine.origin)
+            t = ine.inertia
+            i_c = np.array(
+                [[t.ixx, t.ixy, t.ixz], [t.ixy, t.iyy, t.iyz], [t.ixz, t.iyz, t.izz]],
+                dtype=np.float64,
+            )
+            local = _Inertia.at_point(float(ine.mass), p_i, r_i @ i_c @ r_i.T)
+            inertias[b] = inertias[b] + local.moved(*pose_in_body[name])
+        if payload_mass > 0.0:
+            if payload_link is None:
+                leaves = [n_ for n_ in links if n_ not in {j.parent for j in robot.joints}]
+                if len(leaves) != 1:
+                    raise ValueError(f"payload_link is required: the URDF has leaves {leaves}")
+                payload_link = leaves[0]
+            if payload_link not in body_of:
+                raise ValueError(
+                    f"payload_link {payload_link!r} is not a link; choose from {list(links)}"
+                )
+            b = body_of[payload_link]
+            if b >= 0:
+                pt = _Inertia.at_point(
+                    payload_mass, np.asarray(payload_offset, float), np.zeros((3, 3))
+                )
+                inertias[b] = inertias[b] + pt.moved(*pose_in_body[payload_link])
+
+        link_frames = {
+            name: (body_of[name], *pose_in_body[name])
+            for name in [root.link.name, *[fr.link.name for fr in order]]
+        }
+        return cls(
+            joint_names=names,
+            joint_types=types,
+            parents=parents,
+            tree_rotation=np.stack(tree_r),
+            tree_translation=np.stack(tree_p),
+            axes=np.stack(axes),
+            mass=np.array([i.mass for i in inertias]),
+            first_moment=np.stack([i.first_moment for i in inertias]),
+            inertia=np.stack([i.inertia for i in inertias]),
+            joint_damping=np.array(damping),
+            effort_limits=np.array(effort),
+            link_frames=link_frames,
+            locked_positions=locked,
+            pybullet_joint_indices=pb_idx,
+            joint_lower=np.array(lower),
+            joint_upper=np.array(upper),
+            gravity=gravity,
+            urdf_path=path,
+        )
+
+    # ------------------------------------------------------------------ kinematics
+    def _check(self, name: str, t: torch.Tensor) -> None:
+        if not isinstance(t, torch.Tensor):
+            raise ValueError(f"{name} must be a torch.Tensor, got {type(t).__name__}")
+        if t.ndim == 0 or t.shape[-1] != self.nq:
+            raise ValueError(f"{name} must have last dim nq={self.nq}, got shape {tuple(t.shape)}")
+
+    def _joint_transforms(
+        self, q: torch.Tensor, prm: dict[str, torch.Tensor]
+    ) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+        """Per body ``(R_i, p_i)``: pose of body ``i`` in its parent's frame."""
+        rots, poss = [], []
+        for i in range(self.nq):
+            r0 = prm["tree_rotation"][i]
+            p0 = prm["tree_translation"][i]
+            a = prm["axes"][i]
+            qi = q[..., i]
+            if self._revolute[i]:
+                s = torch.sin(qi)[..., None, None]
+                c = torch.cos(qi)[..., None, None]
+                # R0 (1 + s K + (1 - c) K²) = R0 + s (R0 K) + (1 - c) (R0 K²)
+                rk = r0 @ prm["axis_skew"][i]
+                rk2 = r0 @ prm["axis_skew2"][i]
+                rots.append(r0 + s * rk + (1.0 - c) * rk2)
+                poss.append(p0.expand(*qi.shape, 3))
+            else:
+                rots.append(r0.expand(*qi.shape, 3, 3))
+                poss.append(p0 + qi[..., None] * (r0 @ a))
+        return rots, poss
+
+    def _world_poses(self, q: torch.Tensor) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+        rots, poss = self._joint_transforms(q, self._params(q))
+        wr, wp = [], []
+        for i in range(self.nq):
+            par = self.parents[i]
+            if par < 0:
+                wr.append(rots[i])
+                wp.append(poss[i])
+            else:
+                wr.append(wr[par] @ rots[i])
+                wp.append(wp[par] + _mv(wr[par], poss[i]))
+        return wr, wp
+
+    def link_pose(self, q: torch.Tensor, link: str) -> tuple[torch.Tensor, torch.Tensor]:
+        """World rotation ``[..., 3, 3]`` and origin ``[..., 3]`` of URDF link ``link``'s frame."""
+        self._check("q", q)
+        if link not in self._link_body:
+            raise ValueError(f"unknown link {link!r}; choose from {self.link_names}")
+        b = self._link_body[link]
+        row = self._link_row[link]
+        r_l = self.link_rotation[row].to(q)
+        p_l = self.link_translation[row].to(q)
+        if b < 0:
+            batch = q.shape[:-1]
+            return r_l.expand(*batch, 3, 3), p_l.expand(*batch, 3)
+        wr, wp = self._world_poses(q)
+        return wr[b] @ r_l, wp[b] + _mv(wr[b], p_l)
+
+    def link_position(self, q: torch.Tensor, link: str) -> torch.Tensor:
+        """World position ``[..., 3]`` of the origin of URDF link ``link`` (forward kinematics)."""
+        return self.link_pose(q, link)[1]
+
+    # ------------------------------------------------------------------ dynamics
+    def inverse_dynamics(
+        self,
+        q: torch.Tensor,
+        qd: torch.Tensor,
+        qdd: torch.Tensor,
+        *,
+        gravity: bool = True,
+    ) -> torch.Tensor:
+        """Recursive Newton-Euler ``τ = H(q) q̈ + b(q, q̇)`` ``[..., nq]`` (rigid body, no damping).
+
+        ``gravity=False`` drops the gravity term (``H q̈ + C q̇`` only).
+        """
+        self._check("q", q)
+        self._check("qd", qd)
+        self._check("qdd", qdd)
+        q, qd, qdd = torch.broadcast_tensors(q, qd, qdd)
+        prm = self._params(q)
+        rots, poss = self._joint_transforms(q, prm)
+        batch = q.shape[:-1]
+        zero = torch.zeros(*batch, 3, dtype=q.dtype, device=q.device)
+        g = prm["gravity"]
+        a_base = (-g if gravity else torch.zeros_like(g)).expand(*batch, 3)
+        w, v, al, a = [], [], [], []
+        f_lin, f_ang = [], []
+        for i in range(self.nq):
+            par = self.parents[i]
+            r, p = rots[i], poss[i]
+            if par < 0:
+                w_p, v_p, al_p, a_p = zero, zero, zero, a_base
+            else:
+                w_p, v_p, al_p, a_p = w[par], v[par], al[par], a[par]
+            ax = prm["axes"][i]
+            qdi = qd[..., i, None]
+            qddi = qdd[..., i, None]
+            wi = _mtv(r, w_p)
+            vi = _mtv(r, v_p + _cross(w_p, p))
+            ali = _mtv(r, al_p)
+            ai = _mtv(r, a_p + _cross(al_p, p))
+            if self._revolute[i]:
+                s_w = ax * qdi
+                ali = ali + ax * qddi + _cross(wi, s_w)
+                ai = ai + _cross(vi, s_w)
+                wi = wi + s_w
+            else:
+                s_v = ax * qdi
+                ai = ai + ax * qddi + _cross(wi, s_v)
+                vi = vi + s_v
+            w.append(wi)
+            v.append(vi)
+            al.append(ali)
+            a.append(ai)
+            m, h, inn = prm["mass"][i], prm["first_moment"][i], prm["inertia"][i]
+            # f = I a + v ×* I v
+            p_lin = m * vi + _cross(wi, h)
+            p_ang = _mv(inn, wi) + _cross(h, vi)
+            fl = m * ai + _cross(ali, h) + _cross(wi, p_lin)
+            fa = _mv(inn, ali) + _cross(h, ai) + _cross(wi, p_ang) + _cross(vi, p_lin)
+            f_lin.append(fl)
+            f_ang.append(fa)
+        tau = [None] * self.nq
+        for i in reversed(range(self.nq)):
+            ax = prm["axes"][i]
+            tau[i] = _dot(f_ang[i], ax) if self._revolute[i] else _dot(f_lin[i], ax)
+            par = self.parents[i]
+            if par >= 0:
+                r, p = rots[i], poss[i]
+                fl = _mv(r, f_lin[i])
+                f_lin[par] = f_lin[par] + fl
+                f_ang[par] = f_ang[par] + _mv(r, f_ang[i]) + _cross(p, fl)
+        return torch.stack(tau, -1)
+
+    def bias_forces(self, q: torch.Tensor, qd: torch.Tensor) -> torch.Tensor:
+        """``b(q, q̇)``: Coriolis, centrifugal and gravity torques (RNEA with ``q̈ = 0``)."""
+        return self.inverse_dynamics(q, qd, torch.zeros_like(qd))
+
+    def gravity_torques(self, q: torch.Tensor) -> torch.Tensor:
+        """``g(q)``: joint torques that hold the tree still against gravity."""
+        z = torch.zeros_like(q)
+        return self.inverse_dynamics(q, z, z)
+
+    def mass_matrix(self, q: torch.Tensor) -> torch.Tensor:
+        """Joint-space inertia ``H(q)`` ``[..., nq, nq]`` by the composite-rigid-body algorithm."""
+        self._check("q", q)
+        prm = self._params(q)
+        rots, poss = self._joint_transforms(q, prm)
+        batch = q.shape[:-1]
+        eye = torch.eye(3, dtype=q.dtype, device=q.device)
+        m = [prm["mass"][i].expand(batch) for i in range(self.nq)]
+        h = [prm["first_moment"][i].expand(*batch, 3) for i in range(self.nq)]
+        inn = [prm["inertia"][i].expand(*batch, 3, 3) for i in range(self.nq)]
+        for i in reversed(range(self.nq)):
+            par = self.parents[i]
+            if par < 0:
+                continue
+            r, p = rots[i], poss[i]
+            c = _mv(r, h[i])
+            mi = m[i][..., None, None]
+            pp = _dot(p, p)[..., None, None]
+            pc = _dot(p, c)[..., None, None]
+            i_new = (
+                r @ inn[i] @ r.transpose(-1, -2)
+                + mi * (pp * eye - p[..., :, None] * p[..., None, :])
+                - (
+                    c[..., :, None] * p[..., None, :]
+                    + p[..., :, None] * c[..., None, :]
+                    - 2.0 * pc * eye
+                )
+            )
+            m[par] = m[par] + m[i]
+            h[par] = h[par] + c + m[i][..., None] * p
+            inn[par] = inn[par] + i_new
+        zero = torch.zeros(batch, dtype=q.dtype, device=q.device)
+        entries = [[zero] * self.nq for _ in range(self.nq)]
+        for i in range(self.nq):
+            ax = prm["axes"][i].expand(*batch, 3)
+            if self._revolute[i]:
+                fl = _cross(ax, h[i])
+                fa = _mv(inn[i], ax)
+            else:
+                fl = m[i][..., None] * ax
+                fa = _cross(h[i], ax)
+            entries[i][i] = _dot(fa, ax) if self._revolute[i] else _dot(fl, ax)
+            j = i
+            while self.parents[j] >= 0:
+                r, p = rots[j], poss[j]
+                fl = _mv(r, fl)
+                fa = _mv(r, fa) + _cross(p, fl)
+                j = self.parents[j]
+                axj = prm["axes"][j]
+                hij = _dot(fa, axj) if self._revolute[j] else _dot(fl, axj)
+                entries[i][j] = hij
+                entries[j][i] = hij
+        return torch.stack([torch.stack(row, -1) for row in entries], -2)
+
+    def forward_dynamics(
+        self, q: torch.Tensor, qd: torch.Tensor, tau: torch.Tensor
+    ) -> torch.Tensor:
+        """``q̈ = H(q)⁻¹ (τ − D q̇ − b(q, q̇))`` by a batched Cholesky solve, ``[..., nq]``."""
+        self._check("tau", tau)
+        rhs = tau - self.joint_damping.to(tau) * qd - self.bias_forces(q, qd)
+        chol = torch.linalg.cholesky(self.mass_matrix(q))
+        return torch.cholesky_solve(rhs.unsqueeze(-1), chol).squeeze(-1)
+
+    def extra_repr(self) -> str:
+        return f"nq={self.nq}, joints={self.joint_names}, locked={self.locked_positions}"
