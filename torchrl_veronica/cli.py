@@ -1,0 +1,76 @@
+"""The ``veronica`` console script.
+
+``veronica train RECIPE [--run-dir DIR] [--resume] [key=value ...]`` trains, evaluates and reports
+(:func:`torchrl_veronica.pipeline.run_recipe`); ``veronica evaluate RUN_DIR`` re-runs the PyBullet
+evaluation of a trained run and rewrites its report; ``veronica report RUN_DIR`` rewrites
+``report.md``, ``report.json`` and ``plots/`` from the saved evaluation.
+
+Examples:
+    >>> main(["train", "no_such_recipe.yaml"])
+    2
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+
+__all__ = ["build_parser", "main"]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argparse parser of the ``veronica`` command."""
+    parser = argparse.ArgumentParser(
+        prog="veronica",
+        description="Smooth robust neural control policies from trajectory optimization "
+        "(VERONICA): train, evaluate and report.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+    train = sub.add_parser("train", help="train every variant of a recipe, evaluate, report")
+    train.add_argument("recipe", help="recipe YAML file (e.g. recipes/quick.yaml)")
+    train.add_argument("overrides", nargs="*", metavar="key=value", help="recipe overrides")
+    train.add_argument("--run-dir", default=None, help="run folder (default runs/<recipe>)")
+    train.add_argument(
+        "--resume", action="store_true", help="continue the interrupted run in --run-dir"
+    )
+    train.add_argument("--no-progress", action="store_true", help="hide progress bars")
+    ev = sub.add_parser("evaluate", help="re-run the PyBullet evaluation of a trained run")
+    ev.add_argument("run_dir")
+    ev.add_argument("--no-progress", action="store_true", help="hide progress output")
+    rep = sub.add_parser("report", help="rewrite report.md/report.json/plots of a run")
+    rep.add_argument("run_dir")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point; returns the exit status (0 ok, 2 bad input)."""
+    args = build_parser().parse_args(argv)
+    from . import pipeline
+
+    try:
+        if args.command == "train":
+            bad = [o for o in args.overrides if "=" not in o]
+            if bad:
+                raise ValueError(f"overrides must look like section.key=value, got {bad}")
+            pipeline.run_recipe(
+                args.recipe,
+                run_dir=args.run_dir,
+                resume=args.resume,
+                overrides=args.overrides,
+                progress=False if args.no_progress else None,
+            )
+        elif args.command == "evaluate":
+            pipeline.evaluate_run(args.run_dir, progress=not args.no_progress)
+            pipeline.report_run(args.run_dir)
+        else:
+            pipeline.report_run(args.run_dir)
+    except (FileNotFoundError, FileExistsError, ValueError, KeyError) as err:
+        msg = err.args[0] if isinstance(err, KeyError) and err.args else err
+        print(f"veronica {args.command}: error: {msg}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

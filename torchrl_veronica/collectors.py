@@ -1,0 +1,192 @@
+"""Disturbed-rollout collection in PyBullet (paper Section 4, "Generalization" / "Robustness").
+
+Every policy variant is rolled out from the same held-out initial conditions, batched over them
+(one ``BulletTaskEnv`` with ``num_envs = B``, ``env.rollout``), under the conditions
+
+* ``undisturbed``,
+* ``sensor_noise``: uniform ℓ∞ noise of radius ζ on the measured observation (``SensorNoise``),
+* ``transition_noise``: uniform ℓ∞ noise of radius ζ on the state transition
+  (``TransitionNoise``),
+* ``model_mismatch``: every link's mass changed by ``mass_offset`` (paper: −0.25 kg).
+
+The TO baseline is the box-DDP solution from the same initial conditions replayed open loop in
+the undisturbed simulator. The noise streams are seeded per condition (identical draws for every
+variant) from the evaluation seed.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import torch
+from tensordict import TensorDict
+
+from .config import CONDITIONS, EvaluationConfig, TeacherConfig
+from .evaluation.metrics import cumulative_cost, local_lipschitz, total_variation
+from .keys import ACTION, GOAL, OBSERVATION, REWARD, STATE
+from .learner import derive_seed
+
+__all__ = [
+    "OpenLoopPolicy",
+    "evaluate_policies",
+    "make_condition_env",
+    "rollout",
+    "rollout_metrics",
+    "solve_baseline",
+]
+
+
+class OpenLoopPolicy:
+    """Replays a fixed control sequence ``actions [B, T, nu]`` (one step per call).
+
+    Examples:
+        >>> pi = OpenLoopPolicy(torch.zeros(2, 3, 1))
+        >>> pi(TensorDict({}, batch_size=[2]))["action"].shape
+        torch.Size([2, 1])
+    """
+
+    def __init__(self, actions: torch.Tensor) -> None:
+        if actions.dim() != 3:
+            raise ValueError(f"actions must be [B, T, nu], got shape {tuple(actions.shape)}")
+        self.actions = actions
+        self.t = 0
+
+    def __call__(self, td: TensorDict) -> TensorDict:
+        t = min(self.t, self.actions.shape[1] - 1)
+        self.t += 1
+        td.set(ACTION, self.actions[:, t])
+        return td
+
+
+def make_condition_env(task, num_envs: int, condition: str, cfg: EvaluationConfig):
+    """``BulletTaskEnv`` for ``condition`` (with its disturbance transform)."""
+    from torchrl.envs import TransformedEnv
+
+    from .envs import BulletTaskEnv, SensorNoise, TransitionNoise
+
+    if condition not in CONDITIONS:
+        raise ValueError(f"condition must be one of {list(CONDITIONS)}, got {condition!r}")
+    mass_offset = cfg.mass_offset if condition == "model_mismatch" else 0.0
+    env = BulletTaskEnv(task, num_envs, mass_offset=mass_offset)
+    if condition == "sensor_noise":
+        env = TransformedEnv(env, SensorNoise(cfg.sensor_noise_zeta))
+    elif condition == "transition_noise":
+        env = TransformedEnv(env, TransitionNoise(cfg.transition_noise_zeta))
+    return env
+
+
+def rollout(env, policy, initial: TensorDict, max_steps: int) -> TensorDict:
+    """Roll ``policy`` out from ``initial`` (``"state"``, ``"goal"`` [B]) → TensorDict[B, T]."""
+    td0 = env.reset(initial.select(STATE, GOAL).clone())
+    with torch.no_grad():
+        return env.rollout(
+            max_steps=max_steps,
+            policy=policy,
+            tensordict=td0,
+            auto_reset=False,
+            break_when_any_done=False,
+        )
+
+
+def rollout_metrics(task, traj: TensorDict) -> dict[str, torch.Tensor]:
+    """Per-rollout metrics of a TensorDict[B, T] rollout.
+
+    Returns ``cost`` (Σ stage cost + terminal cost), ``task_error`` (at the final true state),
+    ``total_variation`` and ``lipschitz`` (policy outputs vs the observations it saw), all
+    ``[B]``, plus ``states [B, T+1, nx]`` and ``actions [B, T, nu]``.
+    """
+    stage = -traj.get(("next", REWARD))
+    stage = stage.reshape(*traj.batch_size[:2])
+    states = torch.cat([traj.get(STATE)[:, :1], traj.get(("next", STATE))], dim=1)
+    goal = traj.get(GOAL)[:, 0]
+    final = states[:, -1]
+    actions = traj.get(ACTION)
+    cost = cumulative_cost(stage, task.terminal_cost(final, goal.to(final)))
+    return {
+        "cost": cost.double(),
+        "task_error": task.task_error(final, goal.to(final)).double(),
+        "total_variation": total_variation(actions).double(),
+        "lipschitz": local_lipschitz(traj.get(OBSERVATION), actions).double(),
+        "states": states,
+        "actions": actions,
+    }
+
+
+def solve_baseline(task, initial: TensorDict, cfg: TeacherConfig) -> TensorDict:
+    """Box-DDP (no ADMM terms) from ``initial`` → TensorDict[B] (``state``, ``action``, ...)."""
+    from .teacher import BoxDDP, QuadraticCost
+
+    solver = BoxDDP(
+        task.dynamics,
+        QuadraticCost(task.Q, task.R, task.Qf),
+        task.horizon,
+        control_low=task.control_low,
+        control_high=task.control_high,
+        max_iterations=cfg.max_iterations,
+        tolerance=cfg.tolerance,
+    )
+    return solver.solve(initial.get(STATE), x_goal=task.goal_state(initial.get(GOAL)))
+
+
+def evaluate_policies(
+    task,
+    policies: Mapping[str, torch.nn.Module],
+    initial: TensorDict,
+    cfg: EvaluationConfig,
+    *,
+    baseline: TensorDict,
+    progress: bool = False,
+) -> dict:
+    """Roll every policy out under every condition, plus the open-loop TO baseline.
+
+    Args:
+        task: the ``Task``.
+        policies: ``{variant: TensorDictModule}``.
+        initial: held-out initial conditions TensorDict[B] (``"state"``, ``"goal"``).
+        cfg: evaluation settings (conditions, ζ, mass offset, seed).
+        baseline: :func:`solve_baseline` output for ``initial``.
+        progress: print one line per rollout batch.
+
+    Returns:
+        ``{"baseline": metrics, "rollouts": {condition: {variant: metrics}},
+        "traces": {name: {"state", "action"}}}`` with per-rollout metrics ``[B]``; traces are
+        the undisturbed rollouts of initial condition ``cfg.plot_index``.
+    """
+    num = initial.batch_size[0]
+    steps = task.horizon
+    results: dict = {"rollouts": {}, "traces": {}}
+    idx = cfg.plot_index
+
+    env = make_condition_env(task, num, "undisturbed", cfg)
+    try:
+        torch.manual_seed(derive_seed(cfg.seed, "baseline"))
+        traj = rollout(env, OpenLoopPolicy(baseline.get(ACTION)), initial, steps)
+        m = rollout_metrics(task, traj)
+    finally:
+        env.close()
+    results["traces"]["baseline"] = {"state": m["states"][idx], "action": m["actions"][idx]}
+    results["baseline"] = {k: v for k, v in m.items() if k not in ("states", "actions")}
+    results["baseline"]["ddp_cost"] = baseline.get("cost").double()
+
+    for condition in cfg.conditions:
+        results["rollouts"][condition] = {}
+        env = make_condition_env(task, num, condition, cfg)
+        try:
+            for variant, policy in policies.items():
+                if progress:
+                    print(f"[evaluate] {condition}: {variant}", flush=True)
+                torch.manual_seed(derive_seed(cfg.seed, condition))
+                policy.eval()
+                traj = rollout(env, policy, initial, steps)
+                m = rollout_metrics(task, traj)
+                if condition == "undisturbed":
+                    results["traces"][variant] = {
+                        "state": m["states"][idx],
+                        "action": m["actions"][idx],
+                    }
+                results["rollouts"][condition][variant] = {
+                    k: v for k, v in m.items() if k not in ("states", "actions")
+                }
+        finally:
+            env.close()
+    return results

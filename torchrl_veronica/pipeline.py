@@ -1,0 +1,455 @@
+"""The ADMM outer loop that wires every layer (paper Algorithm 1) and the run folder.
+
+:func:`run_recipe` takes a recipe from nothing to trained, evaluated and compared policies:
+
+1. N training initial conditions are sampled; the first primal TO update (box-DDP) is solved
+   once and shared by every variant.
+2. Each variant (``none``, ``gaussian``, ``adversarial``, ``stackelberg``, ``jacobian``) runs its
+   own ADMM chain from that solve: policy update (eq. admm_pl, :class:`PolicyLearner`), primal PL
+   update (eq. xr_update_main), dual update (eq. dual_updates), then primal TO (eq. admm_to,
+   warm-started) for the next iteration, until Q_BC has not decreased for ``admm.patience``
+   iterations or ``admm.max_iterations`` is reached. The policy of the best Q_BC is kept.
+3. Every variant and the open-loop TO baseline are evaluated in PyBullet under the disturbance
+   conditions; ``report.md``, ``report.json`` and ``plots/*.png`` are written.
+
+Run folder: ``config.yaml`` (resolved recipe), ``checkpoints/`` (one atomic file per finished
+stage plus the learner's per-epoch checkpoint), ``demonstrations/``, ``metrics.jsonl`` (one line per
+ADMM iteration and variant: Q_BC, residuals), ``logs/`` (TorchRL CSV logs), ``evaluation.pt``,
+``report.md``, ``report.json``, ``plots/``.
+
+Resuming: every stage re-seeds torch's RNG from ``(seed, variant, iteration, stage)`` and every
+epoch from ``(seed, variant, iteration, epoch)``, so a run killed at any point and resumed with
+``resume=True`` redoes only the unfinished stage (or epoch) and ends with exactly the result of an
+uninterrupted run.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import os
+import sys
+from collections.abc import Iterable
+from pathlib import Path
+
+import torch
+from tensordict import TensorDict
+
+from ._utils import atomic_torch_save, atomic_write, seed_everything
+from .config import RecipeConfig, config_to_dict, dump_config, load_config
+from .keys import ACTION, OBSERVATION
+from .learner import PolicyLearner, derive_seed
+
+__all__ = [
+    "build_policy",
+    "evaluate_run",
+    "load_policies",
+    "make_loss",
+    "q_bc",
+    "report_run",
+    "run_recipe",
+]
+
+
+def _log(msg: str) -> None:
+    print(f"[veronica] {msg}", file=sys.stderr, flush=True)
+
+
+def _load(path: Path):
+    return torch.load(path, weights_only=False)
+
+
+def _make_task(cfg: RecipeConfig):
+    from .tasks import TASKS, make_task
+
+    if cfg.task.name not in TASKS:
+        raise ValueError(f"task.name: unknown task {cfg.task.name!r}; valid names: {list(TASKS)}")
+    return make_task(cfg.task.name, **cfg.task.options)
+
+
+def build_policy(cfg: RecipeConfig, task) -> torch.nn.Module:
+    """``make_policy`` from the recipe in the task dtype; the same init for every variant."""
+    from .modules import make_policy
+
+    torch.manual_seed(derive_seed(cfg.seed, "policy_init"))
+    bounds = {}
+    if cfg.policy.bound_actions:
+        bounds = {"action_low": task.control_low, "action_high": task.control_high}
+    policy = make_policy(
+        cfg.policy.kind,
+        task.obs_dim,
+        task.control_dim,
+        hidden=tuple(cfg.policy.hidden),
+        activation=cfg.policy.activation,
+        **bounds,
+    )
+    return policy.to(task.dtype)
+
+
+def make_loss(cfg: RecipeConfig, policy, variant: str):
+    """``VeronicaLoss`` for one variant, with only the hyper-parameters that variant takes."""
+    from .objectives import VeronicaLoss
+
+    lo = cfg.loss
+    every = {
+        "alpha": lo.alpha,
+        "epsilon": lo.epsilon,
+        "num_steps": lo.num_steps,
+        "step_size": lo.step_size,
+        "init_std": lo.init_std,
+        "follower": lo.follower,
+    }
+    takes = {
+        "none": (),
+        "gaussian": ("alpha", "init_std"),
+        "jacobian": ("alpha",),
+        "adversarial": tuple(every),
+        "stackelberg": tuple(every),
+    }[variant]
+    return VeronicaLoss(policy, regularizer=variant, **{k: every[k] for k in takes})
+
+
+def q_bc(policy, demos: TensorDict, *, chunk: int = 65536) -> float:
+    """Q_BC = mean over samples of ``||π(o) − u||²`` (summed over action dims)."""
+    flat = demos.reshape(-1)
+    total, n = 0.0, flat.batch_size[0]
+    policy.eval()
+    with torch.no_grad():
+        for i in range(0, n, chunk):
+            part = flat[i : i + chunk]
+            obs = part.get(OBSERVATION)
+            pred = policy(TensorDict({OBSERVATION: obs}, batch_size=part.batch_size)).get(ACTION)
+            total += float(((pred - part.get(ACTION).to(pred)) ** 2).sum())
+    policy.train()
+    return total / max(n, 1)
+
+
+def _make_logger(cfg: RecipeConfig, run_dir: Path, variant: str):
+    kind = cfg.learner.logger
+    if kind == "none":
+        return None
+    if kind == "tensorboard":
+        from torchrl.record.loggers import TensorboardLogger
+
+        return TensorboardLogger(variant, log_dir=str(run_dir / "logs"))
+    from torchrl.record.loggers import CSVLogger
+
+    return CSVLogger(variant, log_dir=str(run_dir / "logs"))
+
+
+def _make_teacher(cfg: RecipeConfig, task):
+    from .teacher import ADMMTeacher, BoxDDP, QuadraticCost
+
+    solver = BoxDDP(
+        task.dynamics,
+        QuadraticCost(task.Q, task.R, task.Qf),
+        task.horizon,
+        control_low=task.control_low,
+        control_high=task.control_high,
+        max_iterations=cfg.teacher.max_iterations,
+        tolerance=cfg.teacher.tolerance,
+    )
+    return ADMMTeacher(
+        task,
+        solver,
+        rho_x=cfg.admm.rho_x,
+        rho_u=cfg.admm.rho_u,
+        pl_steps=cfg.admm.pl_steps,
+        pl_lr=cfg.admm.pl_lr,
+    )
+
+
+def _make_buffer(cfg: RecipeConfig, run_dir: Path, name: str):
+    from .data import DemonstrationBuffer
+
+    kw = {"storage": cfg.learner.storage, "batch_size": cfg.learner.batch_size}
+    if cfg.learner.storage == "disk":
+        kw["path"] = str(run_dir / "demonstrations" / name)
+    return DemonstrationBuffer(**kw)
+
+
+def _prepare_run_dir(cfg: RecipeConfig, run_dir: Path, resume: bool) -> RecipeConfig:
+    saved = run_dir / "config.yaml"
+    if resume:
+        if not saved.is_file():
+            raise FileNotFoundError(
+                f"cannot resume: {str(saved)!r} does not exist (start without --resume)"
+            )
+        old = load_config(saved)
+        if config_to_dict(old) != config_to_dict(cfg):
+            a, b = config_to_dict(old), config_to_dict(cfg)
+            diff = [
+                f"{s}.{k}" if isinstance(a[s], dict) else s
+                for s in a
+                for k in (a[s] if isinstance(a[s], dict) else [None])
+                if (a[s].get(k) if k else a[s]) != (b[s].get(k) if k else b[s])
+            ]
+            raise ValueError(
+                f"cannot resume {str(run_dir)!r}: the recipe differs from its config.yaml in {diff}"
+            )
+        return old
+    if saved.exists() or (run_dir / "checkpoints").exists():
+        raise FileExistsError(
+            f"run folder {str(run_dir)!r} already holds a run; pass resume=True (--resume) or "
+            "choose another run folder"
+        )
+    run_dir.mkdir(parents=True, exist_ok=True)
+    dump_config(cfg, saved)
+    return cfg
+
+
+def _write_metrics(run_dir: Path, histories: dict[str, list[dict]]) -> None:
+    lines = [json.dumps(h) for v in histories for h in histories[v]]
+    text = "\n".join(lines) + ("\n" if lines else "")
+    atomic_write(run_dir / "metrics.jsonl", lambda p: p.write_text(text))
+
+
+def _initial_stage(cfg: RecipeConfig, task, run_dir: Path) -> dict:
+    """Training initial conditions + the first primal TO update, computed once for all variants."""
+    path = run_dir / "checkpoints" / "initial.pt"
+    if path.is_file():
+        return _load(path)
+    _log(f"teacher: first box-DDP solve of {cfg.task.num_initial_conditions} problems")
+    gen = torch.Generator().manual_seed(derive_seed(cfg.seed, "train_initial_conditions"))
+    initial = task.sample(cfg.task.num_initial_conditions, generator=gen)
+    torch.manual_seed(derive_seed(cfg.seed, "teacher", 0))
+    teacher = _make_teacher(cfg, task)
+    teacher.reset(initial)
+    solution = teacher.primal_to_update()
+    state = {"initial": initial, "teacher": teacher.state_dict(), "solution": solution}
+    buffer = _make_buffer(cfg, run_dir, "initial")
+    buffer.extend(teacher.demonstrations())
+    buffer.dumps(str(run_dir / "demonstrations" / "initial"))
+    atomic_torch_save(state, path)
+    return state
+
+
+def _run_variant(cfg, task, run_dir: Path, variant: str, shared: dict, progress: bool) -> dict:
+    """One ADMM chain (Algorithm 1) for ``variant``; resumable stage by stage."""
+    vdir = run_dir / "checkpoints" / variant
+    final_path = vdir / "final.pt"
+    if final_path.is_file():
+        return _load(final_path)
+    chain_path = vdir / "chain.pt"
+    policy = build_policy(cfg, task)
+    loss = make_loss(cfg, policy, variant)
+    teacher = _make_teacher(cfg, task)
+    teacher.reset(shared["initial"])
+    if chain_path.is_file():
+        chain = _load(chain_path)
+        policy.load_state_dict(chain["policy"])
+        teacher.load_state_dict(chain["teacher"])
+    else:
+        teacher.load_state_dict(shared["teacher"])
+        chain = {
+            "iteration": 1,
+            "stage": "to_done",  # the shared first primal TO update is done
+            "history": [],
+            "best": None,
+            "since_best": 0,
+        }
+    learner = PolicyLearner(
+        policy,
+        loss,
+        epochs=cfg.learner.epochs,
+        lr=cfg.learner.lr,
+        weight_decay=cfg.learner.weight_decay,
+        grad_clip=cfg.learner.grad_clip,
+        averaging_fraction=cfg.learner.averaging_fraction,
+        logger=_make_logger(cfg, run_dir, variant),
+        checkpoint_path=vdir / "learner.pt",
+        progress=progress,
+        seed=derive_seed(cfg.seed, variant),
+    )
+
+    def save(stage: str, **extra) -> None:
+        chain.update(stage=stage, **extra)
+        chain["policy"] = policy.state_dict()
+        chain["teacher"] = teacher.state_dict()
+        atomic_torch_save(chain, chain_path)
+
+    while True:
+        p = chain["iteration"]
+        if chain["stage"] == "dual_done":
+            torch.manual_seed(derive_seed(cfg.seed, variant, p, "primal_to"))
+            teacher.primal_to_update()
+            save("to_done")
+        if chain["stage"] == "to_done":
+            demos = teacher.demonstrations()
+            buffer = _make_buffer(cfg, run_dir, f"{variant}_current")
+            buffer.extend(demos)
+            epochs = learner.fit(buffer, tag=f"iteration{p}")
+            chain["pending"] = {
+                "q_bc": q_bc(policy, demos),
+                "train_loss": epochs[-1]["loss"],
+            }
+            save("policy_done")
+        if chain["stage"] == "policy_done":
+            torch.manual_seed(derive_seed(cfg.seed, variant, p, "primal_pl"))
+            teacher.primal_pl_update(policy)
+            save("pl_done")
+        if chain["stage"] == "pl_done":
+            teacher.dual_update()
+            res = teacher.residuals()
+            record = {
+                "variant": variant,
+                "iteration": p,
+                **chain.pop("pending"),
+                **{f"residual_{k}": float(v) for k, v in res.items()},
+            }
+            chain["history"].append(record)
+            best = chain["best"]
+            if best is None or record["q_bc"] < best["q_bc"]:
+                chain["best"] = {
+                    "iteration": p,
+                    "q_bc": record["q_bc"],
+                    "policy": copy.deepcopy(policy.state_dict()),
+                }
+                chain["since_best"] = 0
+            else:
+                chain["since_best"] += 1
+            _log(
+                f"{variant}: ADMM iteration {p}: Q_BC={record['q_bc']:.4e} "
+                f"primal={record.get('residual_primal', float('nan')):.3e} "
+                f"dual={record.get('residual_dual', float('nan')):.3e}"
+            )
+            stop = chain["since_best"] >= cfg.admm.patience or p >= cfg.admm.max_iterations
+            if stop:
+                final = {
+                    "policy": chain["best"]["policy"],
+                    "best_iteration": chain["best"]["iteration"],
+                    "history": chain["history"],
+                }
+                atomic_torch_save(final, final_path)
+                return final
+            save("dual_done", iteration=p + 1)
+
+
+def load_policies(run_dir: str | os.PathLike, cfg: RecipeConfig | None = None, task=None):
+    """The final policy of every variant of a finished run: ``{variant: TensorDictModule}``."""
+    run_dir = Path(run_dir)
+    cfg = cfg or load_config(run_dir / "config.yaml")
+    task = task or _make_task(cfg)
+    policies = {}
+    for variant in cfg.loss.variants:
+        path = run_dir / "checkpoints" / variant / "final.pt"
+        if not path.is_file():
+            raise FileNotFoundError(f"no trained policy for {variant!r}: {str(path)!r} is missing")
+        policy = build_policy(cfg, task)
+        policy.load_state_dict(_load(path)["policy"])
+        policies[variant] = policy
+    return policies
+
+
+def _histories(run_dir: Path, cfg: RecipeConfig) -> dict[str, list[dict]]:
+    out = {}
+    for variant in cfg.loss.variants:
+        path = run_dir / "checkpoints" / variant / "final.pt"
+        if path.is_file():
+            out[variant] = _load(path)["history"]
+    return out
+
+
+def evaluate_run(run_dir: str | os.PathLike, *, progress: bool = True) -> dict:
+    """(Re-)run the PyBullet evaluation of a trained run; write ``evaluation.pt``; return it."""
+    from .collectors import evaluate_policies, solve_baseline
+
+    run_dir = Path(run_dir)
+    cfg_path = run_dir / "config.yaml"
+    if not cfg_path.is_file():
+        raise FileNotFoundError(f"{str(run_dir)!r} is not a run folder (no config.yaml)")
+    cfg = load_config(cfg_path)
+    task = _make_task(cfg)
+    policies = load_policies(run_dir, cfg, task)
+    ev = cfg.evaluation
+    gen = torch.Generator().manual_seed(ev.seed)
+    initial = task.sample(ev.num_initial_conditions, generator=gen)
+    base_path = run_dir / "checkpoints" / "baseline.pt"
+    if base_path.is_file():
+        baseline = _load(base_path)
+    else:
+        _log(f"evaluation: TO baseline on {ev.num_initial_conditions} held-out problems")
+        torch.manual_seed(derive_seed(ev.seed, "baseline_solve"))
+        baseline = solve_baseline(task, initial, cfg.teacher)
+        atomic_torch_save(baseline, base_path)
+    _log(f"evaluation: {len(policies)} variants x {len(ev.conditions)} conditions in PyBullet")
+    results = evaluate_policies(task, policies, initial, ev, baseline=baseline, progress=progress)
+    atomic_torch_save(results, run_dir / "evaluation.pt")
+    return results
+
+
+def report_run(run_dir: str | os.PathLike) -> dict:
+    """(Re-)write ``report.md``, ``report.json`` and ``plots/`` from ``evaluation.pt``."""
+    from .evaluation import build_report, make_plots, write_report
+
+    run_dir = Path(run_dir)
+    cfg_path = run_dir / "config.yaml"
+    if not cfg_path.is_file():
+        raise FileNotFoundError(f"{str(run_dir)!r} is not a run folder (no config.yaml)")
+    ev_path = run_dir / "evaluation.pt"
+    if not ev_path.is_file():
+        raise FileNotFoundError(f"{str(ev_path)!r} is missing; run `veronica evaluate` first")
+    cfg = load_config(cfg_path)
+    results = _load(ev_path)
+    hist = {
+        v: [{"iteration": h["iteration"], "q_bc": h["q_bc"]} for h in hs]
+        for v, hs in _histories(run_dir, cfg).items()
+    }
+    report = build_report(
+        results, unstable_factor=cfg.evaluation.unstable_factor, admm_history=hist
+    )
+    write_report(report, run_dir)
+    make_plots(
+        results,
+        run_dir / "plots",
+        admm_history=hist,
+        unstable_factor=cfg.evaluation.unstable_factor,
+        joint_index=cfg.evaluation.plot_joint,
+    )
+    return report
+
+
+def run_recipe(
+    recipe_or_path: str | os.PathLike | dict | RecipeConfig,
+    *,
+    run_dir: str | os.PathLike | None = None,
+    resume: bool = False,
+    overrides: Iterable[str] = (),
+    progress: bool | None = None,
+) -> dict:
+    """Train every variant of a recipe, evaluate them and write the report (Algorithm 1).
+
+    Args:
+        recipe_or_path: YAML path, dict or :class:`RecipeConfig`.
+        run_dir: run folder (default ``runs/<recipe name or task name>``).
+        resume: continue the interrupted run in ``run_dir`` (its ``config.yaml`` must match).
+        overrides: ``section.key=value`` strings applied to the recipe.
+        progress: progress bars (default: ``learner.progress``).
+
+    Returns:
+        The report dict (also written to ``report.json``).
+    """
+    cfg = load_config(recipe_or_path, overrides)
+    if run_dir is None:
+        stem = (
+            Path(recipe_or_path).stem
+            if isinstance(recipe_or_path, (str, os.PathLike))
+            else cfg.task.name
+        )
+        run_dir = Path("runs") / stem
+    run_dir = Path(run_dir)
+    task = _make_task(cfg)  # fail early on an unknown task before touching the folder
+    cfg = _prepare_run_dir(cfg, run_dir, resume)
+    progress = cfg.learner.progress if progress is None else progress
+    seed_everything(cfg.seed)
+    shared = _initial_stage(cfg, task, run_dir)
+    histories = {}
+    for variant in cfg.loss.variants:
+        _log(f"variant {variant}: ADMM chain")
+        histories[variant] = _run_variant(cfg, task, run_dir, variant, shared, progress)["history"]
+        _write_metrics(run_dir, histories)
+    if not (run_dir / "evaluation.pt").is_file():
+        evaluate_run(run_dir, progress=progress)
+    report = report_run(run_dir)
+    _log(f"done: {run_dir / 'report.md'}")
+    return report
