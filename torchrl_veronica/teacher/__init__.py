@@ -1,7 +1,8 @@
 """Trajectory-optimization teachers: quadratic cost, batched box-DDP and the ADMM teacher."""
 
+from .admm_teacher import ADMMTeacher
 from .box_ddp import BoxDDP
 from .box_qp import BoxQPResult, box_qp
 from .quadratic_cost import QuadraticCost
 
-__all__ = ["BoxDDP", "BoxQPResult", "QuadraticCost", "box_qp"]
+__all__ = ["ADMMTeacher", "BoxDDP", "BoxQPResult", "QuadraticCost", "box_qp"]
