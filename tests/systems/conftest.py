@@ -44,13 +44,29 @@ def get_state(cid, rid, joint_indices):
     return np.array([s[0] for s in st]), np.array([s[1] for s in st])
 
 
+def rollout(urdf_path, joint_indices, q0, qd0, torques, *, dt, joint_damping=None):
+    """Torque-controlled PyBullet replay: states ``[T+1, 2 nq]`` after each step of ``torques``
+    ``[T, nq]`` (joint torques of ``joint_indices``) from ``(q0, qd0)``."""
+    with bullet_robot(urdf_path, dt=dt, joint_damping=joint_damping) as (cid, rid, _):
+        set_state(cid, rid, joint_indices, q0, qd0)
+        out = [np.concatenate([np.asarray(q0, float), np.asarray(qd0, float)])]
+        for tau in np.asarray(torques, dtype=np.float64):
+            p.setJointMotorControlArray(
+                rid, list(joint_indices), p.TORQUE_CONTROL, forces=tau.tolist(), physicsClientId=cid
+            )
+            p.stepSimulation(physicsClientId=cid)
+            out.append(np.concatenate(get_state(cid, rid, joint_indices)))
+    return np.stack(out)
+
+
 class _Bullet:
     robot = staticmethod(bullet_robot)
     set_state = staticmethod(set_state)
     get_state = staticmethod(get_state)
+    rollout = staticmethod(rollout)
 
 
 @pytest.fixture
 def bullet():
-    """PyBullet helpers: ``robot(urdf, dt=, joint_damping=)``, ``set_state``, ``get_state``."""
+    """PyBullet helpers: ``robot``, ``set_state``, ``get_state``, ``rollout``."""
     return _Bullet

@@ -1,3 +1,4 @@
+import math
 import os
 
 import numpy as np
@@ -5,36 +6,247 @@ import pybullet as p
 import pybullet_data
 import pytest
 import torch
+from torch.func import jacrev
 
-from torchrl_veronica.systems import RigidBodyModel
+from torchrl_veronica.systems import KukaIiwa, RigidBodyModel
 
 DATA = pybullet_data.getDataPath()
 KUKA = os.path.join(DATA, "kuka_iiwa", "model.urdf")
 CARTPOLE = os.path.join(DATA, "cartpole.urdf")
 
 
-def _random(rng, n, scale=1.0):
-    return rng.uniform(-scale, scale, n)
+def _samples(rng, n, nq):
+    q = rng.uniform(-2.0, 2.0, (n, nq))
+    qd = rng.uniform(-2.0, 2.0, (n, nq))
+    qdd = rng.uniform(-5.0, 5.0, (n, nq))
+    return q, qd, qdd
 
 
 @pytest.mark.parametrize("urdf", [KUKA, CARTPOLE], ids=["kuka7", "cartpole"])
 def test_mass_matrix_and_inverse_dynamics_match_pybullet(urdf, bullet):
     model = RigidBodyModel.from_urdf(urdf).double()
-    rng = np.random.default_rng(0)
-    qs, qds, qdds, hs, taus = [], [], [], [], []
+    q, qd, qdd = _samples(np.random.default_rng(0), 8, model.nq)
     with bullet.robot(urdf) as (cid, rid, _):
-        for _ in range(8):
-            q, qd, qdd = (_random(rng, model.nq, s) for s in (2.0, 2.0, 5.0))
-            hs.append(p.calculateMassMatrix(rid, q.tolist(), physicsClientId=cid))
-            taus.append(
-                p.calculateInverseDynamics(
-                    rid, q.tolist(), qd.tolist(), qdd.tolist(), physicsClientId=cid
-                )
-            )
-            qs.append(q)
-            qds.append(qd)
-            qdds.append(qdd)
-    q, qd, qdd = (torch.tensor(np.array(a)) for a in (qs, qds, qdds))
-    h_ref, tau_ref = torch.tensor(np.array(hs)), torch.tensor(np.array(taus))
+        h_ref = [p.calculateMassMatrix(rid, qi.tolist(), physicsClientId=cid) for qi in q]
+        tau_ref = [
+            p.calculateInverseDynamics(rid, a.tolist(), b.tolist(), c.tolist(), physicsClientId=cid)
+            for a, b, c in zip(q, qd, qdd, strict=True)
+        ]
+    q, qd, qdd = (torch.tensor(a) for a in (q, qd, qdd))
+    h_ref, tau_ref = torch.tensor(np.array(h_ref)), torch.tensor(np.array(tau_ref))
     torch.testing.assert_close(model.mass_matrix(q), h_ref, rtol=0, atol=1e-8)
     torch.testing.assert_close(model.inverse_dynamics(q, qd, qdd), tau_ref, rtol=0, atol=1e-8)
+    # bias forces = RNEA with zero acceleration; the dynamics identity H q̈ + b = τ
+    b = model.bias_forces(q, qd)
+    hq = (model.mass_matrix(q) @ qdd.unsqueeze(-1)).squeeze(-1)
+    torch.testing.assert_close(hq + b, tau_ref, rtol=0, atol=1e-8)
+
+
+def test_forward_kinematics_matches_pybullet_link_state(bullet):
+    model = RigidBodyModel.from_urdf(KUKA).double()
+    q = np.random.default_rng(1).uniform(-2.0, 2.0, (5, 7))
+    with bullet.robot(KUKA) as (cid, rid, nj):
+        names = [p.getJointInfo(rid, j, physicsClientId=cid)[12].decode() for j in range(nj)]
+        ref = []
+        for qi in q:
+            bullet.set_state(cid, rid, range(7), qi, np.zeros(7))
+            ref.append(
+                [
+                    p.getLinkState(rid, j, computeForwardKinematics=True, physicsClientId=cid)[4]
+                    for j in range(nj)
+                ]
+            )
+    ref = torch.tensor(np.array(ref))
+    got = torch.stack([model.link_position(torch.tensor(q), n) for n in names], 1)
+    # PyBullet reports link frames to ~1e-7 only (its link-state path loses precision)
+    torch.testing.assert_close(got, ref, rtol=0, atol=1e-6)
+    assert names[-1] == "lbr_iiwa_link_7"
+    # the base link sits at the world origin
+    torch.testing.assert_close(
+        model.link_position(torch.tensor(q), "lbr_iiwa_link_0"),
+        torch.zeros(5, 3, dtype=torch.float64),
+    )
+
+
+def test_forward_dynamics_solves_the_equations_of_motion():
+    model = RigidBodyModel.from_urdf(KUKA).double()
+    q, qd, tau = (torch.tensor(a) for a in _samples(np.random.default_rng(2), 6, 7))
+    qdd = model.forward_dynamics(q, qd, tau)
+    lhs = model.inverse_dynamics(q, qd, qdd) + model.joint_damping * qd
+    torch.testing.assert_close(lhs, tau, rtol=0, atol=1e-9)
+    # numpy reference: solve H q̈ = τ − D q̇ − b directly
+    h = model.mass_matrix(q).numpy()
+    rhs = (tau - 0.5 * qd - model.bias_forces(q, qd)).numpy()
+    torch.testing.assert_close(qdd, torch.tensor(np.linalg.solve(h, rhs[..., None])[..., 0]))
+
+
+def test_urdf_data_is_read():
+    model = RigidBodyModel.from_urdf(KUKA)
+    assert model.nq == 7 and model.joint_types == ["revolute"] * 7
+    assert model.pybullet_joint_indices == list(range(7))
+    torch.testing.assert_close(model.joint_damping, torch.full((7,), 0.5, dtype=torch.float64))
+    torch.testing.assert_close(model.effort_limits, torch.full((7,), 300.0, dtype=torch.float64))
+    torch.testing.assert_close(model.mass.sum(), torch.tensor(17.5, dtype=torch.float64))
+    cp = RigidBodyModel.from_urdf(CARTPOLE)
+    assert cp.joint_types == ["prismatic", "revolute"]
+    assert cp.effort_limits[0] == 1000.0 and math.isinf(cp.effort_limits[1])
+
+
+def test_locked_joints_are_the_sub_block_of_the_full_model():
+    full = RigidBodyModel.from_urdf(KUKA).double()
+    locked = {0: 0.3, 2: -0.7, 4: 1.1, 6: 0.4}
+    red = RigidBodyModel.from_urdf(KUKA, active_joints=[1, 3, 5], locked_positions=locked).double()
+    assert red.nq == 3 and red.pybullet_joint_indices == [1, 3, 5]
+    rng = np.random.default_rng(3)
+    q3, qd3, qdd3 = (torch.tensor(a) for a in _samples(rng, 6, 3))
+    idx = [1, 3, 5]
+
+    def embed(v, fill):
+        out = torch.tensor([fill.get(j, 0.0) for j in range(7)], dtype=torch.float64)
+        return out.expand(v.shape[0], 7).index_copy(1, torch.tensor(idx), v)
+
+    q7 = embed(q3, locked)
+    qd7, qdd7 = embed(qd3, {}), embed(qdd3, {})
+    torch.testing.assert_close(red.mass_matrix(q3), full.mass_matrix(q7)[:, idx][:, :, idx])
+    torch.testing.assert_close(
+        red.inverse_dynamics(q3, qd3, qdd3), full.inverse_dynamics(q7, qd7, qdd7)[:, idx]
+    )
+    torch.testing.assert_close(
+        red.link_position(q3, "lbr_iiwa_link_7"), full.link_position(q7, "lbr_iiwa_link_7")
+    )
+    # the preset: joints 2, 4, 6 active, others locked at 0
+    k3 = KukaIiwa(3).model.double()
+    torch.testing.assert_close(
+        k3.mass_matrix(q3), full.mass_matrix(embed(q3, {}))[:, idx][:, :, idx]
+    )
+
+
+def test_payload_changes_gravity_torque_by_m_g_lever():
+    mass, g, theta = 5.0, 9.81, 0.6
+    free, loaded = KukaIiwa(3).model.double(), KukaIiwa(3, payload_mass=mass).model.double()
+    q = torch.tensor([theta, 0.0, 0.0], dtype=torch.float64)
+    dtau = loaded.gravity_torques(q) - free.gravity_torques(q)
+    # straight arm tilted by theta about joint 2; flange (link 7 origin) distances along the arm
+    # from joints 2, 4, 6: sums of the URDF joint offsets
+    levers = torch.tensor(
+        [0.2045 + 0.2155 + 0.1845 + 0.2155 + 0.081, 0.1845 + 0.2155 + 0.081, 0.081],
+        dtype=torch.float64,
+    )
+    torch.testing.assert_close(
+        dtau.abs(), mass * g * levers * math.sin(theta), rtol=1e-9, atol=1e-9
+    )
+    # upright arm: the payload is on every axis' vertical, no torque
+    torch.testing.assert_close(
+        loaded.gravity_torques(torch.zeros(3, dtype=torch.float64)),
+        free.gravity_torques(torch.zeros(3, dtype=torch.float64)),
+    )
+    # a point mass held at the flange adds m |r|² about joint 2 (r = distance to the axis)
+    r2 = (levers[0] * math.sin(theta)) ** 2 + (levers[0] * math.cos(theta)) ** 2
+    dh = loaded.mass_matrix(q)[0, 0] - free.mass_matrix(q)[0, 0]
+    torch.testing.assert_close(dh, mass * r2, rtol=1e-9, atol=1e-9)
+
+
+def test_float32_and_jacrev_through_forward_dynamics():
+    model = RigidBodyModel.from_urdf(KUKA).double()
+    q, qd, tau = (torch.tensor(a) for a in _samples(np.random.default_rng(4), 3, 7))
+    ref = model.forward_dynamics(q, qd, tau)
+    m32 = RigidBodyModel.from_urdf(KUKA).float()
+    got = m32.forward_dynamics(q.float(), qd.float(), tau.float())
+    assert got.dtype == torch.float32
+    torch.testing.assert_close(got.double(), ref, rtol=1e-3, atol=1e-3)
+    # float64 buffers are the default: float32 inputs are served in float32
+    assert RigidBodyModel.from_urdf(KUKA).mass_matrix(q.float()).dtype == torch.float32
+    jac = jacrev(model.forward_dynamics, argnums=0)(q[0], qd[0], tau[0])
+    h = 1e-6
+    eye = torch.eye(7, dtype=torch.float64)
+    fd = torch.stack(
+        [
+            (
+                model.forward_dynamics(q[0] + h * e, qd[0], tau[0])
+                - model.forward_dynamics(q[0] - h * e, qd[0], tau[0])
+            )
+            / (2 * h)
+            for e in eye
+        ],
+        -1,
+    )
+    torch.testing.assert_close(jac, fd, rtol=1e-6, atol=1e-6)
+
+
+def test_any_leading_batch_shape():
+    model = RigidBodyModel.from_urdf(KUKA).double()
+    q, qd, tau = (torch.randn(2, 3, 7, dtype=torch.float64) for _ in range(3))
+    out = model.forward_dynamics(q, qd, tau)
+    assert out.shape == (2, 3, 7)
+    torch.testing.assert_close(out[1, 2], model.forward_dynamics(q[1, 2], qd[1, 2], tau[1, 2]))
+    assert model.mass_matrix(q).shape == (2, 3, 7, 7)
+    assert model.link_position(q, "lbr_iiwa_link_7").shape == (2, 3, 3)
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+def test_cuda_matches_cpu():
+    model = RigidBodyModel.from_urdf(KUKA).double()
+    q, qd, tau = (torch.randn(16, 7, dtype=torch.float64) for _ in range(3))
+    got = model.to("cuda").forward_dynamics(q.cuda(), qd.cuda(), tau.cuda()).cpu()
+    torch.testing.assert_close(got, model.cpu().forward_dynamics(q, qd, tau))
+
+
+def test_bad_input_raises():
+    model = RigidBodyModel.from_urdf(KUKA)
+    with pytest.raises(ValueError, match="unknown link 'nope'"):
+        model.link_position(torch.zeros(7), "nope")
+    with pytest.raises(ValueError, match="last dim nq=7"):
+        model.mass_matrix(torch.zeros(4, 6))
+    with pytest.raises(ValueError, match="qd must have last dim"):
+        model.inverse_dynamics(torch.zeros(7), torch.zeros(3), torch.zeros(7))
+    with pytest.raises(ValueError, match="not a movable joint"):
+        RigidBodyModel.from_urdf(KUKA, active_joints=["lbr_iiwa_joint_9"])
+    with pytest.raises(ValueError, match="out of range"):
+        RigidBodyModel.from_urdf(KUKA, active_joints=[7])
+    with pytest.raises(ValueError, match="both active and locked"):
+        RigidBodyModel.from_urdf(KUKA, active_joints=[0], locked_positions={0: 1.0})
+    with pytest.raises(ValueError, match="payload_mass"):
+        RigidBodyModel.from_urdf(KUKA, payload_mass=-1.0)
+    with pytest.raises(ValueError, match="payload_link"):
+        RigidBodyModel.from_urdf(KUKA, payload_mass=1.0, payload_link="hand")
+    with pytest.raises(ValueError, match="does not exist"):
+        RigidBodyModel.from_urdf("/no/such.urdf")
+    with pytest.raises(ValueError, match="joint_damping"):
+        RigidBodyModel.from_urdf(KUKA, joint_damping=[0.1, 0.2])
+
+
+@pytest.mark.crocoddyl
+def test_rnea_and_mass_matrix_match_pinocchio():
+    pin = pytest.importorskip("pinocchio")
+    pm = pin.buildModelFromUrdf(KUKA)
+    pdata = pm.createData()
+    model = RigidBodyModel.from_urdf(KUKA).double()
+    q, qd, qdd = _samples(np.random.default_rng(5), 8, 7)
+    tau_ref = np.stack(
+        [pin.rnea(pm, pdata, a, b, c).copy() for a, b, c in zip(q, qd, qdd, strict=True)]
+    )
+    h_ref = []
+    for qi in q:
+        h = pin.crba(pm, pdata, qi).copy()
+        h_ref.append(np.triu(h) + np.triu(h, 1).T)
+    qt, qdt, qddt = (torch.tensor(a) for a in (q, qd, qdd))
+    torch.testing.assert_close(
+        model.inverse_dynamics(qt, qdt, qddt), torch.tensor(tau_ref), rtol=0, atol=1e-8
+    )
+    torch.testing.assert_close(
+        model.mass_matrix(qt), torch.tensor(np.array(h_ref)), rtol=0, atol=1e-8
+    )
+    # locked joints against Pinocchio's reduced model (joint ids are 1-based, 0 = universe)
+    locked = {0: 0.3, 2: -0.7, 4: 1.1, 6: 0.4}
+    q_ref = np.zeros(7)
+    for j, v in locked.items():
+        q_ref[j] = v
+    rm = pin.buildReducedModel(pm, [j + 1 for j in locked], q_ref)
+    rdata = rm.createData()
+    red = RigidBodyModel.from_urdf(KUKA, active_joints=[1, 3, 5], locked_positions=locked).double()
+    q3, qd3, qdd3 = _samples(np.random.default_rng(6), 4, 3)
+    ref = np.stack(
+        [pin.rnea(rm, rdata, a, b, c).copy() for a, b, c in zip(q3, qd3, qdd3, strict=True)]
+    )
+    got = red.inverse_dynamics(torch.tensor(q3), torch.tensor(qd3), torch.tensor(qdd3))
+    torch.testing.assert_close(got, torch.tensor(ref), rtol=0, atol=1e-8)

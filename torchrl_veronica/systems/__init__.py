@@ -6,13 +6,16 @@ from .grasp_switched import GraspSwitchedDynamics
 from .kuka import KUKA_ACTIVE_JOINTS, KukaIiwa
 from .rigid_body_dynamics import RigidBodyDynamics
 from .rigid_body_model import RigidBodyModel
+from .simulator_urdf import PAYLOAD_LINK_NAME, write_simulator_urdf
 
 __all__ = [
     "KUKA_ACTIVE_JOINTS",
+    "PAYLOAD_LINK_NAME",
     "CartPole",
     "Dynamics",
     "GraspSwitchedDynamics",
     "KukaIiwa",
     "RigidBodyDynamics",
     "RigidBodyModel",
+    "write_simulator_urdf",
 ]

@@ -131,6 +131,9 @@ class RigidBodyModel(torch.nn.Module):
             as ``τ_damp = −d q̇`` in :meth:`forward_dynamics` only.
         effort_limits: ``[nq]`` URDF ``<limit effort>`` (``inf`` where absent or ``0``).
         locked_positions: ``{joint name: position}`` of every locked movable joint.
+        payload_mass, payload_link, payload_offset: the point-mass payload (``0.0, None, ...``
+            when there is none).
+        urdf_path: the URDF the model was built from.
         link_names: every URDF link name :meth:`link_position` accepts.
 
     Examples:
@@ -163,6 +166,11 @@ class RigidBodyModel(torch.nn.Module):
         joint_upper: np.ndarray | None = None,
         gravity: Sequence[float] = GRAVITY,
         urdf_path: str | None = None,
+        payload: tuple[float, str | None, tuple[float, float, float]] = (
+            0.0,
+            None,
+            (0.0, 0.0, 0.0),
+        ),
     ) -> None:
         super().__init__()
         n = len(joint_names)
@@ -181,6 +189,9 @@ class RigidBodyModel(torch.nn.Module):
         self.locked_positions = dict(locked_positions or {})
         self.pybullet_joint_indices = list(pybullet_joint_indices or [])
         self.urdf_path = urdf_path
+        self.payload_mass = float(payload[0])
+        self.payload_link = payload[1]
+        self.payload_offset = tuple(float(v) for v in payload[2])
         self._revolute = [t == "revolute" for t in joint_types]
         dt = torch.float64
         self.register_buffer("tree_rotation", torch.as_tensor(tree_rotation, dtype=dt))
@@ -284,6 +295,10 @@ class RigidBodyModel(torch.nn.Module):
         payload_mass = float(payload_mass)
         if not payload_mass >= 0.0:
             raise ValueError(f"payload_mass must be >= 0, got {payload_mass!r}")
+        offset = np.asarray(payload_offset, dtype=np.float64)
+        if offset.shape != (3,) or not np.all(np.isfinite(offset)):
+            raise ValueError(f"payload_offset must be 3 finite numbers, got {payload_offset!r}")
+        payload_offset = tuple(float(v) for v in offset)
 
         joints_by_child = {j.child: j for j in robot.joints}
         links = {link.name: link for link in robot.links}
@@ -461,6 +476,7 @@ class RigidBodyModel(torch.nn.Module):
             joint_upper=np.array(upper),
             gravity=gravity,
             urdf_path=path,
+            payload=(payload_mass, payload_link if payload_mass > 0.0 else None, payload_offset),
         )
 
     # ------------------------------------------------------------------ kinematics
