@@ -62,15 +62,19 @@ def make_condition_env(task, num_envs: int, condition: str, cfg: EvaluationConfi
     """``BulletTaskEnv`` for ``condition`` (with its disturbance transform)."""
     from torchrl.envs import TransformedEnv
 
-    from .envs import BulletTaskEnv, SensorNoise, TransitionNoise
+    from .envs import BulletTaskEnv
 
     if condition not in CONDITIONS:
         raise ValueError(f"condition must be one of {list(CONDITIONS)}, got {condition!r}")
     mass_offset = cfg.mass_offset if condition == "model_mismatch" else 0.0
     env = BulletTaskEnv(task, num_envs, mass_offset=mass_offset)
     if condition == "sensor_noise":
+        from .envs import SensorNoise
+
         env = TransformedEnv(env, SensorNoise(cfg.sensor_noise_zeta))
     elif condition == "transition_noise":
+        from .envs import TransitionNoise
+
         env = TransformedEnv(env, TransitionNoise(cfg.transition_noise_zeta))
     return env
 

@@ -130,7 +130,7 @@ class PolicyConfig:
     kind: str = "mlp"
     hidden: tuple[int, ...] = (64, 64)
     activation: str = "tanh"
-    bound_actions: bool = True
+    bound_actions: bool = False
 
 
 @dataclass

@@ -118,7 +118,9 @@ def q_bc(policy, demos: TensorDict, *, chunk: int = 65536) -> float:
         for i in range(0, n, chunk):
             part = flat[i : i + chunk]
             obs = part.get(OBSERVATION)
-            pred = policy(TensorDict({OBSERVATION: obs}, batch_size=part.batch_size)).get(ACTION)
+            dtype = next(iter(policy.parameters())).dtype
+            td = TensorDict({OBSERVATION: obs.to(dtype)}, batch_size=part.batch_size)
+            pred = policy(td).get(ACTION)
             total += float(((pred - part.get(ACTION).to(pred)) ** 2).sum())
     policy.train()
     return total / max(n, 1)
@@ -159,13 +161,13 @@ def _make_teacher(cfg: RecipeConfig, task):
     )
 
 
-def _make_buffer(cfg: RecipeConfig, run_dir: Path, name: str):
+def _make_buffer(cfg: RecipeConfig, demos: TensorDict, dtype: torch.dtype):
+    """A ``DemonstrationBuffer`` (memory or temporary disk storage) holding ``demos``."""
     from .data import DemonstrationBuffer
 
-    kw = {"storage": cfg.learner.storage, "batch_size": cfg.learner.batch_size}
-    if cfg.learner.storage == "disk":
-        kw["path"] = str(run_dir / "demonstrations" / name)
-    return DemonstrationBuffer(**kw)
+    buffer = DemonstrationBuffer(storage=cfg.learner.storage, batch_size=cfg.learner.batch_size)
+    buffer.extend(demos.apply(lambda t: t.to(dtype) if t.is_floating_point() else t))
+    return buffer
 
 
 def _prepare_run_dir(cfg: RecipeConfig, run_dir: Path, resume: bool) -> RecipeConfig:
@@ -217,8 +219,7 @@ def _initial_stage(cfg: RecipeConfig, task, run_dir: Path) -> dict:
     teacher.reset(initial)
     solution = teacher.primal_to_update()
     state = {"initial": initial, "teacher": teacher.state_dict(), "solution": solution}
-    buffer = _make_buffer(cfg, run_dir, "initial")
-    buffer.extend(teacher.demonstrations())
+    buffer = _make_buffer(cfg, teacher.demonstrations(), task.dtype)
     buffer.dumps(str(run_dir / "demonstrations" / "initial"))
     atomic_torch_save(state, path)
     return state
@@ -276,17 +277,18 @@ def _run_variant(cfg, task, run_dir: Path, variant: str, shared: dict, progress:
             save("to_done")
         if chain["stage"] == "to_done":
             demos = teacher.demonstrations()
-            buffer = _make_buffer(cfg, run_dir, f"{variant}_current")
-            buffer.extend(demos)
+            buffer = _make_buffer(cfg, demos, task.dtype)
             epochs = learner.fit(buffer, tag=f"iteration{p}")
             chain["pending"] = {
                 "q_bc": q_bc(policy, demos),
                 "train_loss": epochs[-1]["loss"],
             }
+            del buffer
             save("policy_done")
         if chain["stage"] == "policy_done":
             torch.manual_seed(derive_seed(cfg.seed, variant, p, "primal_pl"))
-            teacher.primal_pl_update(policy)
+            pl = teacher.primal_pl_update(policy)
+            chain["pending"]["q_bc_pl"] = float(pl["q_bc"]) if isinstance(pl, dict) else None
             save("pl_done")
         if chain["stage"] == "pl_done":
             teacher.dual_update()
