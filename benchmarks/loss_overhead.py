@@ -2,9 +2,11 @@
 
 Issue 2 §4: BC, Gaussian, AR (K=1,3), SAR (K=1,3) and Jacobian on the paper's networks (2×64 MLP
 9→3 and the 256-wide ResidualMLP 21→7, batch 4096), measured side by side in one process
-(configs interleaved round-robin, median over rounds), plus the autograd memory SAR keeps for
-the backward pass as K grows (CUDA: ``torch.cuda.max_memory_allocated``; CPU: the process's
-peak-RSS high-water mark with K ascending). Targets: AR(K=1) <= 2.5×, SAR(K=1) <= 4.0× BC.
+(configs interleaved round-robin; on CPU the clock is this process's CPU time, so other load on
+a shared machine does not inflate it; best and median over rounds), plus the peak tensor
+memory of one SAR step as K grows (CUDA: ``torch.cuda.max_memory_allocated``; CPU: the
+profiler's memory events).
+Targets: AR(K=1) <= 2.5×, SAR(K=1) <= 4.0× BC.
 
 If the ``higher`` package is importable, a ``higher``-based SAR (the paper's toolchain) is timed
 on the same network too; otherwise that row is skipped and says so.
@@ -17,12 +19,12 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import resource
 import statistics
 import time
 
 import torch
 from tensordict import TensorDict
+from torch.profiler import ProfilerActivity
 
 from torchrl_veronica.modules import make_policy
 from torchrl_veronica.objectives import BehaviorCloningLoss, VeronicaLoss
@@ -45,17 +47,24 @@ NETWORKS = {
 }
 
 
+class _DeltaHolder(torch.nn.Module):
+    """δ as the only parameter of a module, for ``higher``'s functional inner loop."""
+
+    def __init__(self, delta: torch.Tensor) -> None:
+        super().__init__()
+        self.delta = torch.nn.Parameter(delta)
+
+
 def _higher_sar_step(actor, optimizer, batch, num_steps):
     """SAR step with ``higher`` (differentiable SGD on δ), mirroring the paper's code path."""
-    import higher  # noqa: PLC0415 - optional
+    import higher
 
     net = actor.module
     obs, expert = batch["observation"], batch["action"]
     optimizer.zero_grad(set_to_none=True)
     clean = net(obs)
     delta = (torch.randn_like(obs) * PAPER["init_std"]).requires_grad_()
-    holder = torch.nn.Module()
-    holder.delta = torch.nn.Parameter(delta)
+    holder = _DeltaHolder(delta)
     inner = torch.optim.SGD(holder.parameters(), lr=PAPER["step_size"])
     with higher.innerloop_ctx(holder, inner, copy_initial_weights=True) as (fholder, diffopt):
         for _ in range(num_steps):
@@ -67,6 +76,23 @@ def _higher_sar_step(actor, optimizer, batch, num_steps):
     optimizer.step()
 
 
+def _higher_problem() -> str | None:
+    """``None`` if ``higher`` imports and runs one differentiable step here, else why not."""
+    try:
+        import higher
+    except ImportError:
+        return "the `higher` package is not installed"
+    try:
+        holder = torch.nn.Linear(1, 1)
+        inner = torch.optim.SGD(holder.parameters(), lr=0.1)
+        with higher.innerloop_ctx(holder, inner) as (fmodel, diffopt):
+            diffopt.step(fmodel(torch.ones(1, 1)).sum())
+    except Exception as err:
+        version = getattr(higher, "__version__", "?")
+        return f"higher {version} fails with torch {torch.__version__}: {err!r}"
+    return None
+
+
 def _step(loss_module, optimizer, batch):
     optimizer.zero_grad(set_to_none=True)
     out = loss_module(batch)
@@ -75,77 +101,95 @@ def _step(loss_module, optimizer, batch):
     optimizer.step()
 
 
-def _peak_rss_mib() -> float:
-    """High-water mark of this process's resident memory (Linux: ru_maxrss is in KiB)."""
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+def _peak_alloc_mib(fn) -> float:
+    """Peak of tensor memory allocated while ``fn`` runs, from the profiler's memory events.
+
+    Running sum of each op's net allocation in start order (op granularity), minus the start.
+    Works on CPU, where torch keeps no allocator statistics.
+    """
+    with torch.profiler.profile(activities=[ProfilerActivity.CPU], profile_memory=True) as prof:
+        fn()
+    current = peak = 0
+    for event in sorted(prof.events(), key=lambda e: e.time_range.start):
+        current += event.self_cpu_memory_usage
+        peak = max(peak, current)
+    return peak / 2**20
+
+
+def bench_network(net_name, spec, args, device, has_higher) -> None:
+    """Time every config on one network and print the table and SAR memory vs K."""
+    torch.manual_seed(0)
+    actor = make_policy(**spec).to(device)
+    batch = TensorDict(
+        observation=torch.randn(args.batch, spec["in_dim"], device=device),
+        action=torch.randn(args.batch, spec["out_dim"], device=device),
+        batch_size=[args.batch],
+    )
+    losses = {name: make(actor) for name, make in CONFIGS.items()}
+    optimizer = torch.optim.Adam(actor.parameters(), lr=1e-4)
+    steps = {name: (lambda m=m: _step(m, optimizer, batch)) for name, m in losses.items()}
+    if has_higher:
+        steps["SAR K=1 (higher)"] = lambda: _higher_sar_step(actor, optimizer, batch, 1)
+    for fn in steps.values():  # warm-up
+        fn()
+    # CPU: process CPU time, which a shared machine's other load does not inflate (1 thread);
+    # CUDA: wall-clock time around synchronized steps.
+    clock = time.perf_counter if device.type == "cuda" else time.process_time
+    times: dict[str, list[float]] = {name: [] for name in steps}
+    for _ in range(args.rounds):
+        for name, fn in steps.items():
+            if device.type == "cuda":
+                torch.cuda.synchronize()
+            t0 = clock()
+            for _ in range(args.steps):
+                fn()
+            if device.type == "cuda":
+                torch.cuda.synchronize()
+            times[name].append((clock() - t0) / args.steps)
+    best = {name: min(ts) for name, ts in times.items()}
+    med = {name: statistics.median(ts) for name, ts in times.items()}
+    print(f"\n{net_name}, batch {args.batch}, {args.threads} thread(s), {device}")
+    print(f"{'loss':<18}{'best ms':>9}{'x BC':>7}{'median ms':>11}{'x BC':>7}")
+    for name in steps:
+        print(
+            f"{name:<18}{1e3 * best[name]:>9.2f}{best[name] / best['BC']:>7.2f}"
+            f"{1e3 * med[name]:>11.2f}{med[name] / med['BC']:>7.2f}"
+        )
+
+    print("SAR peak tensor memory of one step vs K:")
+    for k in (0, 1, 3, 5):
+        sar = VeronicaLoss(
+            actor, regularizer="stackelberg", num_steps=k, **PAPER, check_finite=False
+        )
+        if device.type == "cuda":
+            torch.cuda.synchronize(device)
+            torch.cuda.reset_peak_memory_stats(device)
+            base = torch.cuda.memory_allocated(device)
+            _step(sar, optimizer, batch)
+            mem = (torch.cuda.max_memory_allocated(device) - base) / 2**20
+        else:
+            mem = _peak_alloc_mib(lambda s=sar: _step(s, optimizer, batch))
+        print(f"  K={k}: {mem:8.1f} MiB")
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--batch", type=int, default=4096)
-    parser.add_argument("--rounds", type=int, default=5, help="timed rounds per config")
-    parser.add_argument("--steps", type=int, default=3, help="optimizer steps per round")
+    parser.add_argument("--rounds", type=int, default=8, help="timed rounds per config")
+    parser.add_argument("--steps", type=int, default=2, help="optimizer steps per round")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--device", default="cpu")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     device = torch.device(args.device)
-    try:
-        import higher  # noqa: F401, PLC0415
-
-        has_higher = True
-    except ImportError:
-        has_higher = False
+    higher_problem = _higher_problem()
+    has_higher = higher_problem is None
+    if not has_higher:
+        print(f"higher-based SAR: skipped ({higher_problem})")
 
     for net_name, spec in NETWORKS.items():
-        torch.manual_seed(0)
-        actor = make_policy(**spec).to(device)
-        batch = TensorDict(
-            observation=torch.randn(args.batch, spec["in_dim"], device=device),
-            action=torch.randn(args.batch, spec["out_dim"], device=device),
-            batch_size=[args.batch],
-        )
-        losses = {name: make(actor) for name, make in CONFIGS.items()}
-        optimizer = torch.optim.Adam(actor.parameters(), lr=1e-4)
-        steps = {name: (lambda m=m: _step(m, optimizer, batch)) for name, m in losses.items()}
-        if has_higher:
-            steps["SAR K=1 (higher)"] = lambda: _higher_sar_step(actor, optimizer, batch, 1)
-        for fn in steps.values():  # warm-up
-            fn()
-        times: dict[str, list[float]] = {name: [] for name in steps}
-        for _ in range(args.rounds):
-            for name, fn in steps.items():
-                if device.type == "cuda":
-                    torch.cuda.synchronize()
-                t0 = time.perf_counter()
-                for _ in range(args.steps):
-                    fn()
-                if device.type == "cuda":
-                    torch.cuda.synchronize()
-                times[name].append((time.perf_counter() - t0) / args.steps)
-        med = {name: statistics.median(ts) for name, ts in times.items()}
-        print(f"\n{net_name}, batch {args.batch}, {args.threads} thread(s), {device}")
-        print(f"{'loss':<18}{'ms/step':>10}{'x BC':>8}")
-        for name, t in med.items():
-            print(f"{name:<18}{1e3 * t:>10.2f}{t / med['BC']:>8.2f}")
-        if not has_higher:
-            print("higher-based SAR: skipped (the `higher` package is not installed)")
+        bench_network(net_name, spec, args, device, has_higher)
 
-        # torch.func transforms refuse saved-tensor hooks, so on CPU we report the process's
-        # peak-RSS high-water mark, K ascending (each K can only raise it).
-        print("SAR peak memory vs K (CPU: process peak RSS so far; CUDA: max allocated):")
-        for k in (0, 1, 3, 5):
-            sar = VeronicaLoss(
-                actor, regularizer="stackelberg", num_steps=k, **PAPER, check_finite=False
-            )
-            if device.type == "cuda":
-                torch.cuda.reset_peak_memory_stats(device)
-            _step(sar, optimizer, batch)
-            if device.type == "cuda":
-                mem = torch.cuda.max_memory_allocated(device) / 2**20
-            else:
-                mem = _peak_rss_mib()
-            print(f"  K={k}: {mem:8.1f} MiB")
 
 if __name__ == "__main__":
     main()
