@@ -45,7 +45,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point; returns the exit status (0 ok, 2 bad input)."""
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args, extra = parser.parse_known_args(argv)
+    flags = [x for x in extra if x.startswith("-")]
+    if flags or (extra and args.command != "train"):
+        parser.error(f"unrecognized arguments: {' '.join(flags or extra)}")
+    if args.command == "train":
+        args.overrides = [*args.overrides, *extra]  # key=value given after --run-dir/--resume
     from . import pipeline
 
     try:

@@ -67,7 +67,7 @@ def make_condition_env(task, num_envs: int, condition: str, cfg: EvaluationConfi
     if condition not in CONDITIONS:
         raise ValueError(f"condition must be one of {list(CONDITIONS)}, got {condition!r}")
     mass_offset = cfg.mass_offset if condition == "model_mismatch" else 0.0
-    env = BulletTaskEnv(task, num_envs, mass_offset=mass_offset)
+    env = BulletTaskEnv(task, num_envs, mass_offset=mass_offset, seed=cfg.seed)
     if condition == "sensor_noise":
         from .envs import SensorNoise
 
