@@ -43,7 +43,7 @@ def test_residual_mlp_matches_paper_figure():
 
 
 def test_activation_choice_is_used():
-    net = MLP(2, 1, hidden=(4,), activation="relu")
+    net = MLP(np.int64(2), 1, hidden=(4,), activation="relu")
     assert any(isinstance(m, torch.nn.ReLU) for m in net.modules())
     assert not any(isinstance(m, torch.nn.Tanh) for m in net.modules())
     lin = MLP(2, 1, hidden=())

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import numbers
+
 from torch import nn
 
 __all__ = ["ACTIVATIONS", "get_activation"]
@@ -29,10 +31,10 @@ def get_activation(name: str) -> type[nn.Module]:
 
 
 def check_dims(name: str, value) -> int:
-    """Raise ``ValueError`` unless ``value`` is a positive int; return it."""
-    if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
+    """Raise ``ValueError`` unless ``value`` is a positive integer (any ``Integral``); return it."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value <= 0:
         raise ValueError(f"{name} must be a positive integer, got {value!r}")
-    return value
+    return int(value)
 
 
 def check_hidden(hidden, *, min_len: int = 0) -> tuple[int, ...]:

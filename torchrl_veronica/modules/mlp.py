@@ -37,10 +37,13 @@ class MLP(_TorchRLMLP):
         hidden: Sequence[int] = (64, 64),
         activation: str = "tanh",
     ) -> None:
+        in_dim = check_dims("in_dim", in_dim)
+        out_dim = check_dims("out_dim", out_dim)
+        sizes = check_hidden(hidden)
         super().__init__(
-            in_features=check_dims("in_dim", in_dim),
-            out_features=check_dims("out_dim", out_dim),
-            num_cells=list(check_hidden(hidden)),
+            in_features=in_dim,
+            out_features=out_dim,
+            num_cells=list(sizes),
             activation_class=get_activation(activation),
         )
-        self.in_dim, self.out_dim, self.hidden = in_dim, out_dim, tuple(hidden)
+        self.in_dim, self.out_dim, self.hidden = in_dim, out_dim, sizes

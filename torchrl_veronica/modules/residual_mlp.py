@@ -47,8 +47,8 @@ class ResidualMLP(nn.Module):
         activation: str = "tanh",
     ) -> None:
         super().__init__()
-        check_dims("in_dim", in_dim)
-        check_dims("out_dim", out_dim)
+        in_dim = check_dims("in_dim", in_dim)
+        out_dim = check_dims("out_dim", out_dim)
         sizes = check_hidden(hidden, min_len=2)
         if sizes[0] != sizes[-1]:
             raise ValueError(

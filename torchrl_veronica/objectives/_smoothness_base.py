@@ -15,6 +15,7 @@ Two rules every loss here follows:
 from __future__ import annotations
 
 import abc
+import numbers
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import ClassVar
@@ -45,9 +46,9 @@ def _check_generator(generator) -> torch.Generator | None:
 
 
 def _check_num_steps(value) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 0:
         raise ValueError(f"num_steps must be an integer >= 0, got {value!r}")
-    return value
+    return int(value)
 
 
 class _ActorLoss(LossModule):
