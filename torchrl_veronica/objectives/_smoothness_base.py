@@ -188,6 +188,7 @@ class SmoothnessRegularizer(_ActorLoss):
     tensor_keys: _AcceptedKeys
     default_keys = _AcceptedKeys
     out_keys: ClassVar[list[str]] = ["loss_smooth"]
+    _uses_clean_action: ClassVar[bool] = True  # does terms() need π(x)?
 
     def __init__(
         self,
@@ -200,7 +201,7 @@ class SmoothnessRegularizer(_ActorLoss):
         self.alpha = check_nonnegative("alpha", alpha)
 
     @abc.abstractmethod
-    def terms(self, policy, obs: Tensor, clean_action: Tensor) -> dict[str, Tensor]:
+    def terms(self, policy, obs: Tensor, clean_action: Tensor | None) -> dict[str, Tensor]:
         """``loss_smooth`` (already multiplied by α, on the graph) and detached diagnostics."""
 
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
@@ -208,6 +209,6 @@ class SmoothnessRegularizer(_ActorLoss):
         obs = self._observation(tensordict)
         with self.actor_network_params.to_module(self.actor_network):
             policy = self._policy_fn(tensordict)
-            clean = policy(obs)
+            clean = policy(obs) if self._uses_clean_action else None
             out = self.terms(policy, obs, clean)
         return self._finish(out)

@@ -40,6 +40,7 @@ class JacobianSmoothness(SmoothnessRegularizer):
     """
 
     out_keys: ClassVar[list[str]] = ["loss_smooth", "jacobian_sq", "lipschitz"]
+    _uses_clean_action: ClassVar[bool] = False
 
     def __init__(
         self,
@@ -50,7 +51,7 @@ class JacobianSmoothness(SmoothnessRegularizer):
     ) -> None:
         super().__init__(actor_network, alpha=alpha, check_finite=check_finite)
 
-    def terms(self, policy, obs: Tensor, clean_action: Tensor) -> dict[str, Tensor]:
+    def terms(self, policy, obs: Tensor, clean_action: Tensor | None) -> dict[str, Tensor]:
         """Return ``loss_smooth`` = α · mean ||J||_F² and diagnostics (``clean_action`` unused)."""
         j2 = jacobian_frobenius_sq(policy, obs)
         jd = j2.detach()
