@@ -284,3 +284,41 @@ def test_non_finite_inputs_and_losses(cls):
     assert not bool(torch.isfinite(_loss_sum(out)))
     with pytest.raises(ValueError, match="TensorDict"):
         loss({"observation": torch.zeros(2, 5)})
+
+
+@pytest.mark.filterwarnings("ignore::UserWarning")
+def test_composes_with_torchrl_td3_actor_loss():
+    """loss_actor (−Q(s, π(s)) of a fixed critic) + loss_smooth falls when training the actor."""
+    from torchrl.data import Bounded
+    from torchrl.modules import ValueOperator
+    from torchrl.objectives import TD3Loss
+
+    torch.manual_seed(0)
+    actor = make_policy("mlp", 5, 3, hidden=(32, 32), action_low=-1.0, action_high=1.0)
+
+    class Critic(torch.nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.net = torch.nn.Sequential(
+                torch.nn.Linear(8, 32), torch.nn.Tanh(), torch.nn.Linear(32, 1)
+            )
+
+        def forward(self, obs, act):
+            return self.net(torch.cat([obs, act], -1))
+
+    critic = ValueOperator(Critic(), in_keys=["observation", "action"])
+    spec = Bounded(-torch.ones(3), torch.ones(3), (3,))
+    td3 = TD3Loss(actor, critic, action_spec=spec)
+    smooth = StackelbergSmoothness(actor, epsilon=0.05, init_std=0.01, step_size=0.1)
+    td = _batch(n=64)
+    opt = torch.optim.Adam(actor.parameters(), lr=1e-2)
+
+    def total():
+        return td3.actor_loss(td)[0] + smooth(td)["loss_smooth"]
+
+    first = total().item()
+    for _ in range(40):
+        opt.zero_grad()
+        total().backward()
+        opt.step()
+    assert total().item() < first - 0.1 * abs(first)
