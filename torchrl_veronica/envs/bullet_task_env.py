@@ -1,0 +1,221 @@
+"""``BulletTaskEnv``: the task in PyBullet (DIRECT), the "real" simulator for evaluation.
+
+One PyBullet client holds ``num_envs`` copies of the robot (collisions disabled, so they never
+interact) and advances them with a single ``stepSimulation`` per env step. Each robot is set up
+to integrate exactly the model of ``task.dynamics``:
+
+* the URDF is :func:`~torchrl_veronica.systems.write_simulator_urdf` of ``task.bullet.model``:
+  locked joints are fixed joints at their locked position (exact), the joint damping is the
+  model's (PyBullet applies it as the explicit torque ``-d·q̇``, as the model does), the
+  pick-and-place payload is a zero-inertia point-mass link on a fixed joint at the flange;
+* URDF inertia from file (``URDF_USE_INERTIA_FROM_FILE``), gravity ``-9.81`` along z,
+  ``fixedTimeStep = task.dt``, no sub-steps (PyBullet's semi-implicit Euler);
+* default velocity motors disabled, pure torque control;
+* link linear/angular damping (PyBullet's default 0.04) set to zero;
+* PyBullet's joint-velocity clamp (100 rad/s) lifted;
+* the payload's mass is ``payload_mass`` while the grasp flag is 1 and 0 otherwise.
+
+``mass_offset`` adds to every robot link mass (``-0.25``: the paper's model mismatch, each
+link 0.25 kg lighter, as editing the URDF's ``<mass>``: inertias unchanged), floored at
+:data:`MIN_LINK_MASS`; the task's model is left unchanged. URDF joint limits stay active in
+the simulator (the model has none), so trajectories that reach a limit differ from the model.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+
+import numpy as np
+import pybullet as pb
+import torch
+
+from ..systems import PAYLOAD_LINK_NAME, write_simulator_urdf
+from ..tasks import Task
+from .task_env_base import TaskEnvBase
+
+MIN_LINK_MASS = 1e-3
+"""Smallest link mass (kg) ``mass_offset`` may leave in the simulator."""
+
+GRAVITY = -9.81
+
+
+class BulletTaskEnv(TaskEnvBase):
+    """PyBullet twin of :class:`~torchrl_veronica.envs.TorchTaskEnv` (same keys and specs).
+
+    Args:
+        task: the task; ``task.bullet`` says which URDF, joints, locks and payload to use.
+        num_envs: number ``B`` of robots simulated side by side.
+        mass_offset: kg added to every robot link mass in the simulator only (paper: -0.25).
+        dtype: floating dtype of the env's tensors (default: the dynamics' dtype); PyBullet
+            itself computes in float64.
+        seed: seed of the env's sampler of initial conditions (default: from torch's RNG).
+        spacing: distance (m) between neighbouring robot bases (cosmetic; no collisions).
+
+    Examples:
+        >>> from torchrl_veronica.tasks import make_task
+        >>> env = BulletTaskEnv(make_task("kuka3_reach"), 2, mass_offset=-0.25, seed=0)
+        >>> env.rollout(2)["next", "state"].shape
+        torch.Size([2, 2, 6])
+        >>> env.close()
+    """
+
+    def __init__(
+        self,
+        task: Task,
+        num_envs: int,
+        *,
+        mass_offset: float = 0.0,
+        dtype: torch.dtype | None = None,
+        seed: int | None = None,
+        spacing: float = 2.0,
+    ) -> None:
+        try:
+            mass_offset = float(mass_offset)
+        except (TypeError, ValueError):
+            raise ValueError(f"mass_offset must be a number (kg), got {mass_offset!r}") from None
+        if not np.isfinite(mass_offset):
+            raise ValueError(f"mass_offset must be finite, got {mass_offset!r}")
+        self._client = None
+        super().__init__(task, num_envs, dtype=dtype, device="cpu", seed=seed)
+        info = task.bullet
+        self.mass_offset = mass_offset
+        self._joints = [int(j) for j in info.joint_indices]
+        if len(self._joints) * 2 + (info.flag_index is not None) != task.state_dim:
+            raise ValueError(
+                f"task.bullet has {len(self._joints)} joints but the state has "
+                f"{task.state_dim} entries"
+            )
+        act = range(len(self._joints)) if info.actuated is None else info.actuated
+        self._actuated = [self._joints[int(i)] for i in act]
+        if len(self._actuated) != task.control_dim:
+            raise ValueError(
+                f"task.bullet actuates {len(self._actuated)} joints but the control has "
+                f"{task.control_dim} entries"
+            )
+        self._flag_index = info.flag_index
+        self._payload = info.payload_mass
+        self._client = pb.connect(pb.DIRECT)
+        cid = self._client
+        pb.setGravity(0.0, 0.0, GRAVITY, physicsClientId=cid)
+        pb.setPhysicsEngineParameter(fixedTimeStep=task.dt, numSubSteps=0, physicsClientId=cid)
+        tmp = tempfile.mkdtemp(prefix="veronica_bullet_")
+        try:
+            urdf = write_simulator_urdf(
+                info.model,
+                os.path.join(tmp, "robot.urdf"),
+                mass_offset=mass_offset,
+                min_mass=MIN_LINK_MASS,
+            )
+            self._bodies = [self._load_robot(urdf, k, spacing) for k in range(num_envs)]
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+        self._payload_index = None
+        if self._payload > 0.0:
+            names = self._link_names(self._bodies[0])
+            self._payload_index = names.index(PAYLOAD_LINK_NAME)
+        # Payload mass currently on (the URDF is written with it on)?
+        self._loaded = np.full(num_envs, self._payload_index is not None)
+
+    # ------------------------------------------------------------------ setup
+    def _link_names(self, body: int) -> list[str]:
+        cid = self._client
+        n = pb.getNumJoints(body, physicsClientId=cid)
+        return [pb.getJointInfo(body, j, physicsClientId=cid)[12].decode() for j in range(n)]
+
+    def _load_robot(self, urdf: str, k: int, spacing: float) -> int:
+        cid = self._client
+        body = pb.loadURDF(
+            urdf,
+            basePosition=[0.0, k * spacing, 0.0],
+            useFixedBase=True,
+            flags=pb.URDF_USE_INERTIA_FROM_FILE,
+            physicsClientId=cid,
+        )
+        n = pb.getNumJoints(body, physicsClientId=cid)
+        kinds = [pb.getJointInfo(body, j, physicsClientId=cid)[2] for j in range(n)]
+        movable = [j for j in range(n) if kinds[j] != pb.JOINT_FIXED]
+        if sorted(movable) != sorted(self._joints):
+            raise ValueError(
+                f"the simulator URDF's movable joints {movable} differ from task.bullet's "
+                f"joint_indices {self._joints}"
+            )
+        pb.setJointMotorControlArray(
+            body, movable, pb.VELOCITY_CONTROL, forces=[0.0] * len(movable), physicsClientId=cid
+        )
+        for link in range(-1, n):
+            pb.setCollisionFilterGroupMask(body, link, 0, 0, physicsClientId=cid)
+            pb.changeDynamics(
+                body,
+                link,
+                linearDamping=0.0,
+                angularDamping=0.0,
+                maxJointVelocity=1e6,
+                physicsClientId=cid,
+            )
+        return body
+
+    def link_masses(self, robot: int = 0) -> list[float]:
+        """Masses (kg) of the links of robot ``robot`` as simulated (base first)."""
+        body, cid = self._bodies[robot], self._client
+        n = pb.getNumJoints(body, physicsClientId=cid)
+        return [pb.getDynamicsInfo(body, j, physicsClientId=cid)[0] for j in range(-1, n)]
+
+    # ------------------------------------------------------------------ simulation
+    def _sync(self, state: torch.Tensor, rows: torch.Tensor) -> None:
+        cid, nq = self._client, len(self._joints)
+        x = state.detach().to(torch.float64).cpu().numpy()
+        for k in np.flatnonzero(rows.cpu().numpy()):
+            body = self._bodies[k]
+            for i, j in enumerate(self._joints):
+                pb.resetJointState(
+                    body, j, float(x[k, i]), float(x[k, nq + i]), physicsClientId=cid
+                )
+            if self._payload_index is not None:
+                loaded = (
+                    bool(x[k, self._flag_index] > 0.5) if self._flag_index is not None else True
+                )
+                if loaded != self._loaded[k]:
+                    pb.changeDynamics(
+                        body,
+                        self._payload_index,
+                        mass=self._payload if loaded else 0.0,
+                        # PyBullet recomputes the inertia from a default shape on a mass
+                        # change unless it is given: keep the point mass inertia-free.
+                        localInertiaDiagonal=[0.0, 0.0, 0.0],
+                        physicsClientId=cid,
+                    )
+                    self._loaded[k] = loaded
+
+    def _advance(self, state: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        cid, nq = self._client, len(self._joints)
+        u = action.detach().to(torch.float64).cpu().numpy()
+        for k, body in enumerate(self._bodies):
+            pb.setJointMotorControlArray(
+                body, self._actuated, pb.TORQUE_CONTROL, forces=u[k].tolist(), physicsClientId=cid
+            )
+        pb.stepSimulation(physicsClientId=cid)
+        out = np.empty((len(self._bodies), 2 * nq))
+        for k, body in enumerate(self._bodies):
+            js = pb.getJointStates(body, self._joints, physicsClientId=cid)
+            out[k, :nq] = [s[0] for s in js]
+            out[k, nq:] = [s[1] for s in js]
+        nxt = torch.as_tensor(out, dtype=torch.float64)
+        if self._flag_index is not None:  # task flags are carried unchanged
+            flags = state.detach().to(torch.float64).cpu()[:, 2 * nq :]
+            nxt = torch.cat([nxt, flags], dim=-1)
+        return nxt
+
+    def close(self, *, raise_if_closed: bool = True) -> None:
+        """Disconnect the PyBullet client."""
+        if self._client is not None:
+            try:
+                pb.disconnect(physicsClientId=self._client)
+            except pb.error:
+                pass
+            self._client = None
+        super().close(raise_if_closed=raise_if_closed)
+
+
+__all__ = ["MIN_LINK_MASS", "BulletTaskEnv"]

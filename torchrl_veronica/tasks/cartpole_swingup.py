@@ -1,0 +1,135 @@
+"""``cartpole_swingup``: swing the pybullet_data cart-pole up from hanging (paper Sec. 5)."""
+
+from __future__ import annotations
+
+import os
+import re
+import tempfile
+
+import pybullet_data
+import torch
+
+from .._utils import atomic_write, check_positive
+from ..systems import RigidBodyDynamics, RigidBodyModel
+from .registry import register
+from .task import BulletInfo, Task, _as_box, _uniform
+
+POLE_LENGTH = 1.0
+"""Length (m) of the pole of ``cartpole.urdf`` (its tip is 1 m from the pivot)."""
+
+POLE_MASS = 0.1
+"""Mass (kg) of the pole of ``cartpole.urdf``."""
+
+
+def swingup_urdf() -> str:
+    """Path of pybullet_data's ``cartpole.urdf`` with the pole inertia of its 0.05 x 0.05 x 1 m box.
+
+    The stock URDF gives the 0.1 kg pole a rotational inertia of 1 kg m² about its centre of
+    mass (30x a solid box of that size), which makes it a flywheel: swinging it up would need
+    a cart velocity change of about ``J θ̇ / (m l) ≈ 29`` m/s. The box value
+    ``m (0.05² + 1²) / 12 = 0.00835`` kg m² restores a swing-up-able cart-pole (period 1.6 s).
+    The file is written once to the temp directory (atomically) and reused.
+    """
+    src = os.path.join(pybullet_data.getDataPath(), "cartpole.urdf")
+    with open(src) as f:
+        text = f.read()
+    side, m, L = 0.05, POLE_MASS, POLE_LENGTH
+    ixx = m * (side**2 + L**2) / 12.0
+    izz = m * (2 * side**2) / 12.0
+    pole = re.search(r'<link name="pole">.*?</link>', text, flags=re.S)
+    if pole is None:  # pragma: no cover - pybullet_data layout changed
+        raise ValueError(f"no pole link in {src}")
+    new_pole = re.sub(
+        r"<inertia [^>]*/>",
+        f'<inertia ixx="{ixx!r}" ixy="0.0" ixz="0.0" iyy="{ixx!r}" iyz="0.0" izz="{izz!r}"/>',
+        pole.group(0),
+    )
+    text = text[: pole.start()] + new_pole + text[pole.end() :]
+    path = os.path.join(tempfile.gettempdir(), "torchrl_veronica", "cartpole_swingup.urdf")
+    if not os.path.exists(path) or open(path).read() != text:
+        atomic_write(path, lambda p: p.write_text(text))
+    return path
+
+
+class CartPoleSwingUpTask(Task):
+    """Cart-pole swing-up: ``x = [x_cart, θ, ẋ_cart, θ̇]``, ``u = [cart force]`` (N).
+
+    ``θ = 0`` is upright (the URDF pole points along +z), ``θ = π`` hanging; the angle is not
+    wrapped. The goal is fixed (``goal_dim = 0``, goal tensors ``[n, 0]``): upright, cart at the
+    origin, at rest, i.e. ``x_goal = 0``. The policy input is the state (``obs_dim = 4``).
+
+    Task error (metres): distance between the pole tip and its upright position above the
+    origin, ``‖(x_cart + L sin θ, L cos θ) - (0, L)‖`` with ``L = 1 m``; 0 only at the goal,
+    ``2 L`` hanging with the cart at 0.
+    """
+
+    def __init__(self, *, init_low, init_high, **kw) -> None:
+        super().__init__(**kw)
+        self.init_low, self.init_high = _as_box("initial state", init_low, init_high, 4)
+
+    def _sample(self, n, generator):
+        state = _uniform(n, self.init_low, self.init_high, generator)
+        return state, torch.zeros(n, 0, dtype=torch.float64)
+
+    def goal_state(self, goal: torch.Tensor) -> torch.Tensor:
+        if goal.shape[-1] != 0:
+            raise ValueError(f"cartpole goal must have last dim 0, got shape {tuple(goal.shape)}")
+        return goal.new_zeros(*goal.shape[:-1], self.state_dim)
+
+    def task_error(self, state: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
+        self._check(state, goal)
+        x, th = state[..., 0], state[..., 1]
+        dx = x + POLE_LENGTH * torch.sin(th)
+        dz = POLE_LENGTH * (torch.cos(th) - 1.0)
+        return torch.sqrt(dx * dx + dz * dz)
+
+
+@register("cartpole_swingup")
+def cartpole_swingup(
+    *,
+    horizon: int = 60,
+    dt: float = 0.05,
+    force_limit: float = 20.0,
+    Q=(1.0, 10.0, 0.1, 0.1),
+    R=1e-3,
+    Qf=(100.0, 1000.0, 100.0, 100.0),
+    init_low=(-0.5, torch.pi - 0.6, -0.5, -0.5),
+    init_high=(0.5, torch.pi + 0.6, 0.5, 0.5),
+) -> CartPoleSwingUpTask:
+    """Cart-pole swing-up, ``T = 60`` steps of ``dt = 0.05`` s (3 s), ``|u| ≤ 20`` N.
+
+    Initial states uniform in the box ``x_cart ∈ [-0.5, 0.5]`` m, ``θ ∈ [π - 0.6, π + 0.6]``
+    rad (hanging, up to 34° off), ``ẋ_cart ∈ [-0.5, 0.5]`` m/s, ``θ̇ ∈ [-0.5, 0.5]`` rad/s.
+    Weights (diagonal, state order ``[x, θ, ẋ, θ̇]``): ``Q = (1, 10, 0.1, 0.1)``,
+    ``R = 1e-3``, ``Qf = (100, 1000, 100, 100)``: the strong terminal weight on angle and
+    velocities makes the DDP end upright and at rest.
+    """
+    force_limit = check_positive("force_limit", force_limit)
+    urdf = swingup_urdf()
+    model = RigidBodyModel.from_urdf(urdf)
+    dynamics = RigidBodyDynamics(
+        model,
+        check_positive("dt", dt),
+        control_low=[-force_limit],
+        control_high=[force_limit],
+        actuated_joints=["slider_to_cart"],
+    )
+    bullet = BulletInfo(
+        model=model,
+        urdf_path=urdf,
+        joint_indices=tuple(int(j) for j in model.pybullet_joint_indices),
+        actuated=tuple(dynamics.actuated_joints),
+    )
+    return CartPoleSwingUpTask(
+        name="cartpole_swingup",
+        dynamics=dynamics,
+        horizon=horizon,
+        Q=Q,
+        R=R,
+        Qf=Qf,
+        goal_dim=0,
+        bullet=bullet,
+        init_low=init_low,
+        init_high=init_high,
+        description=cartpole_swingup.__doc__,
+    )

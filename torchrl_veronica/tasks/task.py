@@ -1,0 +1,243 @@
+"""The ``Task`` bundle: dynamics, quadratic cost, horizon, samplers, observation and task error.
+
+A task is the trajectory optimisation problem of the paper (eq. TO / eq. 1): minimise
+``sum_t l(x_t, u_t) + l_f(x_T)`` subject to ``x_{t+1} = f(x_t, u_t)`` and the control box, with
+the quadratic costs ``l(x, u) = x̂ᵀ Q x̂ + uᵀ R u`` and ``l_f(x) = x̂ᵀ Q_f x̂`` where
+``x̂ = x - x_goal``. Family subclasses (cart-pole, KUKA reaching, pick-and-place) add the
+sampler of initial conditions and goals, the policy observation and the task error.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+import torch
+from tensordict import TensorDict
+
+from ..keys import GOAL, STATE
+from ..systems import Dynamics, RigidBodyModel
+
+
+@dataclass(frozen=True)
+class BulletInfo:
+    """What :class:`~torchrl_veronica.envs.BulletTaskEnv` needs to build the task in PyBullet.
+
+    Attributes:
+        model: the rigid-body model the simulator URDF is written from
+            (:func:`~torchrl_veronica.systems.write_simulator_urdf`: locked joints fixed, joint
+            damping, payload link); for pick-and-place the payload-carrying model.
+        urdf_path: source URDF of the robot.
+        joint_indices: PyBullet joint indices of the active joints, in state order.
+        locked_positions: ``{pybullet joint index: position}`` of the joints held fixed.
+        actuated: positions in ``joint_indices`` of the joints receiving the control ``u``, in
+            control order (``None``: all; the others get no torque, e.g. the cart-pole's pole).
+        flag_index: index of the grasp flag in the state (``None``: no flag); the payload of
+            ``model`` is simulated only while the flag is 1.
+    """
+
+    model: RigidBodyModel
+    urdf_path: str
+    joint_indices: tuple[int, ...]
+    locked_positions: Mapping[int, float] = field(default_factory=dict)
+    actuated: tuple[int, ...] | None = None
+    flag_index: int | None = None
+
+    @property
+    def payload_mass(self) -> float:
+        """Mass (kg) of the payload point mass (0: none)."""
+        return float(self.model.payload_mass)
+
+
+def _uniform(
+    n: int, low: torch.Tensor, high: torch.Tensor, generator: torch.Generator | None
+) -> torch.Tensor:
+    """``n`` samples uniform in the box ``[low, high]`` (CPU, float64), shape ``[n, d]``."""
+    low = torch.as_tensor(low, dtype=torch.float64).reshape(-1)
+    high = torch.as_tensor(high, dtype=torch.float64).reshape(-1)
+    u = torch.rand(n, low.numel(), generator=generator, dtype=torch.float64)
+    return low + (high - low) * u
+
+
+def _as_box(name: str, low, high, dim: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Broadcast a sampling box to ``[dim]`` and check ``low <= high``."""
+    lo = torch.as_tensor(low, dtype=torch.float64).reshape(-1).expand(dim).clone()
+    hi = torch.as_tensor(high, dtype=torch.float64).reshape(-1).expand(dim).clone()
+    if bool((lo > hi).any()):
+        raise ValueError(f"{name}: low must be <= high, got {lo.tolist()} > {hi.tolist()}")
+    return lo, hi
+
+
+def _as_weight(name: str, value, dim: int) -> torch.Tensor:
+    """A cost weight as a symmetric PSD ``[dim, dim]`` matrix (scalar or vector: diagonal)."""
+    w = torch.as_tensor(value, dtype=torch.get_default_dtype())
+    if w.ndim <= 1:
+        w = torch.diag(w.reshape(-1).expand(dim).clone())
+    if w.shape != (dim, dim):
+        raise ValueError(
+            f"{name} must be a scalar, a [{dim}] vector or a [{dim}, {dim}] matrix, "
+            f"got shape {tuple(w.shape)}"
+        )
+    if not torch.allclose(w, w.T):
+        raise ValueError(f"{name} must be symmetric")
+    if bool((torch.linalg.eigvalsh(w.double()) < -1e-10).any()):
+        raise ValueError(f"{name} must be positive semi-definite")
+    return w
+
+
+@dataclass(eq=False)
+class Task:
+    """A trajectory optimisation task (paper eq. TO) with its sampler, observation and error.
+
+    Subclasses implement :meth:`_sample`, :meth:`goal_state` and :meth:`task_error`; the
+    default observation is ``state ⊕ goal`` with the whole state measured.
+
+    Attributes:
+        name: registry name.
+        dynamics: the discrete-time model ``x_{t+1} = f(x_t, u_t)``.
+        horizon: number of control steps ``T``.
+        Q, R, Qf: stage state, control and terminal weights (``[nx,nx]``, ``[nu,nu]``, ``[nx,nx]``).
+        goal_dim: size ``ng`` of the goal (0: fixed goal).
+        bullet: what the PyBullet env needs (:class:`BulletInfo`).
+        description: human-readable summary (sampling ranges, units).
+    """
+
+    name: str
+    dynamics: Dynamics
+    horizon: int
+    Q: torch.Tensor
+    R: torch.Tensor
+    Qf: torch.Tensor
+    goal_dim: int
+    bullet: BulletInfo
+    description: str = ""
+
+    def __post_init__(self) -> None:
+        if int(self.horizon) != self.horizon or self.horizon < 1:
+            raise ValueError(f"horizon must be a positive integer, got {self.horizon!r}")
+        self.horizon = int(self.horizon)
+        self.Q = _as_weight("Q", self.Q, self.state_dim)
+        self.R = _as_weight("R", self.R, self.control_dim)
+        self.Qf = _as_weight("Qf", self.Qf, self.state_dim)
+        if int(self.goal_dim) < 0:
+            raise ValueError(f"goal_dim must be >= 0, got {self.goal_dim!r}")
+
+    # ----------------------------------------------------------------- sizes & limits
+    @property
+    def dt(self) -> float:
+        return self.dynamics.dt
+
+    @property
+    def state_dim(self) -> int:
+        return self.dynamics.state_dim
+
+    @property
+    def control_dim(self) -> int:
+        return self.dynamics.control_dim
+
+    @property
+    def obs_dim(self) -> int:
+        return self.state_dim + self.goal_dim
+
+    @property
+    def control_low(self) -> torch.Tensor:
+        return self.dynamics.control_low
+
+    @property
+    def control_high(self) -> torch.Tensor:
+        return self.dynamics.control_high
+
+    @property
+    def dtype(self) -> torch.dtype:
+        """Floating dtype of the dynamics (samples and observations use it)."""
+        return self.dynamics.control_low.dtype
+
+    @property
+    def device(self) -> torch.device:
+        return self.dynamics.control_low.device
+
+    # ----------------------------------------------------------------- sampling
+    def sample(self, n: int, *, generator: torch.Generator | None = None) -> TensorDict:
+        """``n`` initial conditions: TensorDict[n] with ``"state" [n, nx]`` and ``"goal" [n, ng]``.
+
+        ``generator`` is a CPU ``torch.Generator`` (``None``: torch's global RNG).
+        """
+        if int(n) != n or n < 0:
+            raise ValueError(f"n must be a non-negative integer, got {n!r}")
+        state, goal = self._sample(int(n), generator)
+        kw = {"dtype": self.dtype, "device": self.device}
+        return TensorDict(
+            {STATE: state.to(**kw), GOAL: goal.to(**kw).reshape(int(n), self.goal_dim)},
+            batch_size=[int(n)],
+            device=self.device,
+        )
+
+    def _sample(self, n: int, generator: torch.Generator | None):
+        raise NotImplementedError
+
+    # ----------------------------------------------------------------- goal, observation
+    def goal_state(self, goal: torch.Tensor) -> torch.Tensor:
+        """The state ``x_goal [..., nx]`` the quadratic cost tracks."""
+        raise NotImplementedError
+
+    def observation(self, state: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
+        """Policy input ``[..., obs_dim]`` (default: ``state ⊕ goal``)."""
+        self._check(state, goal)
+        goal = goal.to(state).expand(*state.shape[:-1], self.goal_dim)
+        return torch.cat([state, goal], dim=-1)
+
+    @property
+    def measured_mask(self) -> torch.Tensor:
+        """``bool [obs_dim]``: observation entries that are measured state (sensor noise)."""
+        return torch.cat([self.state_measured_mask, torch.zeros(self.goal_dim, dtype=torch.bool)])
+
+    @property
+    def state_measured_mask(self) -> torch.Tensor:
+        """``bool [nx]``: physical state entries (``q``, ``q̇``), i.e. not task flags.
+
+        Transition noise perturbs only these entries.
+        """
+        return torch.ones(self.state_dim, dtype=torch.bool)
+
+    # ----------------------------------------------------------------- costs & error
+    def stage_cost(self, x: torch.Tensor, u: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
+        """``x̂ᵀ Q x̂ + uᵀ R u`` with ``x̂ = x - x_goal`` (paper eq. TO), shape ``[...]``."""
+        self._check(x, goal)
+        if u.shape[-1] != self.control_dim:
+            raise ValueError(f"u must have last dim {self.control_dim}, got shape {tuple(u.shape)}")
+        xh = x - self.goal_state(goal.to(x))
+        Q, R = self.Q.to(x), self.R.to(u)
+        return ((xh @ Q) * xh).sum(-1) + ((u @ R) * u).sum(-1)
+
+    def terminal_cost(self, x: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
+        """``x̂ᵀ Q_f x̂`` with ``x̂ = x - x_goal``, shape ``[...]``."""
+        self._check(x, goal)
+        xh = x - self.goal_state(goal.to(x))
+        return ((xh @ self.Qf.to(x)) * xh).sum(-1)
+
+    def task_error(self, state: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
+        """Task-specific error ``[...]`` (e.g. end-effector distance in metres)."""
+        raise NotImplementedError
+
+    # ----------------------------------------------------------------- helpers
+    def _check(self, state: torch.Tensor, goal: torch.Tensor) -> None:
+        if state.shape[-1] != self.state_dim:
+            raise ValueError(
+                f"state must have last dim {self.state_dim} for task {self.name!r}, "
+                f"got shape {tuple(state.shape)}"
+            )
+        if goal.shape[-1] != self.goal_dim:
+            raise ValueError(
+                f"goal must have last dim {self.goal_dim} for task {self.name!r}, "
+                f"got shape {tuple(goal.shape)}"
+            )
+
+    def __repr__(self) -> str:
+        return (
+            f"{type(self).__name__}(name={self.name!r}, nx={self.state_dim}, "
+            f"nu={self.control_dim}, ng={self.goal_dim}, obs_dim={self.obs_dim}, "
+            f"T={self.horizon}, dt={self.dt})"
+        )
+
+
+__all__ = ["BulletInfo", "Task"]
