@@ -15,7 +15,7 @@ import torch
 from tensordict import TensorDict
 
 from .. import keys
-from .._utils import check_nonnegative, check_positive
+from .._utils import check_choice, check_nonnegative, check_positive
 from ..systems.dynamics import Dynamics
 from .box_qp import box_qp, free_subspace_solve
 from .quadratic_cost import QuadraticCost
@@ -38,11 +38,18 @@ class BoxDDP:
         tolerance: convergence threshold on the expected reduction ``−(ΔV₁ + ΔV₂)`` of the
             backward pass and on the accepted cost decrease, both relative to ``1 + |J|``.
         rho_x, rho_u: ADMM penalties of eq. admm_to (used when ``targets`` are given).
-        mu_init, mu_min, mu_max, mu_factor: Levenberg–Marquardt schedule on ``Q_uu + μI``:
-            ``μ ← max(μ·factor, μ_min)`` on failure, ``μ ← μ/factor`` (0 below ``μ_min``) on
-            success; a problem whose ``μ`` exceeds ``μ_max`` stops (not converged).
-        line_search: step sizes ``α`` tried in order.
-        armijo: accept ``α`` when ``J_old − J_new ≥ armijo · expected(α)``.
+        mu_init, mu_min, mu_max, mu_factor: Levenberg–Marquardt schedule, per problem:
+            ``μ ← max(μ·factor, μ_min)`` when the backward pass fails, no step is accepted or
+            the accepted ``α ≤ step_increase``; ``μ ← μ/factor`` (0 below ``μ_min``) when the
+            accepted ``α ≥ step_decrease`` (Crocoddyl's rule); a problem whose ``μ`` exceeds
+            ``μ_max`` stops (not converged).
+        line_search: step sizes ``α``; the first is tried alone, the others in one batched
+            rollout, and the largest accepted one is taken.
+        armijo: accept ``α`` when ``J_old − J_new ≥ armijo · expected(α)``, with the expected
+            reduction ``−(α ΔV₁ + α² ΔV₂)`` of the backward pass.
+        regularization: ``"state"`` adds ``μ f_uᵀf_u`` to ``Q_uu`` and ``μ f_uᵀf_x`` to
+            ``Q_ux`` (``V_xx + μI``, Tassa et al. 2012), ``"control"`` adds ``μI`` to ``Q_uu``.
+        step_decrease, step_increase: thresholds of the ``μ`` schedule above.
 
     Examples:
         >>> class Int(Dynamics):
@@ -76,6 +83,9 @@ class BoxDDP:
         mu_factor: float = 10.0,
         line_search: Sequence[float] = _DEFAULT_ALPHAS,
         armijo: float = 1e-4,
+        regularization: str = "state",
+        step_decrease: float = 0.5,
+        step_increase: float = 0.01,
     ) -> None:
         if not isinstance(dynamics, Dynamics):
             raise ValueError(f"dynamics must be a Dynamics, got {type(dynamics).__name__}")
@@ -110,6 +120,9 @@ class BoxDDP:
             )
         self.line_search = alphas
         self.armijo = check_nonnegative("armijo", armijo)
+        self.regularization = check_choice("regularization", regularization, ("state", "control"))
+        self.step_decrease = check_nonnegative("step_decrease", step_decrease)
+        self.step_increase = check_nonnegative("step_increase", step_increase)
         ref = dynamics.control_low
         low = dynamics.control_low if control_low is None else torch.as_tensor(control_low)
         high = dynamics.control_high if control_high is None else torch.as_tensor(control_high)
@@ -150,14 +163,19 @@ class BoxDDP:
             xs.append(self.dynamics.step(xs[-1], actions[:, t]))
         return torch.stack(xs, 1)
 
-    def _closed_loop(self, x0, X, U, k, K, alpha):
-        xs, us = [x0], []
+    def _closed_loop(self, x0, X, U, k, K, alphas):
+        """Rollouts for every step size at once: ``alphas [A]`` → states ``[A, b, T+1, nx]``."""
+        A, b = alphas.shape[0], x0.shape[0]
+        a = alphas.view(A, 1, 1)
+        x = x0.unsqueeze(0).expand(A, *x0.shape)
+        xs, us = [x], []
         for t in range(U.shape[1]):
-            dx = xs[-1] - X[:, t]
-            u = self._clamp(U[:, t] + alpha * k[:, t] + (K[:, t] @ dx.unsqueeze(-1)).squeeze(-1))
+            dx = (x - X[:, t]).unsqueeze(-1)
+            u = self._clamp(U[:, t] + a * k[:, t] + (K[:, t] @ dx).squeeze(-1))
+            x = self.dynamics.step(x.reshape(A * b, -1), u.reshape(A * b, -1)).reshape(A, b, -1)
             us.append(u)
-            xs.append(self.dynamics.step(xs[-1], u))
-        return torch.stack(xs, 1), torch.stack(us, 1)
+            xs.append(x)
+        return torch.stack(xs, 2), torch.stack(us, 2)
 
     def _backward(self, fx, fu, X, U, goal, x_ref, u_ref, mu, k_warm):
         """One backward pass for a batch; returns ``k, K, dV1, dV2, ok``."""
@@ -188,11 +206,16 @@ class BoxDDP:
             Quu = l_uu + Bt @ VB
             Qux = l_ux + VB.transpose(-1, -2) @ A
             Quu = 0.5 * (Quu + Quu.transpose(-1, -2))
-            H = Quu + mu.view(b, 1, 1) * eye_u
+            if self.regularization == "state":
+                H = Quu + mu.view(b, 1, 1) * (Bt @ Bm)
+                Qux_r = Qux + mu.view(b, 1, 1) * (Bt @ A)
+            else:
+                H = Quu + mu.view(b, 1, 1) * eye_u
+                Qux_r = Qux
             res = box_qp(H, Qu, low - U[:, t], high - U[:, t], k_warm[:, t])
             ok = ok & res.ok & torch.isfinite(res.solution).all(-1)
             kt = torch.where(ok.unsqueeze(-1), res.solution, torch.zeros_like(res.solution))
-            Kt = -free_subspace_solve(res.cholesky, res.free, Qux)
+            Kt = -free_subspace_solve(res.cholesky, res.free, Qux_r)
             Kt = torch.where(ok.view(b, 1, 1), Kt, torch.zeros_like(Kt))
             k[:, t], K[:, t] = kt, Kt
             dV1 = dV1 + (kt * Qu).sum(-1)
@@ -324,24 +347,35 @@ class BoxDDP:
             conv_now = ok & (expected_full < self.tolerance * scale)
             # Forward pass with per-problem backtracking line search.
             accepted = torch.zeros_like(ok)
+            step = torch.zeros_like(Ja)
             Xn, Un, Jn = Xa.clone(), Ua.clone(), Ja.clone()
             pending = ok & ~conv_now
-            for alpha in self.line_search:
+            # The first step size alone, then all the others in one batched rollout.
+            for group in (self.line_search[:1], self.line_search[1:]):
                 p = pending.nonzero().squeeze(-1)
-                if p.numel() == 0:
+                if p.numel() == 0 or not group:
                     break
-                Xt, Ut = self._closed_loop(x0[idx[p]], Xa[p], Ua[p], ka[p], Ka[p], alpha)
-                Jt = total(Xt, Ut, idx[p])
-                expected = -(alpha * dV1[p] + alpha**2 * dV2[p])
+                alphas = torch.tensor(group, dtype=self.dtype, device=self.device)
+                Xt, Ut = self._closed_loop(x0[idx[p]], Xa[p], Ua[p], ka[p], Ka[p], alphas)
+                A, b = len(group), p.numel()
+                Jt = total(Xt.flatten(0, 1), Ut.flatten(0, 1), idx[p].repeat(A)).view(A, b)
+                a = alphas.view(A, 1)
+                expected = -(a * dV1[p] + a * a * dV2[p])
                 good = torch.isfinite(Jt) & ((Ja[p] - Jt) >= self.armijo * expected)
-                g = p[good]
-                Xn[g], Un[g], Jn[g] = Xt[good], Ut[good], Jt[good]
-                accepted[g] = True
-                pending[g] = False
+                any_good = good.any(0)
+                first = torch.argmax(good.to(torch.uint8), 0)  # largest accepted step
+                sel = p[any_good]
+                cols = torch.arange(b, device=self.device)[any_good]
+                rows = first[any_good]
+                Xn[sel], Un[sel], Jn[sel] = Xt[rows, cols], Ut[rows, cols], Jt[rows, cols]
+                accepted[sel] = True
+                step[sel] = alphas[rows]
+                pending[sel] = False
             # Regularization schedule and convergence, per problem.
             dec = mua / self.mu_factor
-            mua = torch.where(accepted, torch.where(dec < self.mu_min, 0.0, dec), mua)
-            failed = ~accepted & ~conv_now
+            big = accepted & (step >= self.step_decrease)
+            mua = torch.where(big, torch.where(dec < self.mu_min, 0.0, dec), mua)
+            failed = (~accepted & ~conv_now) | (accepted & (step <= self.step_increase))
             mua = torch.where(failed, torch.clamp(mua * self.mu_factor, min=self.mu_min), mua)
             small_step = accepted & ((Ja - Jn) < self.tolerance * scale)
             conv = conv_now | small_step
