@@ -46,7 +46,11 @@ def swingup_urdf() -> str:
     )
     text = text[: pole.start()] + new_pole + text[pole.end() :]
     path = os.path.join(tempfile.gettempdir(), "torchrl_veronica", "cartpole_swingup.urdf")
-    if not os.path.exists(path) or open(path).read() != text:
+    current = None
+    if os.path.exists(path):
+        with open(path) as f:
+            current = f.read()
+    if current != text:
         atomic_write(path, lambda p: p.write_text(text))
     return path
 

@@ -61,8 +61,14 @@ def _uniform(
 
 def _as_box(name: str, low, high, dim: int) -> tuple[torch.Tensor, torch.Tensor]:
     """Broadcast a sampling box to ``[dim]`` and check ``low <= high``."""
-    lo = torch.as_tensor(low, dtype=torch.float64).reshape(-1).expand(dim).clone()
-    hi = torch.as_tensor(high, dtype=torch.float64).reshape(-1).expand(dim).clone()
+    lo = torch.as_tensor(low, dtype=torch.float64).reshape(-1)
+    hi = torch.as_tensor(high, dtype=torch.float64).reshape(-1)
+    if lo.numel() not in (1, dim) or hi.numel() not in (1, dim):
+        raise ValueError(
+            f"{name}: low/high must be scalars or have {dim} entries, "
+            f"got {lo.numel()} and {hi.numel()}"
+        )
+    lo, hi = lo.expand(dim).clone(), hi.expand(dim).clone()
     if bool((lo > hi).any()):
         raise ValueError(f"{name}: low must be <= high, got {lo.tolist()} > {hi.tolist()}")
     return lo, hi
@@ -71,7 +77,7 @@ def _as_box(name: str, low, high, dim: int) -> tuple[torch.Tensor, torch.Tensor]
 def _as_weight(name: str, value, dim: int) -> torch.Tensor:
     """A cost weight as a symmetric PSD ``[dim, dim]`` matrix (scalar or vector: diagonal)."""
     w = torch.as_tensor(value, dtype=torch.get_default_dtype())
-    if w.ndim <= 1:
+    if w.ndim <= 1 and w.numel() in (1, dim):
         w = torch.diag(w.reshape(-1).expand(dim).clone())
     if w.shape != (dim, dim):
         raise ValueError(
