@@ -10,10 +10,10 @@ import math
 from collections.abc import Sequence
 
 import torch
-from torch.func import jacfwd, vmap
+from torch.func import jvp, vmap
 
 from .dynamics import Dynamics
-from .rigid_body_model import RigidBodyModel
+from .rigid_body_model import RigidBodyModel, _cholesky_solve
 
 
 class RigidBodyDynamics(Dynamics):
@@ -112,32 +112,44 @@ class RigidBodyDynamics(Dynamics):
         """``f_x [..., nx, nx]``, ``f_u [..., nx, nu]`` for the whole batch at once.
 
         Analytic route: from ``ID(q, q̇, q̈) = B u − D q̇``, ``∂q̈/∂q = −H⁻¹ ∂ID/∂q``,
-        ``∂q̈/∂q̇ = −H⁻¹ (∂ID/∂q̇ + D)``, ``∂q̈/∂u = H⁻¹ B``; RNEA's partials come from
-        forward-mode AD (``jacfwd``) of the RNEA at the solved ``q̈``.
+        ``∂q̈/∂q̇ = −H⁻¹ (∂ID/∂q̇ + D)``, ``∂q̈/∂u = H⁻¹ B``, reusing the Cholesky factor of the
+        step; RNEA's partials come from forward-mode AD (``torch.func.jvp``) of the RNEA at the
+        solved ``q̈``, vmapped over the ``2 nq`` coordinate directions only. The chain rule through
+        the Euler step then gives ``f_x``, ``f_u`` in closed form.
         """
         if self.linearize_method == "autodiff":
             return super().linearize(x, u)
         self.check_inputs(x, u)
-        nq, dt = self.nq, self.dt
+        nq, nu, dt, model = self.nq, self.control_dim, self.dt, self.model
         batch = x.shape[:-1]
-        xf = x.reshape(-1, self.state_dim)
-        uf = u.reshape(-1, self.control_dim)
-        q, qd = xf[:, :nq], xf[:, nq:]
-        model = self.model
-        tau = self.joint_torques(uf)
+        xc = x.reshape(-1, self.state_dim).transpose(0, 1).contiguous()  # [nx, N]
+        q, qd = xc[:nq], xc[nq:]
+        n_samples = q.shape[1]
+        tau = self.joint_torques(u.reshape(-1, nu)).transpose(0, 1)
+        prm = model._params(q)
+        qdd, chol, inv_diag = model._forward_dynamics(q, qd, tau, prm)
+
+        def rnea(qa: torch.Tensor, qda: torch.Tensor) -> torch.Tensor:
+            return model._rnea(qa, qda, qdd, prm)
+
+        # Forward-mode partials of RNEA along the 2 nq coordinate directions, all samples at once
+        # (samples are independent, so one tangent "e_k for every sample" gives column k).
+        basis = torch.eye(2 * nq, dtype=x.dtype, device=x.device).unsqueeze(-1)
+        basis = basis.expand(2 * nq, 2 * nq, n_samples)
+        d_id = vmap(lambda t: jvp(rnea, (q, qd), (t[:nq], t[nq:]))[1])(basis)  # [2nq, nq, N]
         damping = model.joint_damping.to(x)
-        rhs = tau - damping * qd - model.bias_forces(q, qd)
-        chol = torch.linalg.cholesky(model.mass_matrix(q))
-        qdd = torch.cholesky_solve(rhs.unsqueeze(-1), chol).squeeze(-1)
-
-        def rnea(qi, qdi, qddi):
-            return model.inverse_dynamics(qi, qdi, qddi)
-
-        d_q, d_qd = vmap(jacfwd(rnea, argnums=(0, 1)))(q, qd, qdd)  # [N, nq, nq] each
-        d_qd = d_qd + torch.diag_embed(damping.expand_as(qd))
-        sel = self.actuation.to(x).expand(xf.shape[0], nq, self.control_dim)
-        rhs_all = torch.cat([d_q, d_qd, sel], -1)
-        sol = torch.cholesky_solve(rhs_all, chol)
+        d_damp = torch.cat(
+            [torch.zeros(nq, nq, dtype=x.dtype, device=x.device), torch.diag(damping)]
+        )
+        sel = self.actuation.to(x)  # [nq, nu]
+        rhs = torch.cat(
+            [
+                (d_id + d_damp.unsqueeze(-1)).transpose(0, 1),
+                sel.unsqueeze(-1).expand(nq, nu, n_samples),
+            ],
+            1,
+        )  # [nq, 2nq + nu, N]
+        sol = _cholesky_solve(chol, inv_diag, rhs).permute(2, 0, 1)  # [N, nq, 2nq + nu]
         a_q = -sol[..., :nq]
         a_qd = -sol[..., nq : 2 * nq]
         a_u = sol[..., 2 * nq :]

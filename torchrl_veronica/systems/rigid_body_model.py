@@ -93,24 +93,84 @@ class _Inertia:
         )
 
 
+# Component-major ("batch-last") 3-D algebra: vectors are ``[3, N]``, matrices ``[3, 3, N]``,
+# scalars ``[N]`` (constants keep a trailing 1). Elementwise ops and reductions over the small
+# leading dims then run over contiguous batch rows, several times faster on CPU than ``[N, 3]``.
 def _cross(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    if a.shape != b.shape:
-        a, b = torch.broadcast_tensors(a, b)
-    return torch.linalg.cross(a, b, dim=-1)
+    return torch.stack(
+        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+    )
 
 
 def _mv(m: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
-    """``m @ v`` for matrices ``[..., 3, 3]`` and vectors ``[..., 3]``."""
-    return (m * v.unsqueeze(-2)).sum(-1)
+    """``m @ v``."""
+    return (m * v.unsqueeze(0)).sum(1)
 
 
 def _mtv(m: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
-    """``mᵀ @ v`` for matrices ``[..., 3, 3]`` and vectors ``[..., 3]``."""
-    return (m * v.unsqueeze(-1)).sum(-2)
+    """``mᵀ @ v``."""
+    return (m * v.unsqueeze(1)).sum(0)
+
+
+def _mm(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """``a @ b``."""
+    return (a.unsqueeze(2) * b.unsqueeze(0)).sum(1)
+
+
+def _outer(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    return a.unsqueeze(1) * b.unsqueeze(0)
 
 
 def _dot(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    return (a * b).sum(-1)
+    return (a * b).sum(0)
+
+
+def _cholesky(h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Cholesky ``H = L Lᵀ`` of ``h [n, n, N]``; returns ``L [n, n, N]`` and ``1 / diag(L) [n, N]``.
+
+    Column by column in plain torch ops (batched LAPACK on tiny matrices is ~10x slower on CPU);
+    differentiable and ``vmap``-able.
+    """
+    n = h.shape[0]
+    cols: list[torch.Tensor] = []
+    invs: list[torch.Tensor] = []
+    for j in range(n):
+        s = h[j:, j]
+        if j:
+            prev = torch.stack(cols, 1)[j:]  # [n - j, j, N]
+            s = s - (prev * prev[:1]).sum(1)
+        inv = torch.rsqrt(s[0])
+        col = s * inv
+        if j:
+            col = torch.cat([col.new_zeros(j, *col.shape[1:]), col])
+        cols.append(col)
+        invs.append(inv)
+    return torch.stack(cols, 1), torch.stack(invs)
+
+
+def _cholesky_solve(chol: torch.Tensor, inv_diag: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Solve ``L Lᵀ X = B`` for ``B [n, R, N]`` given :func:`_cholesky`'s factors."""
+    n = chol.shape[0]
+    ys = []
+    rem = b
+    for k in range(n):
+        yk = rem[0] * inv_diag[k]
+        ys.append(yk)
+        if k + 1 < n:
+            rem = rem[1:] - chol[k + 1 :, k].unsqueeze(1) * yk
+    xs: list[torch.Tensor] = [None] * n  # type: ignore[list-item]
+    rem = torch.stack(ys)
+    for k in reversed(range(n)):
+        xk = rem[k] * inv_diag[k]
+        xs[k] = xk
+        if k:
+            rem = rem[:k] - chol[k, :k].unsqueeze(1) * xk
+    return torch.stack(xs)
+
+
+def _to_cm(x: torch.Tensor, n: int) -> torch.Tensor:
+    """``[..., n]`` -> ``[n, N]``."""
+    return x.reshape(-1, n).transpose(0, 1).contiguous()
 
 
 class RigidBodyModel(torch.nn.Module):
@@ -232,26 +292,32 @@ class RigidBodyModel(torch.nn.Module):
             ],
             -2,
         )
-        self.register_buffer("axis_skew", skew)
-        self.register_buffer("axis_skew2", skew @ skew)
+        rot0 = self.tree_rotation
+        self.register_buffer("tree_rot_skew", rot0 @ skew)
+        self.register_buffer("tree_rot_skew2", rot0 @ skew @ skew)
+        self.register_buffer("tree_rot_axis", (rot0 @ ax.unsqueeze(-1)).squeeze(-1))
         # Buffers stay float64 (full precision) until the module is cast; every method casts them
         # to the dtype/device of its input.
 
     _PARAMS = (
         "tree_rotation",
+        "tree_rot_skew",
+        "tree_rot_skew2",
         "tree_translation",
+        "tree_rot_axis",
         "axes",
-        "axis_skew",
-        "axis_skew2",
-        "mass",
         "first_moment",
         "inertia",
-        "joint_damping",
-        "gravity",
     )
 
-    def _params(self, like: torch.Tensor) -> dict[str, torch.Tensor]:
-        return {k: getattr(self, k).to(device=like.device, dtype=like.dtype) for k in self._PARAMS}
+    def _params(self, like: torch.Tensor) -> dict:
+        """Buffers cast to ``like``, per body, in component-major shapes (trailing 1)."""
+        kw = {"device": like.device, "dtype": like.dtype}
+        prm = {k: getattr(self, k).to(**kw).unsqueeze(-1).unbind(0) for k in self._PARAMS}
+        prm["mass"] = self.mass.to(**kw).unbind(0)
+        prm["gravity"] = self.gravity.to(**kw).unsqueeze(-1)
+        prm["eye"] = torch.eye(3, **kw).unsqueeze(-1)
+        return prm
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -487,30 +553,29 @@ class RigidBodyModel(torch.nn.Module):
             raise ValueError(f"{name} must have last dim nq={self.nq}, got shape {tuple(t.shape)}")
 
     def _joint_transforms(
-        self, q: torch.Tensor, prm: dict[str, torch.Tensor]
+        self, q: torch.Tensor, prm: dict
     ) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
-        """Per body ``(R_i, p_i)``: pose of body ``i`` in its parent's frame."""
+        """Per body ``(R_i [3, 3, N], p_i [3, N])``: pose of body ``i`` in its parent's frame."""
         rots, poss = [], []
         for i in range(self.nq):
-            r0 = prm["tree_rotation"][i]
-            p0 = prm["tree_translation"][i]
-            a = prm["axes"][i]
-            qi = q[..., i]
+            qi = q[i]
             if self._revolute[i]:
-                s = torch.sin(qi)[..., None, None]
-                c = torch.cos(qi)[..., None, None]
-                # R0 (1 + s K + (1 - c) K²) = R0 + s (R0 K) + (1 - c) (R0 K²)
-                rk = r0 @ prm["axis_skew"][i]
-                rk2 = r0 @ prm["axis_skew2"][i]
-                rots.append(r0 + s * rk + (1.0 - c) * rk2)
-                poss.append(p0.expand(*qi.shape, 3))
+                # R0 Rot(a, q) = R0 + sin q (R0 K) + (1 - cos q) (R0 K²)
+                rots.append(
+                    prm["tree_rotation"][i]
+                    + torch.sin(qi) * prm["tree_rot_skew"][i]
+                    + (1.0 - torch.cos(qi)) * prm["tree_rot_skew2"][i]
+                )
+                poss.append(prm["tree_translation"][i])
             else:
-                rots.append(r0.expand(*qi.shape, 3, 3))
-                poss.append(p0 + qi[..., None] * (r0 @ a))
+                rots.append(prm["tree_rotation"][i])
+                poss.append(prm["tree_translation"][i] + qi * prm["tree_rot_axis"][i])
         return rots, poss
 
-    def _world_poses(self, q: torch.Tensor) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
-        rots, poss = self._joint_transforms(q, self._params(q))
+    def _world_poses(
+        self, q: torch.Tensor, prm: dict
+    ) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+        rots, poss = self._joint_transforms(q, prm)
         wr, wp = [], []
         for i in range(self.nq):
             par = self.parents[i]
@@ -518,7 +583,7 @@ class RigidBodyModel(torch.nn.Module):
                 wr.append(rots[i])
                 wp.append(poss[i])
             else:
-                wr.append(wr[par] @ rots[i])
+                wr.append(_mm(wr[par], rots[i]))
                 wp.append(wp[par] + _mv(wr[par], poss[i]))
         return wr, wp
 
@@ -531,17 +596,135 @@ class RigidBodyModel(torch.nn.Module):
         row = self._link_row[link]
         r_l = self.link_rotation[row].to(q)
         p_l = self.link_translation[row].to(q)
+        batch = q.shape[:-1]
         if b < 0:
-            batch = q.shape[:-1]
             return r_l.expand(*batch, 3, 3), p_l.expand(*batch, 3)
-        wr, wp = self._world_poses(q)
-        return wr[b] @ r_l, wp[b] + _mv(wr[b], p_l)
+        wr, wp = self._world_poses(_to_cm(q, self.nq), self._params(q))
+        rot = _mm(wr[b], r_l.unsqueeze(-1)).expand(3, 3, -1)
+        pos = (wp[b] + _mv(wr[b], p_l.unsqueeze(-1))).expand(3, -1)
+        return rot.permute(2, 0, 1).reshape(*batch, 3, 3), pos.transpose(0, 1).reshape(*batch, 3)
 
     def link_position(self, q: torch.Tensor, link: str) -> torch.Tensor:
         """World position ``[..., 3]`` of the origin of URDF link ``link`` (forward kinematics)."""
         return self.link_pose(q, link)[1]
 
     # ------------------------------------------------------------------ dynamics
+    def _rnea(
+        self, q: torch.Tensor, qd: torch.Tensor, qdd: torch.Tensor, prm: dict, gravity: bool = True
+    ) -> torch.Tensor:
+        """RNEA on component-major ``[nq, N]`` inputs; returns ``τ [nq, N]``."""
+        rots, poss = self._joint_transforms(q, prm)
+        g = prm["gravity"]
+        zero = torch.zeros_like(g)
+        a_base = -g if gravity else zero
+        w, v, al, a = [], [], [], []
+        f_lin, f_ang = [], []
+        for i in range(self.nq):
+            par = self.parents[i]
+            r, p = rots[i], poss[i]
+            ax = prm["axes"][i]
+            qdi, qddi = qd[i], qdd[i]
+            if par < 0:
+                wi = vi = ali = zero
+                ai = _mtv(r, a_base)
+            else:
+                w_p, v_p, al_p, a_p = w[par], v[par], al[par], a[par]
+                wi = _mtv(r, w_p)
+                vi = _mtv(r, v_p + _cross(w_p, p))
+                ali = _mtv(r, al_p)
+                ai = _mtv(r, a_p + _cross(al_p, p))
+            if self._revolute[i]:
+                s_w = ax * qdi
+                ali = ali + ax * qddi + _cross(wi, s_w)
+                ai = ai + _cross(vi, s_w)
+                wi = wi + s_w
+            else:
+                s_v = ax * qdi
+                ai = ai + ax * qddi + _cross(wi, s_v)
+                vi = vi + s_v
+            w.append(wi)
+            v.append(vi)
+            al.append(ali)
+            a.append(ai)
+            m, h, inn = prm["mass"][i], prm["first_moment"][i], prm["inertia"][i]
+            # f = I a + v ×* (I v)
+            p_lin = m * vi + _cross(wi, h)
+            p_ang = _mv(inn, wi) + _cross(h, vi)
+            f_lin.append(m * ai + _cross(ali, h) + _cross(wi, p_lin))
+            f_ang.append(_mv(inn, ali) + _cross(h, ai) + _cross(wi, p_ang) + _cross(vi, p_lin))
+        tau: list[torch.Tensor] = [None] * self.nq  # type: ignore[list-item]
+        for i in reversed(range(self.nq)):
+            ax = prm["axes"][i]
+            tau[i] = _dot(f_ang[i], ax) if self._revolute[i] else _dot(f_lin[i], ax)
+            par = self.parents[i]
+            if par >= 0:
+                r, p = rots[i], poss[i]
+                fl = _mv(r, f_lin[i])
+                f_lin[par] = f_lin[par] + fl
+                f_ang[par] = f_ang[par] + _mv(r, f_ang[i]) + _cross(p, fl)
+        return torch.stack(torch.broadcast_tensors(*tau))
+
+    def _crba(self, q: torch.Tensor, prm: dict) -> torch.Tensor:
+        """Composite-rigid-body algorithm on ``q [nq, N]``; returns ``H [nq, nq, N]``."""
+        rots, poss = self._joint_transforms(q, prm)
+        eye = prm["eye"]
+        m = list(prm["mass"])
+        h = list(prm["first_moment"])
+        inn = list(prm["inertia"])
+        for i in reversed(range(self.nq)):
+            par = self.parents[i]
+            if par < 0:
+                continue
+            r, p = rots[i], poss[i]
+            c = _mv(r, h[i])
+            i_new = (
+                _mm(_mm(r, inn[i]), r.transpose(0, 1))
+                + m[i] * (_dot(p, p) * eye - _outer(p, p))
+                - (_outer(c, p) + _outer(p, c) - 2.0 * _dot(p, c) * eye)
+            )
+            m[par] = m[par] + m[i]
+            h[par] = h[par] + c + m[i] * p
+            inn[par] = inn[par] + i_new
+        n = self.nq
+        entries: list[list[torch.Tensor | None]] = [[None] * n for _ in range(n)]
+        for i in range(n):
+            ax = prm["axes"][i]
+            if self._revolute[i]:
+                fl = _cross(ax, h[i])
+                fa = _mv(inn[i], ax)
+                entries[i][i] = _dot(fa, ax)
+            else:
+                fl = m[i] * ax
+                fa = _cross(h[i], ax)
+                entries[i][i] = _dot(fl, ax)
+            j = i
+            while self.parents[j] >= 0:
+                r, p = rots[j], poss[j]
+                fl = _mv(r, fl)
+                fa = _mv(r, fa) + _cross(p, fl)
+                j = self.parents[j]
+                axj = prm["axes"][j]
+                hij = _dot(fa, axj) if self._revolute[j] else _dot(fl, axj)
+                entries[i][j] = hij
+                entries[j][i] = hij
+        zero = torch.zeros_like(q[0])
+        flat = [zero if e is None else e for row in entries for e in row]
+        return torch.stack(torch.broadcast_tensors(*flat)).reshape(n, n, -1)
+
+    def _forward_dynamics(
+        self, q: torch.Tensor, qd: torch.Tensor, tau: torch.Tensor, prm: dict
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``q̈ [nq, N]`` and the Cholesky factors of ``H``, component-major."""
+        damping = self.joint_damping.to(tau).unsqueeze(-1)
+        rhs = tau - damping * qd - self._rnea(q, qd, torch.zeros_like(qd), prm)
+        chol, inv_diag = _cholesky(self._crba(q, prm))
+        qdd = _cholesky_solve(chol, inv_diag, rhs.unsqueeze(1)).squeeze(1)
+        return qdd, chol, inv_diag
+
+    def _flat(self, *xs: torch.Tensor) -> tuple[torch.Size, list[torch.Tensor]]:
+        xs = torch.broadcast_tensors(*xs)
+        return xs[0].shape[:-1], [_to_cm(x, self.nq) for x in xs]
+
     def inverse_dynamics(
         self,
         q: torch.Tensor,
@@ -557,61 +740,9 @@ class RigidBodyModel(torch.nn.Module):
         self._check("q", q)
         self._check("qd", qd)
         self._check("qdd", qdd)
-        q, qd, qdd = torch.broadcast_tensors(q, qd, qdd)
-        prm = self._params(q)
-        rots, poss = self._joint_transforms(q, prm)
-        batch = q.shape[:-1]
-        zero = torch.zeros(*batch, 3, dtype=q.dtype, device=q.device)
-        g = prm["gravity"]
-        a_base = (-g if gravity else torch.zeros_like(g)).expand(*batch, 3)
-        w, v, al, a = [], [], [], []
-        f_lin, f_ang = [], []
-        for i in range(self.nq):
-            par = self.parents[i]
-            r, p = rots[i], poss[i]
-            if par < 0:
-                w_p, v_p, al_p, a_p = zero, zero, zero, a_base
-            else:
-                w_p, v_p, al_p, a_p = w[par], v[par], al[par], a[par]
-            ax = prm["axes"][i]
-            qdi = qd[..., i, None]
-            qddi = qdd[..., i, None]
-            wi = _mtv(r, w_p)
-            vi = _mtv(r, v_p + _cross(w_p, p))
-            ali = _mtv(r, al_p)
-            ai = _mtv(r, a_p + _cross(al_p, p))
-            if self._revolute[i]:
-                s_w = ax * qdi
-                ali = ali + ax * qddi + _cross(wi, s_w)
-                ai = ai + _cross(vi, s_w)
-                wi = wi + s_w
-            else:
-                s_v = ax * qdi
-                ai = ai + ax * qddi + _cross(wi, s_v)
-                vi = vi + s_v
-            w.append(wi)
-            v.append(vi)
-            al.append(ali)
-            a.append(ai)
-            m, h, inn = prm["mass"][i], prm["first_moment"][i], prm["inertia"][i]
-            # f = I a + v ×* I v
-            p_lin = m * vi + _cross(wi, h)
-            p_ang = _mv(inn, wi) + _cross(h, vi)
-            fl = m * ai + _cross(ali, h) + _cross(wi, p_lin)
-            fa = _mv(inn, ali) + _cross(h, ai) + _cross(wi, p_ang) + _cross(vi, p_lin)
-            f_lin.append(fl)
-            f_ang.append(fa)
-        tau = [None] * self.nq
-        for i in reversed(range(self.nq)):
-            ax = prm["axes"][i]
-            tau[i] = _dot(f_ang[i], ax) if self._revolute[i] else _dot(f_lin[i], ax)
-            par = self.parents[i]
-            if par >= 0:
-                r, p = rots[i], poss[i]
-                fl = _mv(r, f_lin[i])
-                f_lin[par] = f_lin[par] + fl
-                f_ang[par] = f_ang[par] + _mv(r, f_ang[i]) + _cross(p, fl)
-        return torch.stack(tau, -1)
+        batch, (qc, qdc, qddc) = self._flat(q, qd, qdd)
+        tau = self._rnea(qc, qdc, qddc, self._params(qc), gravity)
+        return tau.transpose(0, 1).reshape(*batch, self.nq)
 
     def bias_forces(self, q: torch.Tensor, qd: torch.Tensor) -> torch.Tensor:
         """``b(q, q̇)``: Coriolis, centrifugal and gravity torques (RNEA with ``q̈ = 0``)."""
@@ -625,65 +756,20 @@ class RigidBodyModel(torch.nn.Module):
     def mass_matrix(self, q: torch.Tensor) -> torch.Tensor:
         """Joint-space inertia ``H(q)`` ``[..., nq, nq]`` by the composite-rigid-body algorithm."""
         self._check("q", q)
-        prm = self._params(q)
-        rots, poss = self._joint_transforms(q, prm)
-        batch = q.shape[:-1]
-        eye = torch.eye(3, dtype=q.dtype, device=q.device)
-        m = [prm["mass"][i].expand(batch) for i in range(self.nq)]
-        h = [prm["first_moment"][i].expand(*batch, 3) for i in range(self.nq)]
-        inn = [prm["inertia"][i].expand(*batch, 3, 3) for i in range(self.nq)]
-        for i in reversed(range(self.nq)):
-            par = self.parents[i]
-            if par < 0:
-                continue
-            r, p = rots[i], poss[i]
-            c = _mv(r, h[i])
-            mi = m[i][..., None, None]
-            pp = _dot(p, p)[..., None, None]
-            pc = _dot(p, c)[..., None, None]
-            i_new = (
-                r @ inn[i] @ r.transpose(-1, -2)
-                + mi * (pp * eye - p[..., :, None] * p[..., None, :])
-                - (
-                    c[..., :, None] * p[..., None, :]
-                    + p[..., :, None] * c[..., None, :]
-                    - 2.0 * pc * eye
-                )
-            )
-            m[par] = m[par] + m[i]
-            h[par] = h[par] + c + m[i][..., None] * p
-            inn[par] = inn[par] + i_new
-        zero = torch.zeros(batch, dtype=q.dtype, device=q.device)
-        entries = [[zero] * self.nq for _ in range(self.nq)]
-        for i in range(self.nq):
-            ax = prm["axes"][i].expand(*batch, 3)
-            if self._revolute[i]:
-                fl = _cross(ax, h[i])
-                fa = _mv(inn[i], ax)
-            else:
-                fl = m[i][..., None] * ax
-                fa = _cross(h[i], ax)
-            entries[i][i] = _dot(fa, ax) if self._revolute[i] else _dot(fl, ax)
-            j = i
-            while self.parents[j] >= 0:
-                r, p = rots[j], poss[j]
-                fl = _mv(r, fl)
-                fa = _mv(r, fa) + _cross(p, fl)
-                j = self.parents[j]
-                axj = prm["axes"][j]
-                hij = _dot(fa, axj) if self._revolute[j] else _dot(fl, axj)
-                entries[i][j] = hij
-                entries[j][i] = hij
-        return torch.stack([torch.stack(row, -1) for row in entries], -2)
+        batch, (qc,) = self._flat(q)
+        h = self._crba(qc, self._params(qc))
+        return h.permute(2, 0, 1).reshape(*batch, self.nq, self.nq)
 
     def forward_dynamics(
         self, q: torch.Tensor, qd: torch.Tensor, tau: torch.Tensor
     ) -> torch.Tensor:
         """``q̈ = H(q)⁻¹ (τ − D q̇ − b(q, q̇))`` by a batched Cholesky solve, ``[..., nq]``."""
+        self._check("q", q)
+        self._check("qd", qd)
         self._check("tau", tau)
-        rhs = tau - self.joint_damping.to(tau) * qd - self.bias_forces(q, qd)
-        chol = torch.linalg.cholesky(self.mass_matrix(q))
-        return torch.cholesky_solve(rhs.unsqueeze(-1), chol).squeeze(-1)
+        batch, (qc, qdc, tc) = self._flat(q, qd, tau)
+        qdd = self._forward_dynamics(qc, qdc, tc, self._params(qc))[0]
+        return qdd.transpose(0, 1).reshape(*batch, self.nq)
 
     def extra_repr(self) -> str:
         return f"nq={self.nq}, joints={self.joint_names}, locked={self.locked_positions}"
