@@ -40,13 +40,9 @@ class TorchTaskEnv(TaskEnvBase):
         device: torch.device | str | None = None,
         seed: int | None = None,
     ) -> None:
-        super().__init__(
-            task,
-            batch_size,
-            dtype=dtype,
-            device=task.device if device is None else device,
-            seed=seed,
-        )
+        if device is None and isinstance(task, Task):
+            device = task.device
+        super().__init__(task, batch_size, dtype=dtype, device=device, seed=seed)
 
     def _advance(self, state: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         return self.task.dynamics.step(state, action)
