@@ -118,7 +118,7 @@ def test_model_mismatch_changes_simulator_not_model(kuka3):
         link.get("name"): float(link.find("inertial/mass").get("value"))
         for link in ET.parse(task.bullet.urdf_path).getroot().findall("link")
     }
-    names = ["lbr_iiwa_link_%d" % k for k in range(1, 8)]
+    names = [f"lbr_iiwa_link_{k}" for k in range(1, 8)]
     want = [urdf_mass[k] - 0.25 for k in names]
     assert lighter.link_masses()[1:] == pytest.approx(want, abs=1e-12)
     assert nominal.link_masses()[1:] == pytest.approx([urdf_mass[k] for k in names], abs=1e-12)

@@ -53,7 +53,7 @@ def test_registry_names_and_dimensions(tasks):
 
 
 def test_make_task_errors_and_overrides():
-    with pytest.raises(ValueError, match="unknown task 'nope'.*kuka3_reach"):
+    with pytest.raises(ValueError, match=r"unknown task 'nope'.*kuka3_reach"):
         make_task("nope")
     with pytest.raises(ValueError, match="bogus"):
         make_task("kuka3_reach", bogus=1)
