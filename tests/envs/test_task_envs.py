@@ -197,7 +197,7 @@ def test_truncated_at_horizon_and_reward_is_negative_stage_cost():
     # reward = -(x̂ᵀQx̂ + uᵀRu) with x̂ = x - [goal, 0], by hand
     x, u, goal = roll["state"], roll["action"], roll["goal"]
     xh = x - torch.cat([goal, torch.zeros_like(goal)], -1)
-    q = torch.tensor([1.0] * 3 + [0.01] * 3, dtype=torch.float64)
+    q = torch.tensor([1.0] * 3 + [0.1] * 3, dtype=torch.float64)
     ref = -((xh**2 * q).sum(-1) + 1e-4 * (u**2).sum(-1))
     torch.testing.assert_close(roll["next", "reward"].squeeze(-1), ref)
 

@@ -126,8 +126,8 @@ def test_costs_equal_hand_computation(tasks):
     u = torch.randn(4, 3, generator=g, dtype=torch.float64) * 50
     goal = torch.randn(4, 3, generator=g, dtype=torch.float64)
     xh = x.numpy() - np.concatenate([goal.numpy(), np.zeros((4, 3))], 1)
-    Q = np.diag([1.0] * 3 + [0.01] * 3)
-    Qf = np.diag([1000.0] * 3 + [100.0] * 3)
+    Q = np.diag([1.0] * 3 + [0.1] * 3)
+    Qf = np.diag([1e4] * 3 + [100.0] * 3)
     ref_stage = np.einsum("bi,ij,bj->b", xh, Q, xh) + 1e-4 * (u.numpy() ** 2).sum(1)
     ref_term = np.einsum("bi,ij,bj->b", xh, Qf, xh)
     np.testing.assert_allclose(task.stage_cost(x, u, goal).numpy(), ref_stage, rtol=1e-6)

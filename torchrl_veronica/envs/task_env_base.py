@@ -130,7 +130,7 @@ class TaskEnvBase(EnvBase):
         changed = (state != self._state).any(-1)
         if bool(changed.any()):
             self._sync(state, changed)
-        self._state = state.clone()
+        self._state = state.detach().clone()
 
     # ------------------------------------------------------------------ helpers
     def _as_batch(self, name: str, value: torch.Tensor, dim: int) -> torch.Tensor:
@@ -176,7 +176,7 @@ class TaskEnvBase(EnvBase):
         count[rows] = 0
         if k:
             self._sync(state, rows)
-        self._state, self._goal, self._count = state, goal, count
+        self._state, self._goal, self._count = state.detach(), goal.detach(), count
         out = self._outputs(state.clone(), goal.clone(), count.clone())
         out.update(self._done(count))
         return TensorDict(out, batch_size=self.batch_size, device=self.device)
@@ -200,7 +200,8 @@ class TaskEnvBase(EnvBase):
         reward = -task.stage_cost(state, action, goal).unsqueeze(-1)
         nxt = self._advance(state, action).to(dtype=self.dtype, device=self.device)
         count = count + 1
-        self._state, self._goal, self._count = nxt, goal, count
+        # detached caches: a rollout never keeps an autograd graph alive through the env
+        self._state, self._goal, self._count = nxt.detach(), goal.detach(), count
         out = self._outputs(nxt.clone(), goal.clone(), count.clone())
         out[REWARD] = reward.to(self.dtype)
         out.update(self._done(count))

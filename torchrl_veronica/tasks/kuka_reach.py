@@ -84,9 +84,9 @@ def kuka_reach(
     horizon: int,
     dt: float = 0.01,
     position_weight=1.0,
-    velocity_weight=0.01,
+    velocity_weight=0.1,
     control_weight=1e-4,
-    terminal_position_weight=1000.0,
+    terminal_position_weight=1e4,
     terminal_velocity_weight=100.0,
     joint_damping=None,
     position_range: float = POSITION_RANGE,
@@ -104,9 +104,12 @@ def kuka_reach(
     ``[-goal_range, goal_range] = [-1, 1]`` rad independent of the start (up to 2 rad of
     travel per joint), all well inside the joint limits (±2.09 / ±2.97 rad).
 
-    Weights: ``Q = diag(1·I, 0.01·I)``, ``R = 1e-4·I`` (torques in N m),
-    ``Qf = diag(1000·I, 100·I)``: the strong terminal weight on position and velocity makes
-    the DDP end at rest on the goal; the small stage weights keep the motion smooth.
+    Weights: ``Q = diag(1·I, 0.1·I)``, ``R = 1e-4·I`` (torques in N m),
+    ``Qf = diag(1e4·I, 100·I)``: the strong terminal weight on position and velocity makes
+    the DDP end at rest on the goal; the stage velocity weight keeps joint speeds moderate.
+    Measured with ``BoxDDP`` (float64, 16 sampled kuka3 problems): all converged in ~12
+    iterations, final end-effector error 0.4-0.7 mm, joint speeds below 5 rad/s, positions
+    within ±0.96 rad (far from the joint limits).
 
     Joint 7 drives a 0.001 kg m² flange: with the URDF damping (0.5) the explicit Euler step
     (model and PyBullet alike) is unstable above ``dt ≈ 0.0036`` s, so ``kuka7_reach`` lowers
