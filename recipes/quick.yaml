@@ -28,9 +28,9 @@ loss:
   init_std: 1.0e-3
   follower: sgd
 learner:
-  epochs: 8
-  batch_size: 256
-  lr: 1.0e-3
+  epochs: 60
+  batch_size: 64
+  lr: 1.0e-2
   weight_decay: 1.0e-2
   grad_clip: null
   averaging_fraction: 0.25

@@ -29,6 +29,7 @@ import copy
 import json
 import os
 import sys
+import time
 from collections.abc import Iterable
 from pathlib import Path
 
@@ -51,8 +52,11 @@ __all__ = [
 ]
 
 
+_START = time.monotonic()
+
+
 def _log(msg: str) -> None:
-    print(f"[veronica] {msg}", file=sys.stderr, flush=True)
+    print(f"[veronica {time.monotonic() - _START:7.1f}s] {msg}", file=sys.stderr, flush=True)
 
 
 def _load(path: Path):

@@ -1,0 +1,63 @@
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from torchrl_veronica.cli import build_parser, main
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_missing_recipe(tmp_path, capsys):
+    assert main(["train", str(tmp_path / "missing.yaml")]) == 2
+    err = capsys.readouterr().err
+    assert "recipe file not found" in err and "missing.yaml" in err
+
+
+def test_unknown_key_and_variant(tmp_path, capsys):
+    recipe = ROOT / "recipes" / "quick.yaml"
+    assert main(["train", str(recipe), "learner.epohcs=3", "--run-dir", str(tmp_path / "r")]) == 2
+    err = capsys.readouterr().err
+    assert "learner.epohcs" in err and "epochs" in err
+    assert main(["train", str(recipe), "loss.variants=[none, sar]"]) == 2
+    assert "loss.variants" in capsys.readouterr().err
+    assert main(["train", str(recipe), "notanoverride"]) == 2
+    assert "key=value" in capsys.readouterr().err
+    assert not (tmp_path / "r").exists()
+
+
+def test_unknown_task(tmp_path, capsys):
+    recipe = ROOT / "recipes" / "quick.yaml"
+    assert main(["train", str(recipe), "task.name=moon_lander", "--run-dir", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "moon_lander" in err and "cartpole_swingup" in err
+
+
+def test_report_and_evaluate_need_a_run_folder(tmp_path, capsys):
+    assert main(["report", str(tmp_path)]) == 2
+    assert "not a run folder" in capsys.readouterr().err
+    assert main(["evaluate", str(tmp_path)]) == 2
+    assert "not a run folder" in capsys.readouterr().err
+
+
+def test_parser_shape():
+    args = build_parser().parse_args(["train", "r.yaml", "a.b=1", "--resume", "--run-dir", "d"])
+    assert (args.recipe, args.overrides, args.resume, args.run_dir) == (
+        "r.yaml",
+        ["a.b=1"],
+        True,
+        "d",
+    )
+    with pytest.raises(SystemExit):
+        build_parser().parse_args([])
+
+
+def test_console_entry_point_runs():
+    out = subprocess.run(
+        [sys.executable, "-m", "torchrl_veronica.cli", "--help"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert out.returncode == 0 and "train" in out.stdout

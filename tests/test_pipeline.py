@@ -1,0 +1,139 @@
+"""End-to-end: recipe smoke run, kill-and-resume equals uninterrupted, run-folder errors."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from torchrl_veronica.learner import KILL_AFTER_BATCHES_ENV
+from torchrl_veronica.pipeline import run_recipe
+
+ROOT = Path(__file__).resolve().parents[1]
+RECIPE = ROOT / "recipes" / "quick.yaml"
+VARIANTS = ("none", "stackelberg")
+# 4 problems x 15 steps = 60 samples / 16 = 4 batches per epoch, 4 epochs, 2 ADMM iterations:
+# 32 optimisation steps per variant.
+TINY = [
+    "task.options={horizon: 15}",
+    "task.num_initial_conditions=4",
+    "teacher.max_iterations=2",
+    f"loss.variants=[{', '.join(VARIANTS)}]",
+    "learner.epochs=4",
+    "learner.batch_size=16",
+    "learner.progress=false",
+    "admm.max_iterations=2",
+    "admm.patience=5",
+    "evaluation.num_initial_conditions=4",
+]
+
+
+def _conditions():
+    from torchrl_veronica import envs
+
+    if hasattr(envs, "SensorNoise") and hasattr(envs, "TransitionNoise"):
+        return "evaluation.conditions=[undisturbed, sensor_noise, transition_noise, model_mismatch]"
+    return "evaluation.conditions=[undisturbed, model_mismatch]"
+
+
+def _train(run_dir, *extra, env=None):
+    cmd = [sys.executable, "-m", "torchrl_veronica.cli", "train", str(RECIPE)]
+    cmd += ["--run-dir", str(run_dir), *TINY, _conditions(), *extra]
+    full_env = {**os.environ, "OMP_NUM_THREADS": "1", **(env or {})}
+    full_env.pop(KILL_AFTER_BATCHES_ENV, None) if not env else None
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=full_env, cwd=ROOT)
+
+
+@pytest.fixture(scope="module")
+def reference_run(tmp_path_factory):
+    run_dir = tmp_path_factory.mktemp("runs") / "reference"
+    out = _train(run_dir)
+    assert out.returncode == 0, out.stderr[-3000:]
+    return run_dir
+
+
+def test_smoke_run_writes_the_run_folder(reference_run):
+    d = reference_run
+    for name in ("config.yaml", "metrics.jsonl", "report.md", "report.json", "evaluation.pt"):
+        assert (d / name).is_file(), name
+    assert (d / "demonstrations" / "initial").is_dir()
+    for v in VARIANTS:
+        assert (d / "checkpoints" / v / "final.pt").is_file()
+    pngs = sorted(p.name for p in (d / "plots").glob("*.png"))
+    assert pngs == ["controls.png", "cost_percentiles.png", "q_bc.png"]
+    lines = [json.loads(x) for x in (d / "metrics.jsonl").read_text().splitlines()]
+    assert [(r["variant"], r["iteration"]) for r in lines] == [
+        (v, p) for v in VARIANTS for p in (1, 2)
+    ]
+    assert all(r["q_bc"] > 0 and "residual_primal" in r and "residual_dual" in r for r in lines)
+    # report.json holds the aggregates of the saved per-rollout metrics (recomputed here)
+    report = json.loads((d / "report.json").read_text())
+    ev = torch.load(d / "evaluation.pt", weights_only=False)
+    base_max = ev["baseline"]["cost"].max().item()
+    for cond, per in ev["rollouts"].items():
+        for v in VARIANTS:
+            m = per[v]
+            got = report["results"][cond][v]
+            assert got["task_error"]["mean"] == pytest.approx(m["task_error"].mean().item())
+            assert got["task_error"]["std"] == pytest.approx(m["task_error"].std().item())
+            want = 100.0 * (m["cost"] > 2.0 * base_max).double().mean().item()
+            assert got["unstable_percent"] == pytest.approx(want)
+            assert m["cost"].shape == (4,)
+    md = (d / "report.md").read_text()
+    assert "VERONICA-SAR" in md and "No perturbation" in md
+    # Q_BC in metrics.jsonl: mean squared error of the saved best policy on its demonstrations
+    # is what the report lists
+    assert [h["q_bc"] for h in report["admm"]["none"]] == [
+        r["q_bc"] for r in lines if r["variant"] == "none"
+    ]
+
+
+def test_kill_mid_epoch_then_resume_equals_uninterrupted(reference_run, tmp_path):
+    run_dir = tmp_path / "killed"
+    # die in variant 2 (stackelberg), ADMM iteration 1, in the middle of epoch 3
+    out = _train(run_dir, env={KILL_AFTER_BATCHES_ENV: "42"})
+    assert out.returncode == -signal.SIGKILL, out.stderr[-3000:]
+    learner_ckpt = torch.load(
+        run_dir / "checkpoints" / "stackelberg" / "learner.pt", weights_only=False
+    )
+    assert (learner_ckpt["tag"], learner_ckpt["epochs_done"]) == ("iteration1", 2)
+    assert not (run_dir / "report.json").exists()
+    finished = {
+        p: p.stat().st_mtime_ns
+        for p in [run_dir / "checkpoints" / "initial.pt", run_dir / "checkpoints/none/final.pt"]
+    }
+    out = _train(run_dir, "--resume")
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert "first box-DDP solve" not in out.stderr  # finished stages were not redone
+    assert "variant none" in out.stderr and "none: ADMM iteration" not in out.stderr
+    for p, mtime in finished.items():
+        assert p.stat().st_mtime_ns == mtime
+    for v in VARIANTS:
+        a = torch.load(reference_run / "checkpoints" / v / "final.pt", weights_only=False)
+        b = torch.load(run_dir / "checkpoints" / v / "final.pt", weights_only=False)
+        assert a["policy"].keys() == b["policy"].keys()
+        for k in a["policy"]:
+            assert torch.equal(a["policy"][k], b["policy"][k]), (v, k)
+        assert a["history"] == b["history"]
+    assert (run_dir / "metrics.jsonl").read_text() == (reference_run / "metrics.jsonl").read_text()
+    assert json.loads((run_dir / "report.json").read_text()) == json.loads(
+        (reference_run / "report.json").read_text()
+    )
+
+
+def test_run_folder_errors(reference_run, tmp_path):
+    with pytest.raises(FileExistsError, match="--resume"):
+        run_recipe(RECIPE, run_dir=reference_run, overrides=[*TINY, _conditions()])
+    with pytest.raises(ValueError, match=r"learner\.epochs"):
+        run_recipe(
+            RECIPE,
+            run_dir=reference_run,
+            resume=True,
+            overrides=[*TINY, _conditions(), "learner.epochs=5"],
+        )
+    with pytest.raises(FileNotFoundError, match="cannot resume"):
+        run_recipe(RECIPE, run_dir=tmp_path / "fresh", resume=True, overrides=TINY)
