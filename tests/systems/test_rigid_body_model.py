@@ -250,3 +250,65 @@ def test_rnea_and_mass_matrix_match_pinocchio():
     )
     got = red.inverse_dynamics(torch.tensor(q3), torch.tensor(qd3), torch.tensor(qdd3))
     torch.testing.assert_close(got, torch.tensor(ref), rtol=0, atol=1e-8)
+
+
+@pytest.mark.parametrize("urdf", [KUKA, CARTPOLE], ids=["kuka7", "cartpole"])
+def test_inverse_dynamics_derivatives_match_central_differences(urdf):
+    model = RigidBodyModel.from_urdf(urdf).double()
+    q, qd, qdd = (torch.tensor(a) for a in _samples(np.random.default_rng(7), 4, model.nq))
+    d_q, d_qd = model.inverse_dynamics_derivatives(q, qd, qdd)
+    h = 1e-6
+    eye = torch.eye(model.nq, dtype=torch.float64)
+
+    def fd(fn):
+        return torch.stack([(fn(h * e) - fn(-h * e)) / (2 * h) for e in eye], -1)
+
+    ref_q = fd(lambda e: model.inverse_dynamics(q + e, qd, qdd))
+    ref_qd = fd(lambda e: model.inverse_dynamics(q, qd + e, qdd))
+    torch.testing.assert_close(d_q, ref_q, rtol=1e-7, atol=1e-7)
+    torch.testing.assert_close(d_qd, ref_qd, rtol=1e-7, atol=1e-7)
+
+
+def test_inverse_dynamics_derivatives_with_locked_joints_and_payload():
+    model = RigidBodyModel.from_urdf(
+        KUKA,
+        active_joints=[0, 1, 3, 4, 5],
+        locked_positions={2: 0.4, 6: -0.3},
+        payload_mass=5.0,
+        payload_link="lbr_iiwa_link_7",
+        payload_offset=(0.0, 0.05, 0.1),
+    ).double()
+    q, qd, qdd = (torch.tensor(a) for a in _samples(np.random.default_rng(8), 3, 5))
+    d_q, d_qd = model.inverse_dynamics_derivatives(q, qd, qdd)
+    h = 1e-6
+    eye = torch.eye(5, dtype=torch.float64)
+    ref_q = torch.stack(
+        [
+            (
+                model.inverse_dynamics(q + h * e, qd, qdd)
+                - model.inverse_dynamics(q - h * e, qd, qdd)
+            )
+            / (2 * h)
+            for e in eye
+        ],
+        -1,
+    )
+    torch.testing.assert_close(d_q, ref_q, rtol=1e-7, atol=1e-7)
+    assert d_qd.shape == (3, 5, 5)
+
+
+@pytest.mark.crocoddyl
+def test_inverse_dynamics_derivatives_match_pinocchio():
+    pin = pytest.importorskip("pinocchio")
+    pm = pin.buildModelFromUrdf(KUKA)
+    pdata = pm.createData()
+    model = RigidBodyModel.from_urdf(KUKA).double()
+    q, qd, qdd = _samples(np.random.default_rng(9), 4, 7)
+    ref_q, ref_v = [], []
+    for a, b, c in zip(q, qd, qdd, strict=True):
+        dq, dv, _ = pin.computeRNEADerivatives(pm, pdata, a, b, c)
+        ref_q.append(np.array(dq))
+        ref_v.append(np.array(dv))
+    d_q, d_qd = model.inverse_dynamics_derivatives(*(torch.tensor(a) for a in (q, qd, qdd)))
+    torch.testing.assert_close(d_q, torch.tensor(np.array(ref_q)), rtol=0, atol=1e-8)
+    torch.testing.assert_close(d_qd, torch.tensor(np.array(ref_v)), rtol=0, atol=1e-8)

@@ -10,7 +10,6 @@ import math
 from collections.abc import Sequence
 
 import torch
-from torch.func import jvp, vmap
 
 from .dynamics import Dynamics
 from .rigid_body_model import RigidBodyModel, _cholesky_solve
@@ -26,8 +25,8 @@ class RigidBodyDynamics(Dynamics):
             of the actuated joints (``±inf`` where the URDF has none).
         actuated_joints: joints that receive ``u`` (names or indices into ``model.joint_names``);
             default all. Unactuated joints get zero torque (e.g. the cart-pole's pole).
-        linearize_method: ``"analytic"`` (default: RNEA derivatives by forward-mode AD, then the
-            exact chain rule through the Cholesky solve and the Euler step) or ``"autodiff"``
+        linearize_method: ``"analytic"`` (default: analytic RNEA derivatives, then the exact
+            chain rule through the Cholesky solve and the Euler step) or ``"autodiff"``
             (``vmap(jacrev(step))`` of the base class).
 
     Examples:
@@ -113,9 +112,9 @@ class RigidBodyDynamics(Dynamics):
 
         Analytic route: from ``ID(q, q̇, q̈) = B u − D q̇``, ``∂q̈/∂q = −H⁻¹ ∂ID/∂q``,
         ``∂q̈/∂q̇ = −H⁻¹ (∂ID/∂q̇ + D)``, ``∂q̈/∂u = H⁻¹ B``, reusing the Cholesky factor of the
-        step; RNEA's partials come from forward-mode AD (``torch.func.jvp``) of the RNEA at the
-        solved ``q̈``, vmapped over the ``2 nq`` coordinate directions only. The chain rule through
-        the Euler step then gives ``f_x``, ``f_u`` in closed form.
+        step; RNEA's partials are analytic
+        (:meth:`RigidBodyModel.inverse_dynamics_derivatives`) at the solved ``q̈``. The chain rule
+        through the Euler step then gives ``f_x``, ``f_u`` in closed form.
         """
         if self.linearize_method == "autodiff":
             return super().linearize(x, u)
@@ -129,39 +128,33 @@ class RigidBodyDynamics(Dynamics):
         prm = model._params(q)
         qdd, chol, inv_diag = model._forward_dynamics(q, qd, tau, prm)
 
-        def rnea(qa: torch.Tensor, qda: torch.Tensor) -> torch.Tensor:
-            return model._rnea(qa, qda, qdd, prm)
-
-        # Forward-mode partials of RNEA along the 2 nq coordinate directions, all samples at once
-        # (samples are independent, so one tangent "e_k for every sample" gives column k).
-        basis = torch.eye(2 * nq, dtype=x.dtype, device=x.device).unsqueeze(-1)
-        basis = basis.expand(2 * nq, 2 * nq, n_samples)
-        d_id = vmap(lambda t: jvp(rnea, (q, qd), (t[:nq], t[nq:]))[1])(basis)  # [2nq, nq, N]
+        _, d_q, d_qd = model._rnea_derivatives(q, qd, qdd, prm)  # [nq, nq, N] each
         damping = model.joint_damping.to(x)
         d_damp = torch.cat(
             [torch.zeros(nq, nq, dtype=x.dtype, device=x.device), torch.diag(damping)]
         )
         sel = self.actuation.to(x)  # [nq, nu]
+        d_id = torch.cat([d_q, d_qd], 1)  # [nq, 2nq, N]
         rhs = torch.cat(
             [
-                (d_id + d_damp.unsqueeze(-1)).transpose(0, 1),
+                d_id + d_damp.transpose(0, 1).unsqueeze(-1),
                 sel.unsqueeze(-1).expand(nq, nu, n_samples),
             ],
             1,
         )  # [nq, 2nq + nu, N]
-        sol = _cholesky_solve(chol, inv_diag, rhs).permute(2, 0, 1)  # [N, nq, 2nq + nu]
-        a_q = -sol[..., :nq]
-        a_qd = -sol[..., nq : 2 * nq]
-        a_u = sol[..., 2 * nq :]
-        eye = torch.eye(nq, dtype=x.dtype, device=x.device)
-        vq = dt * a_q
-        vqd = eye + dt * a_qd
-        vu = dt * a_u
-        fx = torch.cat([torch.cat([eye + dt * vq, dt * vqd], -1), torch.cat([vq, vqd], -1)], -2)
-        fu = torch.cat([dt * vu, vu], -2)
+        sol = _cholesky_solve(chol, inv_diag, rhs)  # [nq, 2nq + nu, N]: H⁻¹ [∂ID/∂q, ∂ID/∂q̇ + D, B]
+        # q̈' partials: A_q = −sol_q, A_q̇ = −sol_q̇, A_u = sol_u; q̇' = q̇ + dt q̈, q' = q + dt q̇'
+        eye = torch.eye(nq, dtype=x.dtype, device=x.device).unsqueeze(-1)
+        v_q = sol[:, :nq] * (-dt)
+        v_qd = eye - dt * sol[:, nq : 2 * nq]
+        v_u = sol[:, 2 * nq :] * dt
+        fx = torch.cat(
+            [torch.cat([eye + dt * v_q, dt * v_qd], 1), torch.cat([v_q, v_qd], 1)], 0
+        )  # [nx, nx, N]
+        fu = torch.cat([dt * v_u, v_u], 0)
         return (
-            fx.reshape(*batch, self.state_dim, self.state_dim),
-            fu.reshape(*batch, self.state_dim, self.control_dim),
+            fx.permute(2, 0, 1).reshape(*batch, self.state_dim, self.state_dim),
+            fu.permute(2, 0, 1).reshape(*batch, self.state_dim, self.control_dim),
         )
 
     def extra_repr(self) -> str:

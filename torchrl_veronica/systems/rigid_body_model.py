@@ -157,15 +157,64 @@ def _cholesky_solve(chol: torch.Tensor, inv_diag: torch.Tensor, b: torch.Tensor)
         yk = rem[0] * inv_diag[k]
         ys.append(yk)
         if k + 1 < n:
-            rem = rem[1:] - chol[k + 1 :, k].unsqueeze(1) * yk
+            rem = torch.addcmul(rem[1:], chol[k + 1 :, k].unsqueeze(1), yk, value=-1.0)
     xs: list[torch.Tensor] = [None] * n  # type: ignore[list-item]
     rem = torch.stack(ys)
     for k in reversed(range(n)):
         xk = rem[k] * inv_diag[k]
         xs[k] = xk
         if k:
-            rem = rem[:k] - chol[k, :k].unsqueeze(1) * xk
+            rem = torch.addcmul(rem[:k], chol[k, :k].unsqueeze(1), xk, value=-1.0)
     return torch.stack(xs)
+
+
+def _skew(a: torch.Tensor) -> torch.Tensor:
+    """``[a]×`` ``[3, 3, ...]`` of ``a [3, ...]``."""
+    z = torch.zeros_like(a[0])
+    return torch.stack(
+        [
+            torch.stack([z, -a[2], a[1]]),
+            torch.stack([a[2], z, -a[0]]),
+            torch.stack([-a[1], a[0], z]),
+        ]
+    )
+
+
+# Spatial vectors are pairs (angular, linear) of 3-vectors, in world coordinates at the origin.
+_Sp = tuple[torch.Tensor, torch.Tensor]
+
+
+def _crm(a: _Sp, b: _Sp) -> _Sp:
+    """Spatial motion cross product ``a × b``."""
+    return _cross(a[0], b[0]), _cross(a[0], b[1]) + _cross(a[1], b[0])
+
+
+def _crf(a: _Sp, f: _Sp) -> _Sp:
+    """Spatial force cross product ``a ×* f``."""
+    return _cross(a[0], f[0]) + _cross(a[1], f[1]), _cross(a[0], f[1])
+
+
+def _sp_add(a: _Sp, b: _Sp, scale: torch.Tensor | float = 1.0) -> _Sp:
+    return a[0] + scale * b[0], a[1] + scale * b[1]
+
+
+def _sp_dot(a: _Sp, b: _Sp) -> torch.Tensor:
+    return _dot(a[0], b[0]) + _dot(a[1], b[1])
+
+
+def _sp_inertia(m: torch.Tensor, h: torch.Tensor, i_o: torch.Tensor, x: _Sp) -> _Sp:
+    """Spatial inertia ``[[I_o, [h]×], [−[h]×, m]]`` (about the origin) times motion ``x``."""
+    return _mv(i_o, x[0]) + _cross(h, x[1]), m * x[1] - _cross(h, x[0])
+
+
+def _sp_stack(xs: list[_Sp]) -> _Sp:
+    """Columns ``[3, K, N]`` of a list of spatial vectors."""
+    return torch.stack([x[0] for x in xs], 1), torch.stack([x[1] for x in xs], 1)
+
+
+def _sp_dot_cols(a: _Sp, cols: _Sp) -> torch.Tensor:
+    """``a · col_k`` for every column -> ``[K, N]``."""
+    return (a[0].unsqueeze(1) * cols[0]).sum(0) + (a[1].unsqueeze(1) * cols[1]).sum(0)
 
 
 def _to_cm(x: torch.Tensor, n: int) -> torch.Tensor:
@@ -246,6 +295,10 @@ class RigidBodyModel(torch.nn.Module):
         self.joint_types = list(joint_types)
         self.parents = list(parents)
         self.child_bodies = [[j for j in range(n) if parents[j] == i] for i in range(n)]
+        self.ancestors: list[list[int]] = []  # root -> parent, per body
+        for i in range(n):
+            par = parents[i]
+            self.ancestors.append([] if par < 0 else [*self.ancestors[par], par])
         self.locked_positions = dict(locked_positions or {})
         self.pybullet_joint_indices = list(pybullet_joint_indices or [])
         self.urdf_path = urdf_path
@@ -720,6 +773,146 @@ class RigidBodyModel(torch.nn.Module):
         chol, inv_diag = _cholesky(self._crba(q, prm))
         qdd = _cholesky_solve(chol, inv_diag, rhs.unsqueeze(1)).squeeze(1)
         return qdd, chol, inv_diag
+
+    def _rnea_derivatives(
+        self, q: torch.Tensor, qd: torch.Tensor, qdd: torch.Tensor, prm: dict
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``τ [nq, N]``, ``∂τ/∂q [nq, nq, N]``, ``∂τ/∂q̇ [nq, nq, N]`` (row = τ index).
+
+        Analytic, in world-frame spatial algebra (in the spirit of Carpentier & Mansard, RSS 2018).
+        With ``S_k`` the world motion axis of joint ``k``, a change of ``q_k`` moves the subtree of
+        ``k`` rigidly (``∂S_j/∂q_k = S_k × S_j``). With ``w_k = S_k × v_k``,
+        ``Ψ_k = S_k × a_k − w_k × v_k``, ``B_i = v_i ×* I_i − I_i v_i × + (· ×* h_i)`` and the
+        subtree sums ``I^C``, ``B^C``, ``F^C``:
+        ``∂τ_j/∂q_k = −S_j·(I^C_j Ψ_k + B^C_j w_k)``, ``∂τ_j/∂q̇_k = S_j·(B^C_j S_k − 2 I^C_j w_k)``
+        for ``k ⪯ j``, and ``∂τ_j/∂q_k = S_j·(S_k ×* F^C_k − I^C_k Ψ_k − B^C_k w_k)``,
+        ``∂τ_j/∂q̇_k = S_j·(B^C_k S_k − 2 I^C_k w_k)`` for ``k ≻ j``. ``B_i`` is kept as 3x3 blocks
+        (``B_22 = 0``); everything else is vectors, so the cost is O(nq²) small vector ops.
+        """
+        n = self.nq
+        n_samples = q.shape[1]
+        wr, wp = self._world_poses(q, prm)
+        eye = prm["eye"]
+        zero3 = torch.zeros(3, n_samples, dtype=q.dtype, device=q.device)
+        a_base = (zero3, (-prm["gravity"]).expand(3, n_samples))
+        v_l: list[_Sp] = []
+        a_l: list[_Sp] = []
+        s_l: list[_Sp] = []
+        w_l: list[_Sp] = []
+        psi_l: list[_Sp] = []
+        f_l: list[_Sp] = []
+        mass: list[torch.Tensor] = []
+        first: list[torch.Tensor] = []
+        rot_inertia: list[torch.Tensor] = []
+        b11: list[torch.Tensor] = []
+        b12: list[torch.Tensor] = []
+        b21: list[torch.Tensor] = []
+        for i in range(n):
+            r = wr[i]
+            p = wp[i].expand(3, n_samples)
+            ax = _mv(r, prm["axes"][i]).expand(3, n_samples)
+            s_i = (ax, _cross(p, ax)) if self._revolute[i] else (zero3, ax)
+            par = self.parents[i]
+            if par < 0:
+                v_i = (s_i[0] * qd[i], s_i[1] * qd[i])
+                a_p = a_base
+            else:
+                v_i = _sp_add(v_l[par], s_i, qd[i])
+                a_p = a_l[par]
+            a_i = _sp_add(_sp_add(a_p, s_i, qdd[i]), _crm(v_i, s_i), qd[i])
+            # world-frame inertia about the origin: mass m, first moment h, rotational I_o
+            m = prm["mass"][i]
+            c = _mv(r, prm["first_moment"][i]).expand(3, n_samples)
+            h = c + m * p
+            i_o = (
+                _mm(_mm(r, prm["inertia"][i]), r.transpose(0, 1))
+                + m * (_dot(p, p) * eye - _outer(p, p))
+                - (_outer(c, p) + _outer(p, c) - 2.0 * _dot(p, c) * eye)
+            )
+            mom = _sp_inertia(m, h, i_o, v_i)
+            f_i = _sp_add(_sp_inertia(m, h, i_o, a_i), _crf(v_i, mom))
+            # X = crf(v) I6 = [[W I_o − V [h]×, W [h]× + m V], [−W [h]×, m W]];
+            # B = X + Xᵀ + [[−[n]×, −[f]×], [−[f]×, 0]] with (n, f) the momentum
+            hs = _skew(h)
+            w_hs = _cross(v_i[0], hs)
+            x11 = _cross(v_i[0], i_o) - _cross(v_i[1], hs)
+            x12 = w_hs + m * _skew(v_i[1])
+            x21 = -w_hs
+            fsk = _skew(mom[1])
+            b11.append(x11 + x11.transpose(0, 1) - _skew(mom[0]))
+            b12.append(x12 + x21.transpose(0, 1) - fsk)
+            b21.append(x21 + x12.transpose(0, 1) - fsk)
+            w_i = _crm(s_i, v_i)
+            v_l.append(v_i)
+            a_l.append(a_i)
+            s_l.append(s_i)
+            w_l.append(w_i)
+            psi_l.append(_sp_add(_crm(s_i, a_i), _crm(w_i, v_i), -1.0))
+            f_l.append(f_i)
+            mass.append(m)
+            first.append(h)
+            rot_inertia.append(i_o)
+        for i in reversed(range(n)):  # subtree (composite) sums; world frame: plain sums
+            par = self.parents[i]
+            if par >= 0:
+                mass[par] = mass[par] + mass[i]
+                first[par] = first[par] + first[i]
+                rot_inertia[par] = rot_inertia[par] + rot_inertia[i]
+                b11[par] = b11[par] + b11[i]
+                b12[par] = b12[par] + b12[i]
+                b21[par] = b21[par] + b21[i]
+                f_l[par] = _sp_add(f_l[par], f_l[i])
+        zero = torch.zeros(n_samples, dtype=q.dtype, device=q.device)
+        dq = [[zero] * n for _ in range(n)]
+        dv = [[zero] * n for _ in range(n)]
+        tau = []
+        for j in range(n):
+
+            def inertia_c(x: _Sp, j: int = j) -> _Sp:
+                return _sp_inertia(mass[j], first[j], rot_inertia[j], x)
+
+            def b_c(x: _Sp, j: int = j) -> _Sp:
+                return _mv(b11[j], x[0]) + _mv(b12[j], x[1]), _mv(b21[j], x[0])
+
+            s_j = s_l[j]
+            u_j = inertia_c(s_j)  # I^C_j S_j (I^C symmetric)
+            bt_j = (_mtv(b11[j], s_j[0]) + _mtv(b21[j], s_j[1]), _mtv(b12[j], s_j[0]))  # B^Cᵀ S
+            cols = [*self.ancestors[j], j]
+            psi = _sp_stack([psi_l[k] for k in cols])
+            ww = _sp_stack([w_l[k] for k in cols])
+            ss = _sp_stack([s_l[k] for k in cols])
+            u_w = _sp_dot_cols(u_j, ww)
+            row_q = -(_sp_dot_cols(u_j, psi) + _sp_dot_cols(bt_j, ww))
+            row_v = _sp_dot_cols(bt_j, ss) - 2.0 * u_w
+            for idx, k in enumerate(cols):
+                dq[j][k] = row_q[idx]
+                dv[j][k] = row_v[idx]
+            tau.append(_sp_dot(s_j, f_l[j]))
+            if self.ancestors[j]:
+                w_j = w_l[j]
+                y = _sp_add(_sp_add(_crf(s_j, f_l[j]), inertia_c(psi_l[j]), -1.0), b_c(w_j), -1.0)
+                z = _sp_add(b_c(s_j), inertia_c(w_j), -2.0)
+                anc = _sp_stack([s_l[a] for a in self.ancestors[j]])
+                col_q = _sp_dot_cols(y, anc)
+                col_v = _sp_dot_cols(z, anc)
+                for idx, a in enumerate(self.ancestors[j]):
+                    dq[a][j] = col_q[idx]
+                    dv[a][j] = col_v[idx]
+        d_q = torch.stack([torch.stack(row) for row in dq])
+        d_v = torch.stack([torch.stack(row) for row in dv])
+        return torch.stack(tau), d_q, d_v
+
+    def inverse_dynamics_derivatives(
+        self, q: torch.Tensor, qd: torch.Tensor, qdd: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Analytic ``∂τ/∂q`` and ``∂τ/∂q̇`` ``[..., nq, nq]`` of :meth:`inverse_dynamics`."""
+        self._check("q", q)
+        self._check("qd", qd)
+        self._check("qdd", qdd)
+        batch, (qc, qdc, qddc) = self._flat(q, qd, qdd)
+        _, d_q, d_v = self._rnea_derivatives(qc, qdc, qddc, self._params(qc))
+        shape = (*batch, self.nq, self.nq)
+        return d_q.permute(2, 0, 1).reshape(shape), d_v.permute(2, 0, 1).reshape(shape)
 
     def _flat(self, *xs: torch.Tensor) -> tuple[torch.Size, list[torch.Tensor]]:
         xs = torch.broadcast_tensors(*xs)
