@@ -11,7 +11,6 @@ fi
 stamp=.venv/.torchrl_veronica_installed
 if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
   echo "[setup] installing torch==2.13.0 (CPU) and the project (first run takes a few minutes)" >&2
-  .venv/bin/python -m pip install -q --upgrade pip >&2
   .venv/bin/python -m pip install -q "torch==2.13.0" >&2
   .venv/bin/python -m pip install -q -e ".[test,dev,crocoddyl]" >&2
   touch "$stamp"
