@@ -1,0 +1,35 @@
+"""BoxDDP solves the registered tasks: cart-pole swing-up ends upright, kuka3_reach ends at the
+goal (end-effector distance from the model's forward kinematics)."""
+
+import pytest
+import torch
+
+from torchrl_veronica.tasks import make_task
+from torchrl_veronica.teacher import BoxDDP, QuadraticCost
+
+
+def _solve(task, n, seed, **kw):
+    init = task.sample(n, generator=torch.Generator().manual_seed(seed))
+    ddp = BoxDDP(task.dynamics, QuadraticCost(task.Q, task.R, task.Qf), task.horizon, **kw)
+    out = ddp.solve(init["state"], x_goal=task.goal_state(init["goal"]))
+    return init, out
+
+
+@pytest.mark.slow
+def test_cartpole_swingup_ends_upright():
+    task = make_task("cartpole_swingup")
+    init, out = _solve(task, 64, 0, max_iterations=300, tolerance=1e-6)
+    final = out["state"][:, -1]
+    tip_error = task.task_error(final, init["goal"])  # pole tip to its upright position (m)
+    upright = (torch.cos(final[:, 1]) > 0.98) & (tip_error < 0.1)
+    assert upright.float().mean() >= 0.95, tip_error
+    assert (out["action"].abs() <= task.control_high + 1e-6).all()
+
+
+@pytest.mark.slow
+def test_kuka3_reach_ends_within_1cm():
+    task = make_task("kuka3_reach")
+    init, out = _solve(task, 8, 0, max_iterations=100, tolerance=1e-6)
+    err = task.task_error(out["state"][:, -1], init["goal"])
+    assert (err < 0.01).all(), err
+    assert (out["action"].abs() <= task.control_high + 1e-6).all()
