@@ -154,8 +154,9 @@ def test_float32_and_jacrev_through_forward_dynamics():
     got = m32.forward_dynamics(q.float(), qd.float(), tau.float())
     assert got.dtype == torch.float32
     torch.testing.assert_close(got.double(), ref, rtol=1e-3, atol=1e-3)
-    # float64 buffers are the default: float32 inputs are served in float32
+    # float32 inputs are served in float32; a float32 round trip keeps float64 precision
     assert RigidBodyModel.from_urdf(KUKA).mass_matrix(q.float()).dtype == torch.float32
+    torch.testing.assert_close(m32.double().forward_dynamics(q, qd, tau), ref, rtol=0, atol=1e-12)
     jac = jacrev(model.forward_dynamics, argnums=0)(q[0], qd[0], tau[0])
     h = 1e-6
     eye = torch.eye(7, dtype=torch.float64)

@@ -126,10 +126,9 @@ class RigidBodyDynamics(Dynamics):
         n_samples = q.shape[1]
         tau = self.joint_torques(u.reshape(-1, nu)).transpose(0, 1)
         prm = model._params(q)
-        qdd, chol, inv_diag = model._forward_dynamics(q, qd, tau, prm)
-
-        _, d_q, d_qd = model._rnea_derivatives(q, qd, qdd, prm)  # [nq, nq, N] each
-        damping = model.joint_damping.to(x)
+        # one world-frame pass: H, b, q̈ and the RNEA partials at q̈ ([nq, nq, N] each)
+        _, chol, inv_diag, d_q, d_qd = model._forward_dynamics_derivatives(q, qd, tau, prm)
+        damping = prm["damping"].squeeze(-1)
         d_damp = torch.cat(
             [torch.zeros(nq, nq, dtype=x.dtype, device=x.device), torch.diag(damping)]
         )

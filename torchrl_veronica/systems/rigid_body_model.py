@@ -349,8 +349,20 @@ class RigidBodyModel(torch.nn.Module):
         self.register_buffer("tree_rot_skew", rot0 @ skew)
         self.register_buffer("tree_rot_skew2", rot0 @ skew @ skew)
         self.register_buffer("tree_rot_axis", (rot0 @ ax.unsqueeze(-1)).squeeze(-1))
-        # Buffers stay float64 (full precision) until the module is cast; every method casts them
-        # to the dtype/device of its input.
+        # Float64 master copies of every constant; methods use them cast to their input's
+        # dtype/device (see _params), so the buffers' own dtype never limits precision.
+        self._master = {
+            k: getattr(self, k).detach().clone()
+            for k in (
+                *self._PARAMS,
+                "mass",
+                "gravity",
+                "joint_damping",
+                "link_rotation",
+                "link_translation",
+            )
+        }
+        self._param_cache: dict = {}
 
     _PARAMS = (
         "tree_rotation",
@@ -364,12 +376,24 @@ class RigidBodyModel(torch.nn.Module):
     )
 
     def _params(self, like: torch.Tensor) -> dict:
-        """Buffers cast to ``like``, per body, in component-major shapes (trailing 1)."""
-        kw = {"device": like.device, "dtype": like.dtype}
-        prm = {k: getattr(self, k).to(**kw).unsqueeze(-1).unbind(0) for k in self._PARAMS}
-        prm["mass"] = self.mass.to(**kw).unbind(0)
-        prm["gravity"] = self.gravity.to(**kw).unsqueeze(-1)
-        prm["eye"] = torch.eye(3, **kw).unsqueeze(-1)
+        """Model constants in ``like``'s dtype/device, per body, component-major (trailing 1).
+
+        Built from the float64 copies taken at construction (so ``.float()`` then ``.double()``
+        loses no precision) and cached per (dtype, device).
+        """
+        key = (like.dtype, like.device)
+        prm = self._param_cache.get(key)
+        if prm is None:
+            kw = {"device": like.device, "dtype": like.dtype}
+            mst = self._master
+            prm = {k: mst[k].to(**kw).unsqueeze(-1).unbind(0) for k in self._PARAMS}
+            prm["mass"] = mst["mass"].to(**kw).unbind(0)
+            prm["gravity"] = mst["gravity"].to(**kw).unsqueeze(-1)
+            prm["eye"] = torch.eye(3, **kw).unsqueeze(-1)
+            prm["damping"] = mst["joint_damping"].to(**kw).unsqueeze(-1)
+            prm["link_rotation"] = mst["link_rotation"].to(**kw)
+            prm["link_translation"] = mst["link_translation"].to(**kw)
+            self._param_cache[key] = prm
         return prm
 
     # ------------------------------------------------------------------ construction
@@ -647,12 +671,13 @@ class RigidBodyModel(torch.nn.Module):
             raise ValueError(f"unknown link {link!r}; choose from {self.link_names}")
         b = self._link_body[link]
         row = self._link_row[link]
-        r_l = self.link_rotation[row].to(q)
-        p_l = self.link_translation[row].to(q)
+        prm = self._params(q)
+        r_l = prm["link_rotation"][row]
+        p_l = prm["link_translation"][row]
         batch = q.shape[:-1]
         if b < 0:
             return r_l.expand(*batch, 3, 3), p_l.expand(*batch, 3)
-        wr, wp = self._world_poses(_to_cm(q, self.nq), self._params(q))
+        wr, wp = self._world_poses(_to_cm(q, self.nq), prm)
         rot = _mm(wr[b], r_l.unsqueeze(-1)).expand(3, 3, -1)
         pos = (wp[b] + _mv(wr[b], p_l.unsqueeze(-1))).expand(3, -1)
         return rot.permute(2, 0, 1).reshape(*batch, 3, 3), pos.transpose(0, 1).reshape(*batch, 3)
@@ -768,11 +793,166 @@ class RigidBodyModel(torch.nn.Module):
         self, q: torch.Tensor, qd: torch.Tensor, tau: torch.Tensor, prm: dict
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """``q̈ [nq, N]`` and the Cholesky factors of ``H``, component-major."""
-        damping = self.joint_damping.to(tau).unsqueeze(-1)
+        damping = prm["damping"]
         rhs = tau - damping * qd - self._rnea(q, qd, torch.zeros_like(qd), prm)
         chol, inv_diag = _cholesky(self._crba(q, prm))
         qdd = _cholesky_solve(chol, inv_diag, rhs.unsqueeze(1)).squeeze(1)
         return qdd, chol, inv_diag
+
+    def _world_terms(self, q: torch.Tensor, qd: torch.Tensor, prm: dict) -> dict:
+        """World-frame spatial quantities that do not depend on ``q̈`` (component-major).
+
+        Per body: motion axis ``S``, velocity ``v``, velocity-product + gravity acceleration
+        ``a⁰`` (the acceleration at ``q̈ = 0``), ``w = S × v``, inertia ``(m, h, I_o)`` about the
+        world origin, momentum; subtree sums of the inertia and of ``B`` (3x3 blocks ``b11``,
+        ``b12``, ``b21``; ``b22 = 0``).
+        """
+        n = self.nq
+        n_samples = q.shape[1]
+        wr, wp = self._world_poses(q, prm)
+        eye = prm["eye"]
+        zero3 = torch.zeros(3, n_samples, dtype=q.dtype, device=q.device)
+        a_base = (zero3, (-prm["gravity"]).expand(3, n_samples))
+        t: dict[str, list] = {
+            k: [] for k in ("s", "v", "a0", "w", "mom", "m", "h", "io", "b11", "b12", "b21")
+        }
+        for i in range(n):
+            r = wr[i]
+            p = wp[i].expand(3, n_samples)
+            ax = _mv(r, prm["axes"][i]).expand(3, n_samples)
+            s_i = (ax, _cross(p, ax)) if self._revolute[i] else (zero3, ax)
+            par = self.parents[i]
+            if par < 0:
+                v_i = (s_i[0] * qd[i], s_i[1] * qd[i])
+                a_p = a_base
+            else:
+                v_i = _sp_add(t["v"][par], s_i, qd[i])
+                a_p = t["a0"][par]
+            a0_i = _sp_add(a_p, _crm(v_i, s_i), qd[i])
+            m = prm["mass"][i]
+            c = _mv(r, prm["first_moment"][i]).expand(3, n_samples)
+            h = c + m * p
+            i_o = (
+                _mm(_mm(r, prm["inertia"][i]), r.transpose(0, 1))
+                + m * (_dot(p, p) * eye - _outer(p, p))
+                - (_outer(c, p) + _outer(p, c) - 2.0 * _dot(p, c) * eye)
+            )
+            mom = _sp_inertia(m, h, i_o, v_i)
+            # X = crf(v) I6 = [[W I_o − V [h]×, W [h]× + m V], [−W [h]×, m W]];
+            # B = X + Xᵀ + [[−[n]×, −[f]×], [−[f]×, 0]] with (n, f) the momentum
+            hs = _skew(h)
+            w_hs = _cross(v_i[0], hs)
+            x11 = _cross(v_i[0], i_o) - _cross(v_i[1], hs)
+            x12 = w_hs + m * _skew(v_i[1])
+            x21 = -w_hs
+            fsk = _skew(mom[1])
+            for k, val in (
+                ("s", s_i),
+                ("v", v_i),
+                ("a0", a0_i),
+                ("w", _crm(s_i, v_i)),
+                ("mom", mom),
+                ("m", m),
+                ("h", h),
+                ("io", i_o),
+                ("b11", x11 + x11.transpose(0, 1) - _skew(mom[0])),
+                ("b12", x12 + x21.transpose(0, 1) - fsk),
+                ("b21", x21 + x12.transpose(0, 1) - fsk),
+            ):
+                t[k].append(val)
+        comp = {k: list(t[k]) for k in ("m", "h", "io", "b11", "b12", "b21")}
+        for i in reversed(range(n)):  # subtree sums; in the world frame they are plain sums
+            par = self.parents[i]
+            if par >= 0:
+                for lst in comp.values():
+                    lst[par] = lst[par] + lst[i]
+        t.update({k + "C": v for k, v in comp.items()})
+        # u_j = I^C_j S_j (I^C symmetric): H_jk = u_j · S_k for k ⪯ j (world-frame CRBA)
+        t["u"] = [_sp_inertia(t["mC"][j], t["hC"][j], t["ioC"][j], t["s"][j]) for j in range(n)]
+        return t
+
+    def _world_mass_matrix(self, t: dict) -> torch.Tensor:
+        """``H [nq, nq, N]`` from :meth:`_world_terms`."""
+        n = self.nq
+        zero = torch.zeros_like(t["s"][0][0][0])
+        entries = [[zero] * n for _ in range(n)]
+        for j in range(n):
+            cols = [*self.ancestors[j], j]
+            row = _sp_dot_cols(t["u"][j], _sp_stack([t["s"][k] for k in cols]))
+            for idx, k in enumerate(cols):
+                entries[j][k] = row[idx]
+                entries[k][j] = row[idx]
+        return torch.stack([torch.stack(r) for r in entries])
+
+    def _world_rnea(self, t: dict, qdd: torch.Tensor | None) -> tuple[torch.Tensor, list, list]:
+        """``τ [nq, N]`` at ``q̈`` (``None`` = 0), with per-body ``a`` and subtree forces ``F^C``."""
+        n = self.nq
+        a_l, f_l = [], []
+        for i in range(n):
+            a_i = t["a0"][i]
+            if qdd is not None:
+                par = self.parents[i]
+                acc = (t["s"][i][0] * qdd[i], t["s"][i][1] * qdd[i])
+                if par >= 0:
+                    acc = _sp_add(acc, a_l[par])
+                    acc = _sp_add(acc, t["a0"][par], -1.0)
+                a_i = _sp_add(a_i, acc)
+            a_l.append(a_i)
+            f_l.append(
+                _sp_add(
+                    _sp_inertia(t["m"][i], t["h"][i], t["io"][i], a_i), _crf(t["v"][i], t["mom"][i])
+                )
+            )
+        for i in reversed(range(n)):
+            par = self.parents[i]
+            if par >= 0:
+                f_l[par] = _sp_add(f_l[par], f_l[i])
+        tau = torch.stack([_sp_dot(t["s"][j], f_l[j]) for j in range(n)])
+        return tau, a_l, f_l
+
+    def _world_derivatives(
+        self, t: dict, a_l: list, f_l: list
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``∂τ/∂q``, ``∂τ/∂q̇`` ``[nq, nq, N]`` from :meth:`_world_terms` / :meth:`_world_rnea`."""
+        n = self.nq
+        s_l, w_l = t["s"], t["w"]
+        psi_l = [_sp_add(_crm(s_l[i], a_l[i]), _crm(w_l[i], t["v"][i]), -1.0) for i in range(n)]
+        b11, b12, b21 = t["b11C"], t["b12C"], t["b21C"]
+        zero = torch.zeros_like(s_l[0][0][0])
+        dq = [[zero] * n for _ in range(n)]
+        dv = [[zero] * n for _ in range(n)]
+        for j in range(n):
+
+            def inertia_c(x: _Sp, j: int = j) -> _Sp:
+                return _sp_inertia(t["mC"][j], t["hC"][j], t["ioC"][j], x)
+
+            def b_c(x: _Sp, j: int = j) -> _Sp:
+                return _mv(b11[j], x[0]) + _mv(b12[j], x[1]), _mv(b21[j], x[0])
+
+            s_j, u_j = s_l[j], t["u"][j]
+            bt_j = (_mtv(b11[j], s_j[0]) + _mtv(b21[j], s_j[1]), _mtv(b12[j], s_j[0]))  # B^Cᵀ S
+            cols = [*self.ancestors[j], j]
+            psi = _sp_stack([psi_l[k] for k in cols])
+            ww = _sp_stack([w_l[k] for k in cols])
+            ss = _sp_stack([s_l[k] for k in cols])
+            row_q = -(_sp_dot_cols(u_j, psi) + _sp_dot_cols(bt_j, ww))
+            row_v = _sp_dot_cols(bt_j, ss) - 2.0 * _sp_dot_cols(u_j, ww)
+            for idx, k in enumerate(cols):
+                dq[j][k] = row_q[idx]
+                dv[j][k] = row_v[idx]
+            if self.ancestors[j]:
+                w_j = w_l[j]
+                y = _sp_add(_sp_add(_crf(s_j, f_l[j]), inertia_c(psi_l[j]), -1.0), b_c(w_j), -1.0)
+                z = _sp_add(b_c(s_j), inertia_c(w_j), -2.0)
+                anc = _sp_stack([s_l[a] for a in self.ancestors[j]])
+                col_q = _sp_dot_cols(y, anc)
+                col_v = _sp_dot_cols(z, anc)
+                for idx, a in enumerate(self.ancestors[j]):
+                    dq[a][j] = col_q[idx]
+                    dv[a][j] = col_v[idx]
+        d_q = torch.stack([torch.stack(row) for row in dq])
+        d_v = torch.stack([torch.stack(row) for row in dv])
+        return d_q, d_v
 
     def _rnea_derivatives(
         self, q: torch.Tensor, qd: torch.Tensor, qdd: torch.Tensor, prm: dict
@@ -789,118 +969,23 @@ class RigidBodyModel(torch.nn.Module):
         ``∂τ_j/∂q̇_k = S_j·(B^C_k S_k − 2 I^C_k w_k)`` for ``k ≻ j``. ``B_i`` is kept as 3x3 blocks
         (``B_22 = 0``); everything else is vectors, so the cost is O(nq²) small vector ops.
         """
-        n = self.nq
-        n_samples = q.shape[1]
-        wr, wp = self._world_poses(q, prm)
-        eye = prm["eye"]
-        zero3 = torch.zeros(3, n_samples, dtype=q.dtype, device=q.device)
-        a_base = (zero3, (-prm["gravity"]).expand(3, n_samples))
-        v_l: list[_Sp] = []
-        a_l: list[_Sp] = []
-        s_l: list[_Sp] = []
-        w_l: list[_Sp] = []
-        psi_l: list[_Sp] = []
-        f_l: list[_Sp] = []
-        mass: list[torch.Tensor] = []
-        first: list[torch.Tensor] = []
-        rot_inertia: list[torch.Tensor] = []
-        b11: list[torch.Tensor] = []
-        b12: list[torch.Tensor] = []
-        b21: list[torch.Tensor] = []
-        for i in range(n):
-            r = wr[i]
-            p = wp[i].expand(3, n_samples)
-            ax = _mv(r, prm["axes"][i]).expand(3, n_samples)
-            s_i = (ax, _cross(p, ax)) if self._revolute[i] else (zero3, ax)
-            par = self.parents[i]
-            if par < 0:
-                v_i = (s_i[0] * qd[i], s_i[1] * qd[i])
-                a_p = a_base
-            else:
-                v_i = _sp_add(v_l[par], s_i, qd[i])
-                a_p = a_l[par]
-            a_i = _sp_add(_sp_add(a_p, s_i, qdd[i]), _crm(v_i, s_i), qd[i])
-            # world-frame inertia about the origin: mass m, first moment h, rotational I_o
-            m = prm["mass"][i]
-            c = _mv(r, prm["first_moment"][i]).expand(3, n_samples)
-            h = c + m * p
-            i_o = (
-                _mm(_mm(r, prm["inertia"][i]), r.transpose(0, 1))
-                + m * (_dot(p, p) * eye - _outer(p, p))
-                - (_outer(c, p) + _outer(p, c) - 2.0 * _dot(p, c) * eye)
-            )
-            mom = _sp_inertia(m, h, i_o, v_i)
-            f_i = _sp_add(_sp_inertia(m, h, i_o, a_i), _crf(v_i, mom))
-            # X = crf(v) I6 = [[W I_o − V [h]×, W [h]× + m V], [−W [h]×, m W]];
-            # B = X + Xᵀ + [[−[n]×, −[f]×], [−[f]×, 0]] with (n, f) the momentum
-            hs = _skew(h)
-            w_hs = _cross(v_i[0], hs)
-            x11 = _cross(v_i[0], i_o) - _cross(v_i[1], hs)
-            x12 = w_hs + m * _skew(v_i[1])
-            x21 = -w_hs
-            fsk = _skew(mom[1])
-            b11.append(x11 + x11.transpose(0, 1) - _skew(mom[0]))
-            b12.append(x12 + x21.transpose(0, 1) - fsk)
-            b21.append(x21 + x12.transpose(0, 1) - fsk)
-            w_i = _crm(s_i, v_i)
-            v_l.append(v_i)
-            a_l.append(a_i)
-            s_l.append(s_i)
-            w_l.append(w_i)
-            psi_l.append(_sp_add(_crm(s_i, a_i), _crm(w_i, v_i), -1.0))
-            f_l.append(f_i)
-            mass.append(m)
-            first.append(h)
-            rot_inertia.append(i_o)
-        for i in reversed(range(n)):  # subtree (composite) sums; world frame: plain sums
-            par = self.parents[i]
-            if par >= 0:
-                mass[par] = mass[par] + mass[i]
-                first[par] = first[par] + first[i]
-                rot_inertia[par] = rot_inertia[par] + rot_inertia[i]
-                b11[par] = b11[par] + b11[i]
-                b12[par] = b12[par] + b12[i]
-                b21[par] = b21[par] + b21[i]
-                f_l[par] = _sp_add(f_l[par], f_l[i])
-        zero = torch.zeros(n_samples, dtype=q.dtype, device=q.device)
-        dq = [[zero] * n for _ in range(n)]
-        dv = [[zero] * n for _ in range(n)]
-        tau = []
-        for j in range(n):
+        t = self._world_terms(q, qd, prm)
+        tau, a_l, f_l = self._world_rnea(t, qdd)
+        return (tau, *self._world_derivatives(t, a_l, f_l))
 
-            def inertia_c(x: _Sp, j: int = j) -> _Sp:
-                return _sp_inertia(mass[j], first[j], rot_inertia[j], x)
-
-            def b_c(x: _Sp, j: int = j) -> _Sp:
-                return _mv(b11[j], x[0]) + _mv(b12[j], x[1]), _mv(b21[j], x[0])
-
-            s_j = s_l[j]
-            u_j = inertia_c(s_j)  # I^C_j S_j (I^C symmetric)
-            bt_j = (_mtv(b11[j], s_j[0]) + _mtv(b21[j], s_j[1]), _mtv(b12[j], s_j[0]))  # B^Cᵀ S
-            cols = [*self.ancestors[j], j]
-            psi = _sp_stack([psi_l[k] for k in cols])
-            ww = _sp_stack([w_l[k] for k in cols])
-            ss = _sp_stack([s_l[k] for k in cols])
-            u_w = _sp_dot_cols(u_j, ww)
-            row_q = -(_sp_dot_cols(u_j, psi) + _sp_dot_cols(bt_j, ww))
-            row_v = _sp_dot_cols(bt_j, ss) - 2.0 * u_w
-            for idx, k in enumerate(cols):
-                dq[j][k] = row_q[idx]
-                dv[j][k] = row_v[idx]
-            tau.append(_sp_dot(s_j, f_l[j]))
-            if self.ancestors[j]:
-                w_j = w_l[j]
-                y = _sp_add(_sp_add(_crf(s_j, f_l[j]), inertia_c(psi_l[j]), -1.0), b_c(w_j), -1.0)
-                z = _sp_add(b_c(s_j), inertia_c(w_j), -2.0)
-                anc = _sp_stack([s_l[a] for a in self.ancestors[j]])
-                col_q = _sp_dot_cols(y, anc)
-                col_v = _sp_dot_cols(z, anc)
-                for idx, a in enumerate(self.ancestors[j]):
-                    dq[a][j] = col_q[idx]
-                    dv[a][j] = col_v[idx]
-        d_q = torch.stack([torch.stack(row) for row in dq])
-        d_v = torch.stack([torch.stack(row) for row in dv])
-        return torch.stack(tau), d_q, d_v
+    def _forward_dynamics_derivatives(
+        self, q: torch.Tensor, qd: torch.Tensor, tau: torch.Tensor, prm: dict
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """World-frame pass: ``q̈``, Cholesky factors of ``H``, ``∂ID/∂q``, ``∂ID/∂q̇`` at ``q̈``."""
+        t = self._world_terms(q, qd, prm)
+        bias, _, _ = self._world_rnea(t, None)
+        damping = prm["damping"]
+        chol, inv_diag = _cholesky(self._world_mass_matrix(t))
+        rhs = tau - damping * qd - bias
+        qdd = _cholesky_solve(chol, inv_diag, rhs.unsqueeze(1)).squeeze(1)
+        _, a_l, f_l = self._world_rnea(t, qdd)
+        d_q, d_v = self._world_derivatives(t, a_l, f_l)
+        return qdd, chol, inv_diag, d_q, d_v
 
     def inverse_dynamics_derivatives(
         self, q: torch.Tensor, qd: torch.Tensor, qdd: torch.Tensor
