@@ -60,13 +60,14 @@ def crocoddyl_problem(task, x0, x_goal):
     return crocoddyl.ShootingProblem(x0, [running] * task.horizon, terminal)
 
 
-def solve_crocoddyl(task, x0, x_goal, tolerance, max_iterations):
+def solve_crocoddyl(task, x0, x_goal, tolerance, max_iterations, threads=1):
     """Solve each problem in turn; return (seconds per trajectory, costs, iterations)."""
     import crocoddyl
 
     costs, iters, elapsed = [], [], 0.0
     for i in range(x0.shape[0]):
         problem = crocoddyl_problem(task, x0[i], x_goal[i])
+        problem.nthreads = threads  # its OpenMP default spins badly on a shared CPU
         solver = crocoddyl.SolverBoxFDDP(problem)
         solver.th_stop = tolerance
         us = [np.zeros(problem.runningModels[0].nu)] * task.horizon
@@ -89,6 +90,7 @@ def main() -> None:
     p.add_argument("--dtype", choices=["float32", "float64"], default="float64")
     p.add_argument("--device", default="cpu")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--croc-threads", type=int, default=1)
     args = p.parse_args()
 
     dtype = getattr(torch, args.dtype)
@@ -121,12 +123,14 @@ def main() -> None:
         croc = (sec, c_costs, c_iters)
         print(
             f"Crocoddyl BoxFDDP: {n_croc} problems solved one after another, "
-            f"{sec * 1e3:.1f} ms/trajectory (mean {c_iters.mean():.1f} iterations); "
+            f"{args.croc_threads} thread(s), {sec * 1e3:.1f} ms/trajectory "
+            f"(mean {c_iters.mean():.1f} iterations); "
             f"throughput extrapolated as 1/(time per trajectory)."
         )
     header = (
         f"{'B':>6} {'ours traj/s':>12} {'croc traj/s':>12} {'ratio':>8} "
-        f"{'ours iters':>10} {'ours cost*':>12} {'croc cost*':>12} {'cost ratio':>10}"
+        f"{'ours iters':>10} {'ms/iter':>9} {'ours cost*':>12} {'croc cost*':>12} "
+        f"{'cost ratio':>10}"
     )
     print(header)
     for B in args.batch_sizes:
@@ -141,20 +145,22 @@ def main() -> None:
         m = min(B, n_croc)
         ours_cost = float(out["cost"][:m].double().mean())
         iters = float(out["iterations"].double().mean())
+        per_iter = 1e3 * el / max(int(out["iterations"].max()), 1)
         if croc is not None:
             croc_rate = 1.0 / croc[0]
             croc_cost = float(croc[1][:m].mean())
             print(
                 f"{B:>6} {ours_rate:>12.2f} {croc_rate:>12.2f} {ours_rate / croc_rate:>8.3f} "
-                f"{iters:>10.1f} {ours_cost:>12.4f} {croc_cost:>12.4f} "
+                f"{iters:>10.1f} {per_iter:>9.1f} {ours_cost:>12.4f} {croc_cost:>12.4f} "
                 f"{ours_cost / croc_cost:>10.5f}"
             )
         else:
             print(
-                f"{B:>6} {ours_rate:>12.2f} {'n/a':>12} {'n/a':>8} {iters:>10.1f} "
+                f"{B:>6} {ours_rate:>12.2f} {'n/a':>12} {'n/a':>8} {iters:>10.1f} {per_iter:>9.1f} "
                 f"{ours_cost:>12.4f}"
             )
     print(f"* mean final cost over the first min(B, {n_croc}) problems (the ones both solved).")
+    print("ms/iter: wall time of our batched solve divided by its largest iteration count.")
 
 
 if __name__ == "__main__":

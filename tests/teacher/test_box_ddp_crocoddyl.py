@@ -57,6 +57,7 @@ def crocoddyl_problem(task, x0, x_goal):
 
 def solve_crocoddyl(task, x0, x_goal, tolerance, max_iterations=200):
     problem = crocoddyl_problem(task, x0, x_goal)
+    problem.nthreads = 1
     solver = crocoddyl.SolverBoxFDDP(problem)
     solver.th_stop = tolerance
     us = [np.zeros(problem.runningModels[0].nu)] * task.horizon

@@ -30,7 +30,9 @@ __all__ = ["ADMMTeacher"]
 
 STATE_TO = "state_to"
 ACTION_TO = "action_to"
-_VARS = (STATE_TO, ACTION_TO, keys.STATE_PL, keys.ACTION_PL, keys.DUAL_STATE, keys.DUAL_ACTION)
+#: per-trajectory solver outputs kept by ``state_dict`` (states/actions live in the variables,
+#: feedback gains are not kept: they are large and recomputed by the next TO update).
+_SUMMARY = (keys.COST, "task_cost", keys.CONVERGED, keys.ITERATIONS)
 
 
 def _rms_norm(d: torch.Tensor) -> float:
@@ -274,14 +276,17 @@ class ADMMTeacher:
 
     # ------------------------------------------------------------------ resume
     def state_dict(self) -> dict:
-        """Plain dict (tensors on CPU) for ``torch.save``."""
+        """Plain dict (tensors on CPU) for ``torch.save``: iteration, initial conditions, the
+        ADMM variables and a summary of the last TO solution (costs, convergence)."""
         return {
             "iteration": self.iteration,
             "rho_x": self.rho_x,
             "rho_u": self.rho_u,
             "initial": None if self.initial is None else self.initial.cpu().to_dict(),
             "variables": None if self.variables is None else self.variables.cpu().to_dict(),
-            "solution": None if self.solution is None else self.solution.cpu().to_dict(),
+            "solution": None
+            if self.solution is None
+            else self.solution.select(*_SUMMARY).cpu().to_dict(),
             "pl_change": self._pl_change,
         }
 
@@ -307,6 +312,6 @@ class ADMMTeacher:
             self.variables.batch_size = self.variables.get(keys.STATE_PL).shape[:1]
         self.solution = td(state["solution"])
         if self.solution is not None:
-            self.solution.batch_size = self.solution.get(keys.STATE).shape[:1]
+            self.solution.batch_size = self.solution.get(keys.COST).shape[:1]
         pl = state.get("pl_change")
         self._pl_change = None if pl is None else (float(pl[0]), float(pl[1]))
