@@ -6,7 +6,7 @@ task:
   name: cartpole_swingup
   num_initial_conditions: 32
 teacher:
-  max_iterations: 30
+  max_iterations: 25
   tolerance: 1.0e-5
 admm:
   rho_x: 10.0
@@ -28,8 +28,8 @@ loss:
   init_std: 1.0e-3
   follower: sgd
 learner:
-  epochs: 60
-  batch_size: 64
+  epochs: 40
+  batch_size: 128
   lr: 1.0e-2
   weight_decay: 1.0e-2
   grad_clip: null
