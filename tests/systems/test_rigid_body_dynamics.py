@@ -170,3 +170,39 @@ def test_bad_input_raises():
         RigidBodyDynamics(k.model, -0.01)
     with pytest.raises(ValueError, match="mass_offset"):
         write_simulator_urdf(k.model, mass_offset=float("nan"))
+
+
+def test_pybullet_default_link_damping_must_be_zeroed():
+    """PyBullet's default 0.04 linear/angular link damping is not in the model: left on, the
+    simulator step differs from RigidBodyDynamics.step (so envs zero it)."""
+    import pybullet as p
+
+    dyn = KukaIiwa(7, dt=0.002).double()
+    q, qd = np.full(7, 0.3), np.full(7, 2.0)
+    u = np.ones(7)
+    cid = p.connect(p.DIRECT)
+    try:
+        rid = p.loadURDF(
+            dyn.urdf_path,
+            useFixedBase=True,
+            flags=p.URDF_USE_INERTIA_FROM_FILE,
+            physicsClientId=cid,
+        )
+        p.setGravity(0, 0, -9.81, physicsClientId=cid)
+        p.setPhysicsEngineParameter(fixedTimeStep=dyn.dt, numSubSteps=0, physicsClientId=cid)
+        p.setJointMotorControlArray(
+            rid, list(range(7)), p.VELOCITY_CONTROL, forces=[0.0] * 7, physicsClientId=cid
+        )
+        for j in range(7):
+            p.resetJointState(rid, j, q[j], qd[j], physicsClientId=cid)
+        p.setJointMotorControlArray(
+            rid, list(range(7)), p.TORQUE_CONTROL, forces=u.tolist(), physicsClientId=cid
+        )
+        p.stepSimulation(physicsClientId=cid)
+        qd_sim = np.array(
+            [s[1] for s in p.getJointStates(rid, list(range(7)), physicsClientId=cid)]
+        )
+    finally:
+        p.disconnect(cid)
+    got = dyn.step(torch.tensor(np.concatenate([q, qd])), torch.tensor(u))[7:].numpy()
+    assert np.abs(got - qd_sim).max() > 1e-6
