@@ -22,6 +22,7 @@ from .quadratic_cost import QuadraticCost
 
 __all__ = ["BoxDDP"]
 
+_ONE_SHOT_ROLLOUTS = 256
 _DEFAULT_ALPHAS = tuple(0.5**i for i in range(11))
 
 
@@ -350,8 +351,13 @@ class BoxDDP:
             step = torch.zeros_like(Ja)
             Xn, Un, Jn = Xa.clone(), Ua.clone(), Ja.clone()
             pending = ok & ~conv_now
-            # The first step size alone, then all the others in one batched rollout.
-            for group in (self.line_search[:1], self.line_search[1:]):
+            # Small batches: every step size in one batched rollout (per-call overhead dominates);
+            # large ones: the first step size alone, then all the others in one rollout.
+            if int(pending.sum()) * len(self.line_search) <= _ONE_SHOT_ROLLOUTS:
+                groups = (self.line_search,)
+            else:
+                groups = (self.line_search[:1], self.line_search[1:])
+            for group in groups:
                 p = pending.nonzero().squeeze(-1)
                 if p.numel() == 0 or not group:
                     break
