@@ -137,3 +137,22 @@ def test_run_folder_errors(reference_run, tmp_path):
         )
     with pytest.raises(FileNotFoundError, match="cannot resume"):
         run_recipe(RECIPE, run_dir=tmp_path / "fresh", resume=True, overrides=TINY)
+
+
+def test_report_and_evaluate_commands_rebuild_the_outputs(reference_run, tmp_path):
+    import shutil
+
+    from torchrl_veronica.cli import main
+
+    run_dir = tmp_path / "copy"
+    shutil.copytree(reference_run, run_dir)
+    want = json.loads((reference_run / "report.json").read_text())
+    (run_dir / "report.md").unlink()
+    shutil.rmtree(run_dir / "plots")
+    assert main(["report", str(run_dir)]) == 0
+    assert (run_dir / "report.md").read_text() == (reference_run / "report.md").read_text()
+    assert len(list((run_dir / "plots").glob("*.png"))) == 3
+    (run_dir / "evaluation.pt").unlink()
+    (run_dir / "report.json").unlink()
+    assert main(["evaluate", str(run_dir), "--no-progress"]) == 0
+    assert json.loads((run_dir / "report.json").read_text()) == want

@@ -13,6 +13,7 @@ Examples:
 from __future__ import annotations
 
 import argparse
+import logging
 import sys
 from collections.abc import Sequence
 
@@ -52,6 +53,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.error(f"unrecognized arguments: {' '.join(flags or extra)}")
     if args.command == "train":
         args.overrides = [*args.overrides, *extra]  # key=value given after --run-dir/--resume
+    logging.getLogger("torchrl").setLevel(logging.WARNING)  # storage-allocation chatter
     from . import pipeline
 
     try:
