@@ -129,6 +129,11 @@ def test_linearize_matches_central_differences(make, method):
     )
     torch.testing.assert_close(fx, fd_x, rtol=1e-6, atol=1e-7)
     torch.testing.assert_close(fu, fd_u, rtol=1e-6, atol=1e-7)
+    if method == "analytic":  # chunked evaluation of a large batch gives the same Jacobians
+        dyn.linearize_chunk = 4
+        fx_c, fu_c = dyn.linearize(x, u)
+        torch.testing.assert_close(fx_c, fx, rtol=0, atol=1e-12)
+        torch.testing.assert_close(fu_c, fu, rtol=0, atol=1e-12)
 
 
 def test_control_limits_and_actuation():

@@ -92,6 +92,8 @@ class RigidBodyDynamics(Dynamics):
         sel[act, torch.arange(len(act))] = 1.0
         self.register_buffer("actuation", sel.to(torch.get_default_dtype()))
         self.linearize_method = linearize_method
+        #: samples per analytic-linearize chunk (bounds the temporaries at ~0.5 GB in float32)
+        self.linearize_chunk = 32768
 
     def joint_torques(self, u: torch.Tensor) -> torch.Tensor:
         """``τ = B u`` ``[..., nq]`` (the selection of actuated joints)."""
@@ -119,12 +121,33 @@ class RigidBodyDynamics(Dynamics):
         if self.linearize_method == "autodiff":
             return super().linearize(x, u)
         self.check_inputs(x, u)
-        nq, nu, dt, model = self.nq, self.control_dim, self.dt, self.model
         batch = x.shape[:-1]
-        xc = x.reshape(-1, self.state_dim).transpose(0, 1).contiguous()  # [nx, N]
+        xf = x.reshape(-1, self.state_dim)
+        uf = u.reshape(-1, self.control_dim)
+        n_samples = xf.shape[0]
+        chunk = max(1, int(self.linearize_chunk))
+        if n_samples <= chunk:
+            fx, fu = (t.contiguous() for t in self._linearize_flat(xf, uf))
+        else:  # bounded memory (and cache-friendlier) for huge batches, e.g. whole [B, T] sets
+            fx = xf.new_empty(n_samples, self.state_dim, self.state_dim)
+            fu = xf.new_empty(n_samples, self.state_dim, self.control_dim)
+            for start in range(0, n_samples, chunk):
+                sl = slice(start, start + chunk)
+                fx[sl], fu[sl] = self._linearize_flat(xf[sl], uf[sl])
+        return (
+            fx.reshape(*batch, self.state_dim, self.state_dim),
+            fu.reshape(*batch, self.state_dim, self.control_dim),
+        )
+
+    def _linearize_flat(
+        self, x: torch.Tensor, u: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Analytic Jacobians for ``x [N, nx]``, ``u [N, nu]``."""
+        nq, nu, dt, model = self.nq, self.control_dim, self.dt, self.model
+        xc = x.transpose(0, 1).contiguous()  # [nx, N]
         q, qd = xc[:nq], xc[nq:]
         n_samples = q.shape[1]
-        tau = self.joint_torques(u.reshape(-1, nu)).transpose(0, 1)
+        tau = self.joint_torques(u).transpose(0, 1)
         prm = model._params(q)
         # one world-frame pass: H, b, q̈ and the RNEA partials at q̈ ([nq, nq, N] each)
         _, chol, inv_diag, d_q, d_qd = model._forward_dynamics_derivatives(q, qd, tau, prm)
@@ -151,10 +174,7 @@ class RigidBodyDynamics(Dynamics):
             [torch.cat([eye + dt * v_q, dt * v_qd], 1), torch.cat([v_q, v_qd], 1)], 0
         )  # [nx, nx, N]
         fu = torch.cat([dt * v_u, v_u], 0)
-        return (
-            fx.permute(2, 0, 1).reshape(*batch, self.state_dim, self.state_dim),
-            fu.permute(2, 0, 1).reshape(*batch, self.state_dim, self.control_dim),
-        )
+        return fx.permute(2, 0, 1), fu.permute(2, 0, 1)
 
     def extra_repr(self) -> str:
         return f"dt={self.dt}, nq={self.nq}, actuated={self.actuated_joints}"
