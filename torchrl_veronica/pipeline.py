@@ -445,6 +445,14 @@ def run_recipe(
         run_dir = Path("runs") / stem
     run_dir = Path(run_dir)
     task = _make_task(cfg)  # fail early on an unknown task before touching the folder
+    if cfg.learner.logger == "tensorboard":
+        import importlib.util
+
+        if importlib.util.find_spec("tensorboard") is None:
+            raise ValueError(
+                "learner.logger='tensorboard' needs the tensorboard package "
+                "(pip install tensorboard); use learner.logger=csv otherwise"
+            )
     cfg = _prepare_run_dir(cfg, run_dir, resume)
     progress = cfg.learner.progress if progress is None else progress
     seed_everything(cfg.seed)
