@@ -211,3 +211,21 @@ def test_pybullet_default_link_damping_must_be_zeroed():
         p.disconnect(cid)
     got = dyn.step(torch.tensor(np.concatenate([q, qd])), torch.tensor(u))[7:].numpy()
     assert np.abs(got - qd_sim).max() > 1e-6
+
+
+def test_large_batch_code_path_matches_small_batches():
+    """Large batches take the row-wise cross-product path; it equals the small-batch one."""
+    dyn = KukaIiwa(7).double()
+    g = torch.Generator().manual_seed(3)
+    x = torch.rand(6000, 14, generator=g, dtype=torch.float64) * 2 - 1
+    u = (torch.rand(6000, 7, generator=g, dtype=torch.float64) * 2 - 1) * 10
+    big = dyn.step(x, u)
+    fx, fu = dyn.linearize(x, u)
+    h = dyn.model.mass_matrix(x[:, :7])
+    idx = torch.arange(0, 6000, 997)
+    small = dyn.step(x[idx], u[idx])
+    fx_s, fu_s = dyn.linearize(x[idx], u[idx])
+    torch.testing.assert_close(big[idx], small, rtol=0, atol=1e-12)
+    torch.testing.assert_close(fx[idx], fx_s, rtol=0, atol=1e-11)
+    torch.testing.assert_close(fu[idx], fu_s, rtol=0, atol=1e-11)
+    torch.testing.assert_close(h[idx], dyn.model.mass_matrix(x[idx, :7]), rtol=0, atol=1e-12)

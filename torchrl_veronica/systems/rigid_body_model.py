@@ -97,9 +97,24 @@ class _Inertia:
 # scalars ``[N]`` (constants keep a trailing 1). Elementwise ops and reductions over the small
 # leading dims then run over contiguous batch rows, several times faster on CPU than ``[N, 3]``.
 def _cross(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """``a × b`` over the leading dim 3. Small batches: one fused kernel (per-op overhead
+    dominates); large ones: six row products (several times faster on CPU than
+    ``linalg.cross`` over a strided leading dim)."""
+    if max(a.numel(), b.numel()) < _FUSED_CROSS_NUMEL:
+        if a.shape != b.shape:
+            # align the trailing dims as the component-wise form does: a[i] with b[i]
+            if a.ndim < b.ndim:
+                a = a.reshape(3, *([1] * (b.ndim - a.ndim)), *a.shape[1:])
+            elif b.ndim < a.ndim:
+                b = b.reshape(3, *([1] * (a.ndim - b.ndim)), *b.shape[1:])
+            a, b = torch.broadcast_tensors(a, b)
+        return torch.linalg.cross(a, b, dim=0)
     return torch.stack(
         [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
     )
+
+
+_FUSED_CROSS_NUMEL = 3 * 4096
 
 
 def _mv(m: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
