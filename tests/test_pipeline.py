@@ -156,3 +156,28 @@ def test_report_and_evaluate_commands_rebuild_the_outputs(reference_run, tmp_pat
     (run_dir / "report.json").unlink()
     assert main(["evaluate", str(run_dir), "--no-progress"]) == 0
     assert json.loads((run_dir / "report.json").read_text()) == want
+
+
+@pytest.mark.parametrize("variant", ["none", "gaussian", "adversarial", "stackelberg", "jacobian"])
+def test_every_variant_builds_its_loss(variant):
+    from tensordict import TensorDict
+
+    from torchrl_veronica.config import load_config
+    from torchrl_veronica.pipeline import _make_task, build_policy, make_loss
+
+    cfg = load_config(RECIPE)
+    task = _make_task(cfg)
+    policy = build_policy(cfg, task)
+    again = build_policy(cfg, task)  # every variant starts from the same weights
+    for a, b in zip(policy.parameters(), again.parameters(), strict=True):
+        assert torch.equal(a, b)
+    batch = TensorDict(
+        {
+            "observation": torch.randn(8, task.obs_dim, dtype=task.dtype),
+            "action": torch.randn(8, task.control_dim, dtype=task.dtype),
+        },
+        [8],
+    )
+    out = make_loss(cfg, policy, variant)(batch)
+    assert "loss_bc" in out.keys()
+    assert ("loss_smooth" in out.keys()) == (variant != "none")
