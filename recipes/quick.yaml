@@ -40,5 +40,6 @@ evaluation:
   conditions: [undisturbed, sensor_noise, transition_noise, model_mismatch]
   sensor_noise_zeta: 0.01
   transition_noise_zeta: 0.01
-  mass_offset: -0.25
+  mass_offset: -0.25      # the paper's KUKA mismatch; cart-pole's pole is 0.1 kg, so this
+                          # removes it (floored at MIN_LINK_MASS): a drastic mismatch here
   plot_joint: 1          # pole angle
