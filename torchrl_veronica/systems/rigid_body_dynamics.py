@@ -93,7 +93,7 @@ class RigidBodyDynamics(Dynamics):
         self.register_buffer("actuation", sel.to(torch.get_default_dtype()))
         self.linearize_method = linearize_method
         #: samples per analytic-linearize chunk (bounds the temporaries at ~0.5 GB in float32)
-        self.linearize_chunk = 32768
+        self.linearize_chunk = 16384
 
     def joint_torques(self, u: torch.Tensor) -> torch.Tensor:
         """``τ = B u`` ``[..., nq]`` (the selection of actuated joints)."""

@@ -11,8 +11,17 @@ of the frame origin, both in body coordinates; a body's inertia is kept as its m
 moment ``h = m c`` and rotational inertia ``I_o`` about the frame origin, which add up when links
 are merged. Links attached by fixed joints, and the subtrees behind locked joints, are merged into
 their parent body. Everything is batched over any leading shape of ``q`` by a Python loop over the
-(few) bodies; there are no in-place updates of tensors that may need gradients, so ``torch.func``
-transforms (``jacrev``, ``jacfwd``, ``vmap``) work through every method.
+(few) bodies, on component-major ``[3, N]`` tensors (the batch flattened and last); there are no
+in-place updates of tensors that may need gradients, so ``torch.func`` transforms (``jacrev``,
+``jacfwd``, ``vmap``) work through every method. The RNEA partials used by
+``RigidBodyDynamics.linearize`` are analytic, in world-frame spatial algebra.
+
+Simulator agreement (tests/systems): PyBullet's ``calculateMassMatrix`` /
+``calculateInverseDynamics`` to 1e-8 (float64), its torque-controlled ``stepSimulation`` to 1e-10
+per step when its links' default 0.04 linear/angular damping is zeroed (PyBullet applies URDF joint
+damping exactly as the explicit torque ``−d q̇`` used here). Not modelled: PyBullet's joint position
+limits (a constraint; see ``write_simulator_urdf(joint_limits=False)``) and its 100 rad/s joint
+speed clamp.
 """
 
 from __future__ import annotations
