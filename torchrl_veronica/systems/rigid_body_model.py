@@ -269,6 +269,11 @@ class RigidBodyModel(torch.nn.Module):
         urdf_path: the URDF the model was built from.
         link_names: every URDF link name :meth:`link_position` accepts.
 
+    The constants (kinematics, inertias, damping, gravity) are fixed at construction: the
+    buffers mirror them for inspection and ``.to()``, but the methods read float64 copies cast
+    to the input's dtype/device, so editing a buffer or loading a state dict does not change the
+    dynamics. ``H`` is assumed positive definite (a singular tree gives NaN, not an error).
+
     Examples:
         >>> import os, pybullet_data
         >>> m = RigidBodyModel.from_urdf(os.path.join(pybullet_data.getDataPath(), "cartpole.urdf"))
