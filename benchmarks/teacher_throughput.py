@@ -9,7 +9,8 @@ The problem is kuka7_reach with zero joint damping (Crocoddyl's free forward dyn
 joint damping; everything else is identical: URDF through Pinocchio, quadratic cost, T, dt,
 semi-implicit Euler, torque limits). Stopping rules differ: ours stops when the expected
 reduction (or the accepted decrease) is below ``tolerance·(1 + |J|)``, Crocoddyl when its
-stopping criterion is below ``th_stop``.
+stopping criterion is below ``th_stop``. Both start from the same gravity-compensating
+controls (a zero-torque start lets the undamped arm fall and diverge over T = 100 steps).
 
 Usage:
     python benchmarks/teacher_throughput.py [--batch-sizes 1 64 1024] [--horizon 100]
@@ -60,7 +61,16 @@ def crocoddyl_problem(task, x0, x_goal):
     return crocoddyl.ShootingProblem(x0, [running] * task.horizon, terminal)
 
 
-def solve_crocoddyl(task, x0, x_goal, tolerance, max_iterations, threads=1):
+def gravity_warm_start(task, x0: torch.Tensor) -> torch.Tensor:
+    """``u_init [B, T, nu]``: the torques holding ``q0`` against gravity, at every step (a zero
+    torque start lets the undamped arm fall for T steps, which diverges)."""
+    nq = task.dynamics.model.nq
+    g = task.dynamics.model.gravity_torques(x0[:, :nq])
+    g = torch.maximum(torch.minimum(g, task.control_high.to(g)), task.control_low.to(g))
+    return g.unsqueeze(1).expand(-1, task.horizon, -1).contiguous()
+
+
+def solve_crocoddyl(task, x0, x_goal, u_init, tolerance, max_iterations, threads=1):
     """Solve each problem in turn; return (seconds per trajectory, costs, iterations)."""
     import crocoddyl
 
@@ -70,7 +80,7 @@ def solve_crocoddyl(task, x0, x_goal, tolerance, max_iterations, threads=1):
         problem.nthreads = threads  # its OpenMP default spins badly on a shared CPU
         solver = crocoddyl.SolverBoxFDDP(problem)
         solver.th_stop = tolerance
-        us = [np.zeros(problem.runningModels[0].nu)] * task.horizon
+        us = list(u_init[i])
         xs = problem.rollout(us)
         t = time.perf_counter()
         solver.solve(xs, us, max_iterations, False)
@@ -99,6 +109,7 @@ def main() -> None:
     init = task.sample(max(args.batch_sizes), generator=torch.Generator().manual_seed(args.seed))
     x0_all = init["state"].to(dtype=dtype, device=args.device)
     xg_all = task.goal_state(init["goal"]).to(dtype=dtype, device=args.device)
+    u_init_all = gravity_warm_start(task, x0_all)
     cost = QuadraticCost(task.Q, task.R, task.Qf)
     ddp = BoxDDP(
         dyn, cost, args.horizon, max_iterations=args.max_iterations, tolerance=args.tolerance
@@ -119,7 +130,10 @@ def main() -> None:
     if have_croc:
         x0n = x0_all[:n_croc].double().cpu().numpy()
         xgn = xg_all[:n_croc].double().cpu().numpy()
-        sec, c_costs, c_iters = solve_crocoddyl(task, x0n, xgn, args.tolerance, args.max_iterations)
+        u0n = u_init_all[:n_croc].double().cpu().numpy()
+        sec, c_costs, c_iters = solve_crocoddyl(
+            task, x0n, xgn, u0n, args.tolerance, args.max_iterations, args.croc_threads
+        )
         croc = (sec, c_costs, c_iters)
         print(
             f"Crocoddyl BoxFDDP: {n_croc} problems solved one after another, "
@@ -137,7 +151,7 @@ def main() -> None:
         if args.device.startswith("cuda"):
             torch.cuda.synchronize()
         t = time.perf_counter()
-        out = ddp.solve(x0_all[:B], x_goal=xg_all[:B])
+        out = ddp.solve(x0_all[:B], u_init=u_init_all[:B], x_goal=xg_all[:B])
         if args.device.startswith("cuda"):
             torch.cuda.synchronize()
         el = time.perf_counter() - t

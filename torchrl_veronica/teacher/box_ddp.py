@@ -221,15 +221,12 @@ class BoxDDP:
             k[:, t], K[:, t] = kt, Kt
             dV1 = dV1 + (kt * Qu).sum(-1)
             dV2 = dV2 + 0.5 * torch.einsum("bi,bij,bj->b", kt, Quu, kt)
-            KtT = Kt.transpose(-1, -2)
-            QuuK = Quu @ Kt
-            Vx = (
-                Qx
-                + (KtT @ (Quu @ kt.unsqueeze(-1))).squeeze(-1)
-                + (KtT @ Qu.unsqueeze(-1)).squeeze(-1)
-                + (Qux.transpose(-1, -2) @ kt.unsqueeze(-1)).squeeze(-1)
-            )
-            Vxx = Qxx + KtT @ QuuK + KtT @ Qux + Qux.transpose(-1, -2) @ Kt
+            # Value function of the closed-loop policy δu = k + Kδx to first order in the
+            # gradient (as Crocoddyl): V_x = Q_x + KᵀQ_u, V_xx = Q_xx + Q_xuK. Without clamped
+            # controls and μ = 0 this equals Tassa's form; with clamps it keeps the expected
+            # reduction α·ΔV₁ exact to first order, which the Armijo test relies on.
+            Vx = Qx + (Kt.transpose(-1, -2) @ Qu.unsqueeze(-1)).squeeze(-1)
+            Vxx = Qxx + Qux.transpose(-1, -2) @ Kt
             Vxx = 0.5 * (Vxx + Vxx.transpose(-1, -2))
         return k, K, dV1, dV2, ok
 
