@@ -181,3 +181,16 @@ def test_every_variant_builds_its_loss(variant):
     out = make_loss(cfg, policy, variant)(batch)
     assert "loss_bc" in out.keys()
     assert ("loss_smooth" in out.keys()) == (variant != "none")
+
+
+def test_default_run_dir_is_fresh_and_resume_picks_the_latest(tmp_path, monkeypatch):
+    from torchrl_veronica.pipeline import _default_run_dir
+
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(FileNotFoundError, match="no earlier run of 'quick'"):
+        _default_run_dir("quick", resume=True)
+    fresh = _default_run_dir("quick", resume=False)
+    assert fresh.parent == Path("runs") and fresh.name.startswith("quick-")
+    for name in ["quick-20260101-000000", "quick-20261213-101010", "quickish-20270101-000000"]:
+        (tmp_path / "runs" / name).mkdir(parents=True)
+    assert _default_run_dir("quick", resume=True) == Path("runs") / "quick-20261213-101010"

@@ -31,7 +31,11 @@ def build_parser() -> argparse.ArgumentParser:
     train = sub.add_parser("train", help="train every variant of a recipe, evaluate, report")
     train.add_argument("recipe", help="recipe YAML file (e.g. recipes/quick.yaml)")
     train.add_argument("overrides", nargs="*", metavar="key=value", help="recipe overrides")
-    train.add_argument("--run-dir", default=None, help="run folder (default runs/<recipe>)")
+    train.add_argument(
+        "--run-dir",
+        default=None,
+        help="run folder (default runs/<recipe>-<time>; with --resume, the latest one)",
+    )
     train.add_argument(
         "--resume", action="store_true", help="continue the interrupted run in --run-dir"
     )

@@ -174,6 +174,18 @@ def _make_buffer(cfg: RecipeConfig, demos: TensorDict, dtype: torch.dtype):
     return buffer
 
 
+def _default_run_dir(stem: str, resume: bool) -> Path:
+    """A fresh timestamped ``runs/<stem>-<time>`` folder, or the latest one when resuming."""
+    if resume:
+        previous = sorted(Path("runs").glob(f"{stem}-*[0-9]"))
+        if not previous:
+            raise FileNotFoundError(
+                f"cannot resume: no earlier run of {stem!r} under 'runs/' (pass --run-dir)"
+            )
+        return previous[-1]
+    return Path("runs") / f"{stem}-{time.strftime('%Y%m%d-%H%M%S')}"
+
+
 def _prepare_run_dir(cfg: RecipeConfig, run_dir: Path, resume: bool) -> RecipeConfig:
     saved = run_dir / "config.yaml"
     if resume:
@@ -427,7 +439,8 @@ def run_recipe(
 
     Args:
         recipe_or_path: YAML path, dict or :class:`RecipeConfig`.
-        run_dir: run folder (default ``runs/<recipe name or task name>``).
+        run_dir: run folder (default ``runs/<recipe or task name>-<YYYYmmdd-HHMMSS>``; with
+            ``resume`` and no folder, the latest such folder).
         resume: continue the interrupted run in ``run_dir`` (its ``config.yaml`` must match).
         overrides: ``section.key=value`` strings applied to the recipe.
         progress: progress bars (default: ``learner.progress``).
@@ -442,7 +455,7 @@ def run_recipe(
             if isinstance(recipe_or_path, (str, os.PathLike))
             else cfg.task.name
         )
-        run_dir = Path("runs") / stem
+        run_dir = _default_run_dir(stem, resume)
     run_dir = Path(run_dir)
     task = _make_task(cfg)  # fail early on an unknown task before touching the folder
     if cfg.learner.logger == "tensorboard":
