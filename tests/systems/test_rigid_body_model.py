@@ -313,3 +313,105 @@ def test_inverse_dynamics_derivatives_match_pinocchio():
     d_q, d_qd = model.inverse_dynamics_derivatives(*(torch.tensor(a) for a in (q, qd, qdd)))
     torch.testing.assert_close(d_q, torch.tensor(np.array(ref_q)), rtol=0, atol=1e-8)
     torch.testing.assert_close(d_qd, torch.tensor(np.array(ref_v)), rtol=0, atol=1e-8)
+
+
+_TREE_URDF = """<?xml version="1.0"?>
+<robot name="tree">
+  <link name="base"><inertial><mass value="0"/>
+    <inertia ixx="0" ixy="0" ixz="0" iyy="0" iyz="0" izz="0"/></inertial></link>
+  {links}
+  <joint name="j_a" type="revolute"><parent link="base"/><child link="a"/>
+    <origin xyz="0.1 0 0.2" rpy="0.3 0 0"/><axis xyz="0 0 1"/>
+    <limit effort="50" lower="-3" upper="3" velocity="10"/><dynamics damping="0.2"/></joint>
+  <joint name="j_b" type="revolute"><parent link="a"/><child link="b"/>
+    <origin xyz="0 0.3 0.1" rpy="0 0.5 0.2"/><axis xyz="0 1 0"/>
+    <limit effort="50" lower="-3" upper="3" velocity="10"/></joint>
+  <joint name="j_fix" type="fixed"><parent link="b"/><child link="b_tip"/>
+    <origin xyz="0.2 0 0" rpy="0.1 0.2 0.3"/></joint>
+  <joint name="j_c" type="prismatic"><parent link="base"/><child link="c"/>
+    <origin xyz="-0.2 0 0.1" rpy="0 0 0.7"/><axis xyz="1 0 0"/>
+    <limit effort="50" lower="-1" upper="1" velocity="10"/></joint>
+  <joint name="j_d" type="revolute"><parent link="c"/><child link="d"/>
+    <origin xyz="0 0 0.25" rpy="0.4 -0.3 0"/><axis xyz="0.6 0 0.8"/>
+    <limit effort="50" lower="-3" upper="3" velocity="10"/></joint>
+</robot>
+"""
+
+
+def _tree_urdf(tmp_path):
+    links = []
+    for k, name in enumerate(["a", "b", "b_tip", "c", "d"]):
+        links.append(
+            f'<link name="{name}"><inertial><origin xyz="{0.05 * k} {0.1 - 0.03 * k} 0.07" '
+            f'rpy="{0.1 * k} 0.2 {-0.1 * k}"/><mass value="{1.0 + 0.5 * k}"/>'
+            f'<inertia ixx="{0.02 + 0.01 * k}" ixy="0.001" ixz="-0.002" iyy="{0.03 + 0.005 * k}" '
+            f'iyz="0.0015" izz="{0.025 + 0.002 * k}"/></inertial></link>'
+        )
+    path = tmp_path / "tree.urdf"
+    path.write_text(_TREE_URDF.format(links="\n  ".join(links)))
+    return str(path)
+
+
+def test_branching_tree_matches_pybullet_and_finite_differences(tmp_path, bullet):
+    """A non-chain tree (two branches, a fixed joint, a prismatic joint, a skew axis)."""
+    urdf = _tree_urdf(tmp_path)
+    model = RigidBodyModel.from_urdf(urdf).double()
+    assert model.joint_names == ["j_a", "j_b", "j_c", "j_d"]
+    assert model.parents == [-1, 0, -1, 2]
+    q, qd, qdd = _samples(np.random.default_rng(10), 5, 4)
+    q[:, 2] *= 0.4  # inside the slider's range
+    with bullet.robot(urdf) as (cid, rid, nj):
+        names = [p.getJointInfo(rid, j, physicsClientId=cid)[1].decode() for j in range(nj)]
+        h_ref = [p.calculateMassMatrix(rid, a.tolist(), physicsClientId=cid) for a in q]
+        tau_ref = [
+            p.calculateInverseDynamics(rid, a.tolist(), b.tolist(), c.tolist(), physicsClientId=cid)
+            for a, b, c in zip(q, qd, qdd, strict=True)
+        ]
+        bullet.set_state(cid, rid, model.pybullet_joint_indices, q[0], np.zeros(4))
+        tip = p.getLinkState(
+            rid, names.index("j_fix"), computeForwardKinematics=True, physicsClientId=cid
+        )[4]
+    assert [names[j] for j in model.pybullet_joint_indices] == model.joint_names
+    qt, qdt, qddt = (torch.tensor(a) for a in (q, qd, qdd))
+    torch.testing.assert_close(
+        model.mass_matrix(qt), torch.tensor(np.array(h_ref)), rtol=0, atol=1e-8
+    )
+    torch.testing.assert_close(
+        model.inverse_dynamics(qt, qdt, qddt), torch.tensor(np.array(tau_ref)), rtol=0, atol=1e-8
+    )
+    torch.testing.assert_close(
+        model.link_position(qt[0], "b_tip"),
+        torch.tensor(tip, dtype=torch.float64),
+        rtol=0,
+        atol=1e-6,
+    )
+    d_q, d_qd = model.inverse_dynamics_derivatives(qt, qdt, qddt)
+    h = 1e-6
+    eye = torch.eye(4, dtype=torch.float64)
+    ref_q = torch.stack(
+        [
+            (
+                model.inverse_dynamics(qt + h * e, qdt, qddt)
+                - model.inverse_dynamics(qt - h * e, qdt, qddt)
+            )
+            / (2 * h)
+            for e in eye
+        ],
+        -1,
+    )
+    ref_v = torch.stack(
+        [
+            (
+                model.inverse_dynamics(qt, qdt + h * e, qddt)
+                - model.inverse_dynamics(qt, qdt - h * e, qddt)
+            )
+            / (2 * h)
+            for e in eye
+        ],
+        -1,
+    )
+    torch.testing.assert_close(d_q, ref_q, rtol=1e-7, atol=1e-7)
+    torch.testing.assert_close(d_qd, ref_v, rtol=1e-7, atol=1e-7)
+    # the world-frame mass matrix of linearize equals the CRBA one
+    t = model._world_terms(qt.T.contiguous(), qdt.T.contiguous(), model._params(qt))
+    torch.testing.assert_close(model._world_mass_matrix(t).permute(2, 0, 1), model.mass_matrix(qt))

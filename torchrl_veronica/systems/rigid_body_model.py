@@ -328,6 +328,12 @@ class RigidBodyModel(torch.nn.Module):
         for i in range(n):
             par = parents[i]
             self.ancestors.append([] if par < 0 else [*self.ancestors[par], par])
+        self._is_chain = list(parents) == list(range(-1, n - 1))
+        anc = torch.zeros(n, n, dtype=torch.bool)  # [j, k]: k is j or an ancestor of j
+        for j in range(n):
+            anc[j, [*self.ancestors[j], j]] = True
+        self._anc_or_self = anc
+        self._strict_desc = anc.T & ~torch.eye(n, dtype=torch.bool)  # [j, k]: k ≻ j
         self.locked_positions = dict(locked_positions or {})
         self.pybullet_joint_indices = list(pybullet_joint_indices or [])
         self.urdf_path = urdf_path
@@ -422,6 +428,15 @@ class RigidBodyModel(torch.nn.Module):
             prm["damping"] = mst["joint_damping"].to(**kw).unsqueeze(-1)
             prm["link_rotation"] = mst["link_rotation"].to(**kw)
             prm["link_translation"] = mst["link_translation"].to(**kw)
+            rev = torch.tensor(self._revolute, **kw).unsqueeze(-1)
+            prm["stack"] = {  # per-body constants stacked on the body dim, for [3, n, N] tensors
+                "axes": mst["axes"].to(**kw).T.unsqueeze(-1),
+                "first_moment": mst["first_moment"].to(**kw).T.unsqueeze(-1),
+                "inertia": mst["inertia"].to(**kw).permute(1, 2, 0).unsqueeze(-1),
+                "mass": mst["mass"].to(**kw).unsqueeze(-1),
+                "revolute": rev,
+                "eye": torch.eye(3, **kw)[:, :, None, None],
+            }
             self._param_cache[key] = prm
         return prm
 
@@ -828,159 +843,132 @@ class RigidBodyModel(torch.nn.Module):
         qdd = _cholesky_solve(chol, inv_diag, rhs.unsqueeze(1)).squeeze(1)
         return qdd, chol, inv_diag
 
-    def _world_terms(self, q: torch.Tensor, qd: torch.Tensor, prm: dict) -> dict:
-        """World-frame spatial quantities that do not depend on ``q̈`` (component-major).
+    # ---- world-frame pass, vectorised over the bodies (body index = dim 1 of [3, n, N]) ----
+    def _tree_accumulate(self, x: torch.Tensor, dim: int) -> torch.Tensor:
+        """Sum of ``x`` over each body's ancestors and itself (root -> body)."""
+        if self._is_chain:
+            return x.cumsum(dim)
+        parts = x.unbind(dim)
+        out: list[torch.Tensor] = []
+        for i, par in enumerate(self.parents):
+            out.append(parts[i] if par < 0 else out[par] + parts[i])
+        return torch.stack(out, dim)
 
-        Per body: motion axis ``S``, velocity ``v``, velocity-product + gravity acceleration
-        ``a⁰`` (the acceleration at ``q̈ = 0``), ``w = S × v``, inertia ``(m, h, I_o)`` about the
-        world origin, momentum; subtree sums of the inertia and of ``B`` (3x3 blocks ``b11``,
-        ``b12``, ``b21``; ``b22 = 0``).
-        """
-        n = self.nq
-        n_samples = q.shape[1]
-        wr, wp = self._world_poses(q, prm)
-        eye = prm["eye"]
-        zero3 = torch.zeros(3, n_samples, dtype=q.dtype, device=q.device)
-        a_base = (zero3, (-prm["gravity"]).expand(3, n_samples))
-        t: dict[str, list] = {
-            k: [] for k in ("s", "v", "a0", "w", "mom", "m", "h", "io", "b11", "b12", "b21")
-        }
-        for i in range(n):
-            r = wr[i]
-            p = wp[i].expand(3, n_samples)
-            ax = _mv(r, prm["axes"][i]).expand(3, n_samples)
-            s_i = (ax, _cross(p, ax)) if self._revolute[i] else (zero3, ax)
-            par = self.parents[i]
-            if par < 0:
-                v_i = (s_i[0] * qd[i], s_i[1] * qd[i])
-                a_p = a_base
-            else:
-                v_i = _sp_add(t["v"][par], s_i, qd[i])
-                a_p = t["a0"][par]
-            a0_i = _sp_add(a_p, _crm(v_i, s_i), qd[i])
-            m = prm["mass"][i]
-            c = _mv(r, prm["first_moment"][i]).expand(3, n_samples)
-            h = c + m * p
-            i_o = (
-                _mm(_mm(r, prm["inertia"][i]), r.transpose(0, 1))
-                + m * (_dot(p, p) * eye - _outer(p, p))
-                - (_outer(c, p) + _outer(p, c) - 2.0 * _dot(p, c) * eye)
-            )
-            mom = _sp_inertia(m, h, i_o, v_i)
-            # X = crf(v) I6 = [[W I_o − V [h]×, W [h]× + m V], [−W [h]×, m W]];
-            # B = X + Xᵀ + [[−[n]×, −[f]×], [−[f]×, 0]] with (n, f) the momentum
-            hs = _skew(h)
-            w_hs = _cross(v_i[0], hs)
-            x11 = _cross(v_i[0], i_o) - _cross(v_i[1], hs)
-            x12 = w_hs + m * _skew(v_i[1])
-            x21 = -w_hs
-            fsk = _skew(mom[1])
-            for k, val in (
-                ("s", s_i),
-                ("v", v_i),
-                ("a0", a0_i),
-                ("w", _crm(s_i, v_i)),
-                ("mom", mom),
-                ("m", m),
-                ("h", h),
-                ("io", i_o),
-                ("b11", x11 + x11.transpose(0, 1) - _skew(mom[0])),
-                ("b12", x12 + x21.transpose(0, 1) - fsk),
-                ("b21", x21 + x12.transpose(0, 1) - fsk),
-            ):
-                t[k].append(val)
-        comp = {k: list(t[k]) for k in ("m", "h", "io", "b11", "b12", "b21")}
-        for i in reversed(range(n)):  # subtree sums; in the world frame they are plain sums
+    def _subtree_sum(self, x: torch.Tensor, dim: int) -> torch.Tensor:
+        """Sum of ``x`` over each body's subtree (itself and its descendants)."""
+        if self._is_chain:
+            return x.flip(dim).cumsum(dim).flip(dim)
+        out = list(x.unbind(dim))
+        for i in reversed(range(self.nq)):
             par = self.parents[i]
             if par >= 0:
-                for lst in comp.values():
-                    lst[par] = lst[par] + lst[i]
-        t.update({k + "C": v for k, v in comp.items()})
-        # u_j = I^C_j S_j (I^C symmetric): H_jk = u_j · S_k for k ⪯ j (world-frame CRBA)
-        t["u"] = [_sp_inertia(t["mC"][j], t["hC"][j], t["ioC"][j], t["s"][j]) for j in range(n)]
+                out[par] = out[par] + out[i]
+        return torch.stack(out, dim)
+
+    def _world_terms(self, q: torch.Tensor, qd: torch.Tensor, prm: dict) -> dict:
+        """World-frame spatial quantities that do not depend on ``q̈``, stacked over bodies.
+
+        Vectors ``[3, n, N]``, matrices ``[3, 3, n, N]``: motion axes ``S``, velocities ``v``,
+        velocity-product + gravity accelerations ``a⁰`` (at ``q̈ = 0``), ``w = S × v``, inertias
+        ``(m, h, I_o)`` about the world origin, momenta, ``B`` blocks (``b22 = 0``), their
+        subtree sums (suffix ``C``) and ``u = I^C S``.
+        """
+        wr, wp = self._world_poses(q, prm)
+        n_samples = q.shape[1]
+        rot = torch.stack([r.expand(3, 3, n_samples) for r in wr], 2)  # [3, 3, n, N]
+        pos = torch.stack([p.expand(3, n_samples) for p in wp], 1)  # [3, n, N]
+        c = prm["stack"]
+        eye = c["eye"]
+        ax = _mv(rot, c["axes"])
+        rev = c["revolute"]  # [n, 1]: 1 revolute, 0 prismatic
+        s = (ax * rev, _cross(pos, ax) * rev + ax * (1.0 - rev))
+        vel = (self._tree_accumulate(s[0] * qd, 1), self._tree_accumulate(s[1] * qd, 1))
+        vs = _crm(vel, s)
+        g = (-prm["gravity"]).unsqueeze(1)  # [3, 1, 1]
+        a0 = (self._tree_accumulate(vs[0] * qd, 1), self._tree_accumulate(vs[1] * qd, 1) + g)
+        m = c["mass"]  # [n, 1]
+        cm = _mv(rot, c["first_moment"])
+        h = cm + m * pos
+        i_o = (
+            _mm(_mm(rot, c["inertia"]), rot.transpose(0, 1))
+            + m * (_dot(pos, pos) * eye - _outer(pos, pos))
+            - (_outer(cm, pos) + _outer(pos, cm) - 2.0 * _dot(pos, cm) * eye)
+        )
+        mom = _sp_inertia(m, h, i_o, vel)
+        # X = crf(v) I6 = [[W I_o − V [h]×, W [h]× + m V], [−W [h]×, m W]];
+        # B = X + Xᵀ + [[−[n]×, −[f]×], [−[f]×, 0]] with (n, f) the momentum
+        hs = _skew(h)
+        w_hs = _cross(vel[0], hs)
+        x11 = _cross(vel[0], i_o) - _cross(vel[1], hs)
+        x12 = w_hs + m * _skew(vel[1])
+        fsk = _skew(mom[1])
+        b11 = x11 + x11.transpose(0, 1) - _skew(mom[0])
+        b12 = x12 - w_hs.transpose(0, 1) - fsk
+        t = {"s": s, "v": vel, "a0": a0, "w": _crm(s, vel), "mom": mom, "m": m, "h": h, "io": i_o}
+        t["mC"] = self._subtree_sum(m, 0)
+        t["hC"] = self._subtree_sum(h, 1)
+        t["ioC"] = self._subtree_sum(i_o, 2)
+        t["b11C"] = self._subtree_sum(b11, 2)
+        t["b12C"] = self._subtree_sum(b12, 2)
+        # b21 = b12ᵀ − 2 [f]× per body, hence for the subtree sums too
+        t["b21C"] = t["b12C"].transpose(0, 1) - 2.0 * _skew(self._subtree_sum(mom[1], 1))
+        t["u"] = _sp_inertia(t["mC"], t["hC"], t["ioC"], s)  # I^C_j S_j
         return t
 
+    @staticmethod
+    def _pair_dot(a: _Sp, b: _Sp) -> torch.Tensor:
+        """``a_j · b_k`` for all body pairs: ``[n, n, N]``."""
+        return (a[0].unsqueeze(2) * b[0].unsqueeze(1)).sum(0) + (
+            a[1].unsqueeze(2) * b[1].unsqueeze(1)
+        ).sum(0)
+
     def _world_mass_matrix(self, t: dict) -> torch.Tensor:
-        """``H [nq, nq, N]`` from :meth:`_world_terms`."""
-        n = self.nq
-        zero = torch.zeros_like(t["s"][0][0][0])
-        entries = [[zero] * n for _ in range(n)]
-        for j in range(n):
-            cols = [*self.ancestors[j], j]
-            row = _sp_dot_cols(t["u"][j], _sp_stack([t["s"][k] for k in cols]))
-            for idx, k in enumerate(cols):
-                entries[j][k] = row[idx]
-                entries[k][j] = row[idx]
-        return torch.stack([torch.stack(r) for r in entries])
+        """``H [nq, nq, N]``: ``H_jk = (I^C_j S_j) · S_k`` for ``k ⪯ j`` (world-frame CRBA)."""
+        pair = self._pair_dot(t["u"], t["s"])
+        lower = self._anc_or_self.to(pair.device).unsqueeze(-1)  # [j, k]: k ⪯ j
+        upper = self._anc_or_self.T.to(pair.device).unsqueeze(-1)
+        zero = torch.zeros((), dtype=pair.dtype, device=pair.device)
+        return torch.where(lower, pair, torch.where(upper, pair.transpose(0, 1), zero))
 
-    def _world_rnea(self, t: dict, qdd: torch.Tensor | None) -> tuple[torch.Tensor, list, list]:
-        """``τ [nq, N]`` at ``q̈`` (``None`` = 0), with per-body ``a`` and subtree forces ``F^C``."""
-        n = self.nq
-        a_l, f_l = [], []
-        for i in range(n):
-            a_i = t["a0"][i]
-            if qdd is not None:
-                par = self.parents[i]
-                acc = (t["s"][i][0] * qdd[i], t["s"][i][1] * qdd[i])
-                if par >= 0:
-                    acc = _sp_add(acc, a_l[par])
-                    acc = _sp_add(acc, t["a0"][par], -1.0)
-                a_i = _sp_add(a_i, acc)
-            a_l.append(a_i)
-            f_l.append(
-                _sp_add(
-                    _sp_inertia(t["m"][i], t["h"][i], t["io"][i], a_i), _crf(t["v"][i], t["mom"][i])
-                )
+    def _world_rnea(self, t: dict, qdd: torch.Tensor | None) -> tuple[torch.Tensor, _Sp, _Sp]:
+        """``τ [nq, N]`` at ``q̈`` (``None`` = 0), the accelerations and subtree forces ``F^C``."""
+        acc = t["a0"]
+        if qdd is not None:
+            s = t["s"]
+            acc = (
+                acc[0] + self._tree_accumulate(s[0] * qdd, 1),
+                acc[1] + self._tree_accumulate(s[1] * qdd, 1),
             )
-        for i in reversed(range(n)):
-            par = self.parents[i]
-            if par >= 0:
-                f_l[par] = _sp_add(f_l[par], f_l[i])
-        tau = torch.stack([_sp_dot(t["s"][j], f_l[j]) for j in range(n)])
-        return tau, a_l, f_l
+        f = _sp_add(_sp_inertia(t["m"], t["h"], t["io"], acc), _crf(t["v"], t["mom"]))
+        fc = (self._subtree_sum(f[0], 1), self._subtree_sum(f[1], 1))
+        return _sp_dot(t["s"], fc), acc, fc
 
-    def _world_derivatives(
-        self, t: dict, a_l: list, f_l: list
-    ) -> tuple[torch.Tensor, torch.Tensor]:
+    def _world_derivatives(self, t: dict, acc: _Sp, fc: _Sp) -> tuple[torch.Tensor, torch.Tensor]:
         """``∂τ/∂q``, ``∂τ/∂q̇`` ``[nq, nq, N]`` from :meth:`_world_terms` / :meth:`_world_rnea`."""
-        n = self.nq
-        s_l, w_l = t["s"], t["w"]
-        psi_l = [_sp_add(_crm(s_l[i], a_l[i]), _crm(w_l[i], t["v"][i]), -1.0) for i in range(n)]
+        s, w, u = t["s"], t["w"], t["u"]
         b11, b12, b21 = t["b11C"], t["b12C"], t["b21C"]
-        zero = torch.zeros_like(s_l[0][0][0])
-        dq = [[zero] * n for _ in range(n)]
-        dv = [[zero] * n for _ in range(n)]
-        for j in range(n):
 
-            def inertia_c(x: _Sp, j: int = j) -> _Sp:
-                return _sp_inertia(t["mC"][j], t["hC"][j], t["ioC"][j], x)
+        def inertia_c(x: _Sp) -> _Sp:
+            return _sp_inertia(t["mC"], t["hC"], t["ioC"], x)
 
-            def b_c(x: _Sp, j: int = j) -> _Sp:
-                return _mv(b11[j], x[0]) + _mv(b12[j], x[1]), _mv(b21[j], x[0])
+        def b_c(x: _Sp) -> _Sp:
+            return _mv(b11, x[0]) + _mv(b12, x[1]), _mv(b21, x[0])
 
-            s_j, u_j = s_l[j], t["u"][j]
-            bt_j = (_mtv(b11[j], s_j[0]) + _mtv(b21[j], s_j[1]), _mtv(b12[j], s_j[0]))  # B^Cᵀ S
-            cols = [*self.ancestors[j], j]
-            psi = _sp_stack([psi_l[k] for k in cols])
-            ww = _sp_stack([w_l[k] for k in cols])
-            ss = _sp_stack([s_l[k] for k in cols])
-            row_q = -(_sp_dot_cols(u_j, psi) + _sp_dot_cols(bt_j, ww))
-            row_v = _sp_dot_cols(bt_j, ss) - 2.0 * _sp_dot_cols(u_j, ww)
-            for idx, k in enumerate(cols):
-                dq[j][k] = row_q[idx]
-                dv[j][k] = row_v[idx]
-            if self.ancestors[j]:
-                w_j = w_l[j]
-                y = _sp_add(_sp_add(_crf(s_j, f_l[j]), inertia_c(psi_l[j]), -1.0), b_c(w_j), -1.0)
-                z = _sp_add(b_c(s_j), inertia_c(w_j), -2.0)
-                anc = _sp_stack([s_l[a] for a in self.ancestors[j]])
-                col_q = _sp_dot_cols(y, anc)
-                col_v = _sp_dot_cols(z, anc)
-                for idx, a in enumerate(self.ancestors[j]):
-                    dq[a][j] = col_q[idx]
-                    dv[a][j] = col_v[idx]
-        d_q = torch.stack([torch.stack(row) for row in dq])
-        d_v = torch.stack([torch.stack(row) for row in dv])
+        psi = _sp_add(_crm(s, acc), _crm(w, t["v"]), -1.0)
+        bt = (_mtv(b11, s[0]) + _mtv(b21, s[1]), _mtv(b12, s[0]))  # B^C_jᵀ S_j
+        # k ⪯ j: row j
+        low_q = -(self._pair_dot(u, psi) + self._pair_dot(bt, w))
+        low_v = self._pair_dot(bt, s) - 2.0 * self._pair_dot(u, w)
+        # k ≻ j: column k, through S_j · Y_k, S_j · Z_k
+        y = _sp_add(_sp_add(_crf(s, fc), inertia_c(psi), -1.0), b_c(w), -1.0)
+        z = _sp_add(b_c(s), inertia_c(w), -2.0)
+        up_q = self._pair_dot(s, y)
+        up_v = self._pair_dot(s, z)
+        lower = self._anc_or_self.to(low_q.device).unsqueeze(-1)
+        upper = self._strict_desc.to(low_q.device).unsqueeze(-1)  # [j, k]: k ≻ j
+        zero = torch.zeros((), dtype=low_q.dtype, device=low_q.device)
+        d_q = torch.where(lower, low_q, torch.where(upper, up_q, zero))
+        d_v = torch.where(lower, low_v, torch.where(upper, up_v, zero))
         return d_q, d_v
 
     def _rnea_derivatives(
@@ -999,8 +987,8 @@ class RigidBodyModel(torch.nn.Module):
         (``B_22 = 0``); everything else is vectors, so the cost is O(nq²) small vector ops.
         """
         t = self._world_terms(q, qd, prm)
-        tau, a_l, f_l = self._world_rnea(t, qdd)
-        return (tau, *self._world_derivatives(t, a_l, f_l))
+        tau, acc, fc = self._world_rnea(t, qdd)
+        return (tau, *self._world_derivatives(t, acc, fc))
 
     def _forward_dynamics_derivatives(
         self, q: torch.Tensor, qd: torch.Tensor, tau: torch.Tensor, prm: dict
@@ -1012,8 +1000,8 @@ class RigidBodyModel(torch.nn.Module):
         chol, inv_diag = _cholesky(self._world_mass_matrix(t))
         rhs = tau - damping * qd - bias
         qdd = _cholesky_solve(chol, inv_diag, rhs.unsqueeze(1)).squeeze(1)
-        _, a_l, f_l = self._world_rnea(t, qdd)
-        d_q, d_v = self._world_derivatives(t, a_l, f_l)
+        _, acc, fc = self._world_rnea(t, qdd)
+        d_q, d_v = self._world_derivatives(t, acc, fc)
         return qdd, chol, inv_diag, d_q, d_v
 
     def inverse_dynamics_derivatives(
