@@ -217,12 +217,12 @@ def test_large_batch_code_path_matches_small_batches():
     """Large batches take the row-wise cross-product path; it equals the small-batch one."""
     dyn = KukaIiwa(7).double()
     g = torch.Generator().manual_seed(3)
-    x = torch.rand(6000, 14, generator=g, dtype=torch.float64) * 2 - 1
-    u = (torch.rand(6000, 7, generator=g, dtype=torch.float64) * 2 - 1) * 10
+    x = torch.rand(9000, 14, generator=g, dtype=torch.float64) * 2 - 1
+    u = (torch.rand(9000, 7, generator=g, dtype=torch.float64) * 2 - 1) * 10
     big = dyn.step(x, u)
     fx, fu = dyn.linearize(x, u)
     h = dyn.model.mass_matrix(x[:, :7])
-    idx = torch.arange(0, 6000, 997)
+    idx = torch.arange(0, 9000, 997)
     small = dyn.step(x[idx], u[idx])
     fx_s, fu_s = dyn.linearize(x[idx], u[idx])
     torch.testing.assert_close(big[idx], small, rtol=0, atol=1e-12)
