@@ -253,7 +253,9 @@ class BoxDDP:
             TensorDict[B] with ``state [B,T+1,nx]``, ``action [B,T,nu]``, ``feedback_gain
             [B,T,nu,nx]``, ``feedforward [B,T,nu]``, ``cost [B]`` (the objective minimized,
             residual terms included), ``task_cost [B]`` (without residual terms), ``converged
-            [B]``, ``iterations [B]``.
+            [B]``, ``iterations [B]``. A problem whose initial rollout has a non-finite cost
+            is returned as rolled out (``converged`` False, ``iterations`` 0): warm-start
+            unstable systems (e.g. with gravity-compensating torques).
         """
         dyn = self.dynamics
         nx, nu, T = dyn.state_dim, dyn.control_dim, self.horizon
