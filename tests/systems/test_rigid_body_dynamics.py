@@ -136,6 +136,24 @@ def test_linearize_matches_central_differences(make, method):
         torch.testing.assert_close(fu_c, fu, rtol=0, atol=1e-12)
 
 
+def test_float32_linearize_accuracy_and_float64_option():
+    dyn = KukaIiwa(7)
+    g = torch.Generator().manual_seed(4)
+    x = torch.rand(64, 14, generator=g, dtype=torch.float64) * 2 - 1
+    u = (torch.rand(64, 7, generator=g, dtype=torch.float64) * 2 - 1) * 20
+    ref, _ = dyn.double().linearize(x, u)
+    dyn = dyn.float()
+
+    def rel(a):
+        return float(((a.double() - ref).abs().amax((-1, -2)) / ref.abs().amax((-1, -2))).max())
+
+    fx32, _ = dyn.linearize(x.float(), u.float())
+    assert fx32.dtype == torch.float32 and rel(fx32) < 3e-3
+    dyn.linearize_dtype = torch.float64
+    fx64, _ = dyn.linearize(x.float(), u.float())
+    assert fx64.dtype == torch.float32 and rel(fx64) < 1e-5
+
+
 def test_control_limits_and_actuation():
     k = KukaIiwa(5)
     torch.testing.assert_close(k.control_high, torch.full((5,), 300.0))

@@ -94,6 +94,10 @@ class RigidBodyDynamics(Dynamics):
         self.linearize_method = linearize_method
         #: samples per analytic-linearize chunk (bounds the temporaries at ~0.5 GB in float32)
         self.linearize_chunk = 16384
+        #: compute the analytic Jacobians in this dtype (e.g. ``torch.float64`` for float32
+        #: inputs: the world-frame pass loses ~2 more digits than the step in float32, relative
+        #: Jacobian errors ~3e-4 on kuka7 vs ~2e-6; about 2x slower); ``None`` = input dtype
+        self.linearize_dtype: torch.dtype | None = None
 
     def joint_torques(self, u: torch.Tensor) -> torch.Tensor:
         """``τ = B u`` ``[..., nq]`` (the selection of actuated joints)."""
@@ -122,8 +126,11 @@ class RigidBodyDynamics(Dynamics):
             return super().linearize(x, u)
         self.check_inputs(x, u)
         batch = x.shape[:-1]
+        out_dtype = x.dtype
         xf = x.reshape(-1, self.state_dim)
         uf = u.reshape(-1, self.control_dim)
+        if self.linearize_dtype is not None:
+            xf, uf = xf.to(self.linearize_dtype), uf.to(self.linearize_dtype)
         n_samples = xf.shape[0]
         chunk = max(1, int(self.linearize_chunk))
         if n_samples <= chunk:
@@ -135,8 +142,8 @@ class RigidBodyDynamics(Dynamics):
                 sl = slice(start, start + chunk)
                 fx[sl], fu[sl] = self._linearize_flat(xf[sl], uf[sl])
         return (
-            fx.reshape(*batch, self.state_dim, self.state_dim),
-            fu.reshape(*batch, self.state_dim, self.control_dim),
+            fx.reshape(*batch, self.state_dim, self.state_dim).to(out_dtype),
+            fu.reshape(*batch, self.state_dim, self.control_dim).to(out_dtype),
         )
 
     def _linearize_flat(
