@@ -5,7 +5,8 @@ derivatives + Cholesky, and the ``torch.func`` ``vmap(jacrev)`` default at batch
 ``KukaIiwa(3)`` and ``KukaIiwa(7)`` at batch 1, 1k and 100k, and Pinocchio's ``aba`` and
 ``computeABADerivatives`` called per sample from Python (when installed; 3-DOF via
 ``buildReducedModel``). Prints µs per sample and the ratio Pinocchio / ours (> 1: ours faster).
-Single thread on both sides (``torch.set_num_threads(1)``). Run:
+Single thread on both sides (``torch.set_num_threads(1)``); every time is the best of several
+repeats. Run:
 ``OMP_NUM_THREADS=1 .venv/bin/python benchmarks/dynamics_throughput.py [--dtype float64]``.
 """
 
@@ -20,12 +21,16 @@ import torch
 from torchrl_veronica.systems import KukaIiwa
 
 
-def _per_sample(fn, batch: int, reps: int) -> float:
+def _per_sample(fn, batch: int, reps: int, repeats: int = 3) -> float:
+    """Best of ``repeats`` timings of ``reps`` calls (the machine may be shared: min is robust)."""
     fn()  # warm-up
-    start = time.perf_counter()
-    for _ in range(reps):
-        fn()
-    return (time.perf_counter() - start) / (reps * batch)
+    best = float("inf")
+    for _ in range(repeats):
+        start = time.perf_counter()
+        for _ in range(reps):
+            fn()
+        best = min(best, (time.perf_counter() - start) / (reps * batch))
+    return best
 
 
 def _pinocchio(dof: int, n: int = 1000) -> tuple[float, float] | None:
@@ -41,16 +46,12 @@ def _pinocchio(dof: int, n: int = 1000) -> tuple[float, float] | None:
     data = model.createData()
     rng = np.random.default_rng(0)
     q, v, tau = (rng.uniform(-1, 1, (n, dof)) for _ in range(3))
-    pin.aba(model, data, q[0], v[0], tau[0])
-    start = time.perf_counter()
-    for i in range(n):
-        pin.aba(model, data, q[i], v[i], tau[i])
-    t_aba = (time.perf_counter() - start) / n
-    pin.computeABADerivatives(model, data, q[0], v[0], tau[0])
-    start = time.perf_counter()
-    for i in range(n):
-        pin.computeABADerivatives(model, data, q[i], v[i], tau[i])
-    t_der = (time.perf_counter() - start) / n
+
+    def loop(fn):
+        return lambda: [fn(model, data, q[i], v[i], tau[i]) for i in range(n)]
+
+    t_aba = _per_sample(loop(pin.aba), n, 1, repeats=5)
+    t_der = _per_sample(loop(pin.computeABADerivatives), n, 1, repeats=5)
     return t_aba, t_der
 
 
