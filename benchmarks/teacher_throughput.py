@@ -11,6 +11,9 @@ semi-implicit Euler, torque limits). Stopping rules differ: ours stops when the 
 reduction (or the accepted decrease) is below ``tolerance·(1 + |J|)``, Crocoddyl when its
 stopping criterion is below ``th_stop``. Both start from the same gravity-compensating
 controls (a zero-torque start lets the undamped arm fall and diverge over T = 100 steps).
+Crocoddyl runs in its default ``is_feasible=False`` mode: FDDP's line search then evaluates
+step sizes < 1 on the linear rollout (multiple shooting), which takes far fewer iterations than
+single-shooting box-DDP (ours, and Crocoddyl with ``is_feasible=True``) on this problem.
 
 Usage:
     python benchmarks/teacher_throughput.py [--batch-sizes 1 64 1024] [--horizon 100]
