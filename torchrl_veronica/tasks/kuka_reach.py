@@ -109,7 +109,10 @@ def kuka_reach(
     the DDP end at rest on the goal; the stage velocity weight keeps joint speeds moderate.
     Measured with ``BoxDDP`` (float64, 16 sampled kuka3 problems): all converged in ~12
     iterations, final end-effector error 0.4-0.7 mm, joint speeds below 5 rad/s, positions
-    within ±0.96 rad (far from the joint limits).
+    within ±0.96 rad (far from the joint limits); kuka7 (4 problems): all converged, error
+    below 0.5 mm. kuka5 is harder for a zero-initialised DDP: its initial free fall spins the
+    light wrist joints (5, 6) and 2 of 4 problems stayed in that basin after 100 iterations
+    (the others reached < 1 cm); warm-start or iterate longer there.
 
     Joint 7 drives a 0.001 kg m² flange: with the URDF damping (0.5) the explicit Euler step
     (model and PyBullet alike) is unstable above ``dt ≈ 0.0036`` s, so ``kuka7_reach`` lowers
