@@ -106,7 +106,11 @@ def cartpole_swingup(
     rad (hanging, up to 34° off), ``ẋ_cart ∈ [-0.5, 0.5]`` m/s, ``θ̇ ∈ [-0.5, 0.5]`` rad/s.
     Weights (diagonal, state order ``[x, θ, ẋ, θ̇]``): ``Q = (1, 10, 0.1, 0.1)``,
     ``R = 1e-3``, ``Qf = (100, 1000, 100, 100)``: the strong terminal weight on angle and
-    velocities makes the DDP end upright and at rest.
+    velocities makes the DDP end upright and at rest. Measured with ``BoxDDP`` (float64, 64
+    sampled problems, 200 iterations max): every trajectory ends upright (``cos θ_T > 0.99``),
+    median pole-tip error 3 cm, 90 % below 13 cm (mostly cart offset), cart within ±3.5 m.
+
+    The URDF is :func:`swingup_urdf` (pybullet_data's cart-pole with a physical pole inertia).
     """
     force_limit = check_positive("force_limit", force_limit)
     urdf = swingup_urdf()
