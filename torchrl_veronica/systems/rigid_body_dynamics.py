@@ -91,6 +91,9 @@ class RigidBodyDynamics(Dynamics):
         sel = torch.zeros(nq, len(act), dtype=torch.float64)
         sel[act, torch.arange(len(act))] = 1.0
         self.register_buffer("actuation", sel.to(torch.get_default_dtype()))
+        self._actuation_master = sel
+        self._all_actuated = act == list(range(nq))
+        self._actuation_cache: dict = {}
         self.linearize_method = linearize_method
         #: samples per analytic-linearize chunk (bounds the temporaries at ~0.5 GB in float32)
         self.linearize_chunk = 16384
@@ -108,10 +111,28 @@ class RigidBodyDynamics(Dynamics):
     def step(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         """One semi-implicit Euler step of ``dt``: ``q̇' = q̇ + dt q̈``, ``q' = q + dt q̇'``."""
         self.check_inputs(x, u)
-        q, qd = x[..., : self.nq], x[..., self.nq :]
-        qdd = self.model.forward_dynamics(q, qd, self.joint_torques(u))
-        qd_next = qd + self.dt * qdd
-        return torch.cat([q + self.dt * qd_next, qd_next], -1)
+        nq, model = self.nq, self.model
+        batch = x.shape[:-1]
+        xf = x.reshape(-1, self.state_dim)
+        xc = xf.transpose(0, 1).contiguous()  # [nx, N] component-major
+        uc = u.reshape(-1, self.control_dim).transpose(0, 1)
+        prm = model._params(xc)
+        if self._all_actuated:
+            tau = uc
+        else:  # B u, [nq, N]
+            tau = torch.matmul(self._actuation_for(xc), uc)
+        qdd = model._forward_dynamics(xc[:nq], xc[nq:], tau, prm)  # [N, nq]
+        qd_next = torch.add(xf[:, nq:], qdd, alpha=self.dt)
+        q_next = torch.add(xf[:, :nq], qd_next, alpha=self.dt)
+        return torch.cat([q_next, qd_next], -1).reshape(*batch, self.state_dim)
+
+    def _actuation_for(self, like: torch.Tensor) -> torch.Tensor:
+        """The selection ``B [nq, nu]`` in ``like``'s dtype/device (cached)."""
+        key = (like.dtype, like.device)
+        sel = self._actuation_cache.get(key)
+        if sel is None:
+            sel = self._actuation_cache[key] = self._actuation_master.to(like)
+        return sel
 
     def linearize(self, x: torch.Tensor, u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``f_x [..., nx, nx]``, ``f_u [..., nx, nu]`` for the whole batch at once.

@@ -124,6 +124,11 @@ def _cross(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
 
 
 _FUSED_CROSS_NUMEL = 3 * 4096
+#: largest batch solved by LAPACK's batched Cholesky (beyond it the column loop is faster)
+_LAPACK_MAX_BATCH = 256
+#: largest batch served by the one-pass 6-D :meth:`RigidBodyModel._spatial_pass` (fewest ops);
+#: larger ones use the 3-vector loops (fewest flops)
+_SPATIAL_MAX_BATCH = 256
 
 
 def _mv(m: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
@@ -397,6 +402,7 @@ class RigidBodyModel(torch.nn.Module):
                 "link_translation",
             )
         }
+        self._spatial_master = self._spatial_constants()
         self._param_cache: dict = {}
 
     _PARAMS = (
@@ -409,6 +415,69 @@ class RigidBodyModel(torch.nn.Module):
         "first_moment",
         "inertia",
     )
+
+    def _spatial_constants(self) -> dict:
+        """Float64 6-D constants of the body-frame pass (see :meth:`_spatial_pass`).
+
+        Motion vectors are ``(ω, v)``; ``X_i = [[E, 0], [−E [p]×, E]]`` maps parent to body ``i``
+        coordinates (``E = Rᵀ``), affine in ``(sin q, 1 − cos q)`` for a revolute joint
+        (``R = R0 Rot(a, q)``) and in ``q`` for a prismatic one (``p = p0 + q R0 a``):
+        ``X_i = X0 + sin q X1 + (1 − cos q) X2 + q X3``.
+        """
+        n = self.nq
+
+        def skew(a: np.ndarray) -> np.ndarray:
+            return np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+
+        def xmat(e: np.ndarray, p: np.ndarray) -> np.ndarray:
+            x = np.zeros((6, 6))
+            x[:3, :3] = e
+            x[3:, 3:] = e
+            x[3:, :3] = -e @ skew(p)
+            return x
+
+        basis = np.zeros((4, n, 6, 6))
+        s_axes = np.zeros((n, 6))
+        vel_prod = np.zeros((n, 6, 6))
+        inertia6 = np.zeros((n, 6, 6))
+        rot0 = self.tree_rotation.numpy()
+        pos0 = self.tree_translation.numpy()
+        axes = self.axes.numpy()
+        for i in range(n):
+            r0, p0, a = rot0[i], pos0[i], axes[i]
+            k = skew(a)
+            basis[0, i] = xmat(r0.T, p0)
+            if self._revolute[i]:
+                basis[1, i] = xmat((r0 @ k).T, p0)
+                basis[2, i] = xmat((r0 @ k @ k).T, p0)
+                s_axes[i, :3] = a
+            else:
+                basis[3, i, 3:, :3] = -r0.T @ skew(r0 @ a)
+                s_axes[i, 3:] = a
+            # v × (S q̇) = q̇ (−crm(S) v), crm((w, v)) = [[[w]×, 0], [[v]×, [w]×]]
+            sw, sv = skew(s_axes[i, :3]), skew(s_axes[i, 3:])
+            vel_prod[i, :3, :3] = -sw
+            vel_prod[i, 3:, :3] = -sv
+            vel_prod[i, 3:, 3:] = -sw
+            hs = skew(self.first_moment[i].numpy())
+            inertia6[i, :3, :3] = self.inertia[i].numpy()
+            inertia6[i, :3, 3:] = hs
+            inertia6[i, 3:, :3] = -hs
+            inertia6[i, 3:, 3:] = float(self.mass[i]) * np.eye(3)
+        own_col = np.zeros((n, n, 6))  # column k of body k's Jacobian: S_k
+        for i in range(n):
+            own_col[i, i] = s_axes[i]
+        world = np.zeros((2 + n, 6))
+        world[1, 3:] = -self.gravity.numpy()  # a_0 = −g: gravity as a base acceleration
+        t = torch.as_tensor
+        return {
+            "basis": t(basis).unsqueeze(-1),  # [4, n, 6, 6, 1]
+            "S": t(s_axes).unsqueeze(-1),  # [n, 6, 1]
+            "vel_prod": t(vel_prod).unsqueeze(-1),  # [n, 6, 6, 1]
+            "inertia6": t(inertia6).unsqueeze(1),  # [n, 1, 6, 6]
+            "own_col": t(own_col).unsqueeze(-1),  # [n, n, 6, 1]
+            "world": t(world).unsqueeze(-1),  # [2 + n, 6, 1]
+        }
 
     def _params(self, like: torch.Tensor) -> dict:
         """Model constants in ``like``'s dtype/device, per body, component-major (trailing 1).
@@ -437,6 +506,17 @@ class RigidBodyModel(torch.nn.Module):
                 "revolute": rev,
                 "eye": torch.eye(3, **kw)[:, :, None, None],
             }
+            sp = {k: v.to(**kw) for k, v in self._spatial_master.items()}
+            basis = sp.pop("basis")
+            sp["X0"] = basis[0]
+            sp["X1"] = basis[1] if any(self._revolute) else None
+            sp["X2"] = basis[2] if any(self._revolute) else None
+            sp["X3"] = basis[3] if not all(self._revolute) else None
+            sp["S_list"] = sp["S"].unbind(0)
+            sp["vel_prod_list"] = sp["vel_prod"].unbind(0)
+            sp["own_col_list"] = sp["own_col"].unbind(0)
+            sp["damping"] = mst["joint_damping"].to(**kw).unsqueeze(-1)
+            prm["sp"] = sp
             self._param_cache[key] = prm
         return prm
 
@@ -731,7 +811,7 @@ class RigidBodyModel(torch.nn.Module):
         return self.link_pose(q, link)[1]
 
     # ------------------------------------------------------------------ dynamics
-    def _rnea(
+    def _rnea_loop(
         self, q: torch.Tensor, qd: torch.Tensor, qdd: torch.Tensor, prm: dict, gravity: bool = True
     ) -> torch.Tensor:
         """RNEA on component-major ``[nq, N]`` inputs; returns ``τ [nq, N]``."""
@@ -786,7 +866,7 @@ class RigidBodyModel(torch.nn.Module):
                 f_ang[par] = f_ang[par] + _mv(r, f_ang[i]) + _cross(p, fl)
         return torch.stack(torch.broadcast_tensors(*tau))
 
-    def _crba(self, q: torch.Tensor, prm: dict) -> torch.Tensor:
+    def _crba_loop(self, q: torch.Tensor, prm: dict) -> torch.Tensor:
         """Composite-rigid-body algorithm on ``q [nq, N]``; returns ``H [nq, nq, N]``."""
         rots, poss = self._joint_transforms(q, prm)
         eye = prm["eye"]
@@ -833,15 +913,103 @@ class RigidBodyModel(torch.nn.Module):
         flat = [zero if e is None else e for row in entries for e in row]
         return torch.stack(torch.broadcast_tensors(*flat)).reshape(n, n, -1)
 
+    def _spatial_pass(
+        self,
+        q: torch.Tensor,
+        qd: torch.Tensor | None,
+        qdd: torch.Tensor | None,
+        prm: dict,
+        *,
+        gravity: bool = True,
+        forces: bool = True,
+        mass: bool = True,
+    ) -> tuple[torch.Tensor | None, torch.Tensor | None]:
+        """Body-frame RNEA and mass matrix in one pass over ``q, q̇, q̈ [nq, N]`` (``None`` = 0).
+
+        The forward recursion carries, per body ``k`` in its own frame, the columns ``[v_k, a_k,
+        J_k]`` (velocity, acceleration, and the body Jacobian ``J_k = [X_{k←j} S_j]_j``, zero for
+        non-ancestors ``j``): ``cols_k = X_k cols_parent + [S_k q̇_k, S_k q̈_k + q̇_k v_k × S_k,
+        S_k e_kᵀ]``. The rest is vectorised over bodies: ``f_k = I_k a_k + v_k ×* I_k v_k``,
+        ``τ = Σ_k J_kᵀ f_k`` (RNEA's backward pass) and ``H = Σ_k J_kᵀ I_k J_k`` (CRBA).
+        Returns ``(τ [nq, N] or None, H [nq, nq, N] or None)``.
+        """
+        sp = prm["sp"]
+        n = self.nq
+        q4 = q.unsqueeze(1).unsqueeze(1)  # [n, 1, 1, N]
+        xs = sp["X0"]
+        if sp["X1"] is not None:
+            xs = torch.addcmul(xs, sp["X1"], torch.sin(q4))
+            xs = torch.addcmul(xs, sp["X2"], 1.0 - torch.cos(q4))
+        if sp["X3"] is not None:
+            xs = torch.addcmul(xs, sp["X3"], q4)
+        xs = xs.unbind(0)  # per body [6, 6, N]
+        world = sp["world"] if gravity else torch.zeros_like(sp["world"])
+        qd_l = qd.unbind(0) if qd is not None else None
+        qdd_l = qdd.unbind(0) if qdd is not None else None
+        cols: list[torch.Tensor] = []
+        for k in range(n):
+            par = self.parents[k]
+            src = world if par < 0 else cols[par]  # [2 + n, 6, N]
+            new = (xs[k].unsqueeze(0) * src.unsqueeze(1)).sum(2)
+            s_k = sp["S_list"][k]
+            v, a = new[0], new[1]
+            if qd_l is not None:
+                v = torch.addcmul(v, s_k, qd_l[k])
+                c = (sp["vel_prod_list"][k] * v.unsqueeze(0)).sum(1)
+                a = torch.addcmul(a, c, qd_l[k])
+            if qdd_l is not None:
+                a = torch.addcmul(a, s_k, qdd_l[k])
+            cols.append(torch.cat([torch.stack([v, a]), new[2:] + sp["own_col_list"][k]]))
+        c_all = torch.stack(cols)  # [n, 2 + n, 6, N]
+        jac = c_all[:, 2:]  # [n (body), n (joint), 6, N]
+        tau = h_mat = None
+        if forces:
+            iva = torch.matmul(sp["inertia6"], c_all[:, :2])  # [n, 2, 6, N]: I v, I a
+            vel, mom = c_all[:, 0], iva[:, 0]
+            # v ×* (I v) = (w × n + v × f, w × f) for v = (w, v), I v = (n, f)
+            wx = torch.linalg.cross(vel[:, None, :3], mom.unflatten(1, (2, 3)), dim=2)
+            vf = torch.linalg.cross(vel[:, 3:], mom[:, 3:], dim=1)
+            f = iva[:, 1] + wx.flatten(1, 2)
+            f = f + torch.nn.functional.pad(vf, (0, 0, 0, 3))
+            tau = (jac * f.unsqueeze(1)).sum(2).sum(0)  # chained sums: ~4x faster
+        if mass:
+            ij = torch.matmul(sp["inertia6"], jac)  # [n, n, 6, N]
+            h_mat = (jac.unsqueeze(2) * ij.unsqueeze(1)).sum(3).sum(0)
+        return tau, h_mat
+
+    def _rnea(
+        self, q: torch.Tensor, qd: torch.Tensor, qdd: torch.Tensor, prm: dict, gravity: bool = True
+    ) -> torch.Tensor:
+        """RNEA on component-major ``[nq, N]`` inputs; returns ``τ [nq, N]``."""
+        if q.shape[1] > _SPATIAL_MAX_BATCH:
+            return self._rnea_loop(q, qd, qdd, prm, gravity)
+        return self._spatial_pass(q, qd, qdd, prm, gravity=gravity, mass=False)[0]
+
+    def _crba(self, q: torch.Tensor, prm: dict) -> torch.Tensor:
+        """Mass matrix ``H [nq, nq, N]`` on ``q [nq, N]``."""
+        if q.shape[1] > _SPATIAL_MAX_BATCH:
+            return self._crba_loop(q, prm)
+        return self._spatial_pass(q, None, None, prm, forces=False)[1]
+
     def _forward_dynamics(
         self, q: torch.Tensor, qd: torch.Tensor, tau: torch.Tensor, prm: dict
-    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """``q̈ [nq, N]`` and the Cholesky factors of ``H``, component-major."""
-        damping = prm["damping"]
-        rhs = tau - damping * qd - self._rnea(q, qd, torch.zeros_like(qd), prm)
-        chol, inv_diag = _cholesky(self._crba(q, prm))
-        qdd = _cholesky_solve(chol, inv_diag, rhs.unsqueeze(1)).squeeze(1)
-        return qdd, chol, inv_diag
+    ) -> torch.Tensor:
+        """``q̈ [N, nq]`` (batch first) from component-major ``q, q̇, τ [nq, N]``.
+
+        Small batches: LAPACK Cholesky on ``[N, nq, nq]`` (one call); large ones: the
+        column-by-column :func:`_cholesky` on ``[nq, nq, N]`` (faster than batched LAPACK).
+        """
+        if q.shape[1] > _SPATIAL_MAX_BATCH:
+            bias = self._rnea_loop(q, qd, torch.zeros_like(qd), prm)
+            h_mat = self._crba_loop(q, prm)
+        else:
+            bias, h_mat = self._spatial_pass(q, qd, None, prm)
+        rhs = tau - prm["sp"]["damping"] * qd - bias
+        if q.shape[1] <= _LAPACK_MAX_BATCH:
+            chol = torch.linalg.cholesky_ex(h_mat.permute(2, 0, 1))[0]
+            return torch.cholesky_solve(rhs.transpose(0, 1).unsqueeze(-1), chol).squeeze(-1)
+        chol, inv_diag = _cholesky(h_mat)
+        return _cholesky_solve(chol, inv_diag, rhs.unsqueeze(1)).squeeze(1).transpose(0, 1)
 
     # ---- world-frame pass, vectorised over the bodies (body index = dim 1 of [3, n, N]) ----
     def _tree_accumulate(self, x: torch.Tensor, dim: int) -> torch.Tensor:
@@ -1072,8 +1240,8 @@ class RigidBodyModel(torch.nn.Module):
         self._check("qd", qd)
         self._check("tau", tau)
         batch, (qc, qdc, tc) = self._flat(q, qd, tau)
-        qdd = self._forward_dynamics(qc, qdc, tc, self._params(qc))[0]
-        return qdd.transpose(0, 1).reshape(*batch, self.nq)
+        qdd = self._forward_dynamics(qc, qdc, tc, self._params(qc))
+        return qdd.reshape(*batch, self.nq)
 
     def extra_repr(self) -> str:
         return f"nq={self.nq}, joints={self.joint_names}, locked={self.locked_positions}"
