@@ -126,9 +126,8 @@ def _cross(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
 _FUSED_CROSS_NUMEL = 3 * 4096
 #: largest batch solved by LAPACK's batched Cholesky (beyond it the column loop is faster)
 _LAPACK_MAX_BATCH = 256
-#: largest batch served by the one-pass 6-D :meth:`RigidBodyModel._spatial_pass` (fewest ops);
-#: larger ones use the 3-vector loops (fewest flops)
-_SPATIAL_MAX_BATCH = 256
+#: largest batch whose spatial pass stacks all bodies (beyond: per-body loops, less memory)
+_SPATIAL_STACK_MAX_BATCH = 64
 
 
 def _mv(m: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
@@ -464,9 +463,6 @@ class RigidBodyModel(torch.nn.Module):
             inertia6[i, :3, 3:] = hs
             inertia6[i, 3:, :3] = -hs
             inertia6[i, 3:, 3:] = float(self.mass[i]) * np.eye(3)
-        own_col = np.zeros((n, n, 6))  # column k of body k's Jacobian: S_k
-        for i in range(n):
-            own_col[i, i] = s_axes[i]
         world = np.zeros((2 + n, 6))
         world[1, 3:] = -self.gravity.numpy()  # a_0 = −g: gravity as a base acceleration
         t = torch.as_tensor
@@ -474,9 +470,8 @@ class RigidBodyModel(torch.nn.Module):
             "basis": t(basis).unsqueeze(-1),  # [4, n, 6, 6, 1]
             "S": t(s_axes).unsqueeze(-1),  # [n, 6, 1]
             "vel_prod": t(vel_prod).unsqueeze(-1),  # [n, 6, 6, 1]
-            "inertia6": t(inertia6).unsqueeze(1),  # [n, 1, 6, 6]
-            "own_col": t(own_col).unsqueeze(-1),  # [n, n, 6, 1]
-            "world": t(world).unsqueeze(-1),  # [2 + n, 6, 1]
+            "inertia6": t(inertia6),  # [n, 6, 6]
+            "world": t(world[:2]).T.unsqueeze(-1).contiguous(),  # [6, 2, 1]: (v, a) = (0, −g)
         }
 
     def _params(self, like: torch.Tensor) -> dict:
@@ -507,14 +502,13 @@ class RigidBodyModel(torch.nn.Module):
                 "eye": torch.eye(3, **kw)[:, :, None, None],
             }
             sp = {k: v.to(**kw) for k, v in self._spatial_master.items()}
-            basis = sp.pop("basis")
-            sp["X0"] = basis[0]
-            sp["X1"] = basis[1] if any(self._revolute) else None
-            sp["X2"] = basis[2] if any(self._revolute) else None
-            sp["X3"] = basis[3] if not all(self._revolute) else None
+            basis = sp.pop("basis").squeeze(-1)  # [4, n, 6, 6]
+            sp["X_basis"] = [  # [nb * 6, 6]: X0, then sin/1-cos (revolute) or q (prismatic)
+                (basis[[0, 1, 2], i] if rev else basis[[0, 3], i]).reshape(-1, 6)
+                for i, rev in enumerate(self._revolute)
+            ]
             sp["S_list"] = sp["S"].unbind(0)
-            sp["vel_prod_list"] = sp["vel_prod"].unbind(0)
-            sp["own_col_list"] = sp["own_col"].unbind(0)
+            sp["vel_prod_list"] = sp["vel_prod"].squeeze(-1).unbind(0)
             sp["damping"] = mst["joint_damping"].to(**kw).unsqueeze(-1)
             prm["sp"] = sp
             self._param_cache[key] = prm
@@ -811,108 +805,6 @@ class RigidBodyModel(torch.nn.Module):
         return self.link_pose(q, link)[1]
 
     # ------------------------------------------------------------------ dynamics
-    def _rnea_loop(
-        self, q: torch.Tensor, qd: torch.Tensor, qdd: torch.Tensor, prm: dict, gravity: bool = True
-    ) -> torch.Tensor:
-        """RNEA on component-major ``[nq, N]`` inputs; returns ``τ [nq, N]``."""
-        rots, poss = self._joint_transforms(q, prm)
-        g = prm["gravity"]
-        zero = torch.zeros_like(g)
-        a_base = -g if gravity else zero
-        w, v, al, a = [], [], [], []
-        f_lin, f_ang = [], []
-        for i in range(self.nq):
-            par = self.parents[i]
-            r, p = rots[i], poss[i]
-            ax = prm["axes"][i]
-            qdi, qddi = qd[i], qdd[i]
-            if par < 0:
-                wi = vi = ali = zero
-                ai = _mtv(r, a_base)
-            else:
-                w_p, v_p, al_p, a_p = w[par], v[par], al[par], a[par]
-                wi = _mtv(r, w_p)
-                vi = _mtv(r, v_p + _cross(w_p, p))
-                ali = _mtv(r, al_p)
-                ai = _mtv(r, a_p + _cross(al_p, p))
-            if self._revolute[i]:
-                s_w = ax * qdi
-                ali = ali + ax * qddi + _cross(wi, s_w)
-                ai = ai + _cross(vi, s_w)
-                wi = wi + s_w
-            else:
-                s_v = ax * qdi
-                ai = ai + ax * qddi + _cross(wi, s_v)
-                vi = vi + s_v
-            w.append(wi)
-            v.append(vi)
-            al.append(ali)
-            a.append(ai)
-            m, h, inn = prm["mass"][i], prm["first_moment"][i], prm["inertia"][i]
-            # f = I a + v ×* (I v)
-            p_lin = m * vi + _cross(wi, h)
-            p_ang = _mv(inn, wi) + _cross(h, vi)
-            f_lin.append(m * ai + _cross(ali, h) + _cross(wi, p_lin))
-            f_ang.append(_mv(inn, ali) + _cross(h, ai) + _cross(wi, p_ang) + _cross(vi, p_lin))
-        tau: list[torch.Tensor] = [None] * self.nq  # type: ignore[list-item]
-        for i in reversed(range(self.nq)):
-            ax = prm["axes"][i]
-            tau[i] = _dot(f_ang[i], ax) if self._revolute[i] else _dot(f_lin[i], ax)
-            par = self.parents[i]
-            if par >= 0:
-                r, p = rots[i], poss[i]
-                fl = _mv(r, f_lin[i])
-                f_lin[par] = f_lin[par] + fl
-                f_ang[par] = f_ang[par] + _mv(r, f_ang[i]) + _cross(p, fl)
-        return torch.stack(torch.broadcast_tensors(*tau))
-
-    def _crba_loop(self, q: torch.Tensor, prm: dict) -> torch.Tensor:
-        """Composite-rigid-body algorithm on ``q [nq, N]``; returns ``H [nq, nq, N]``."""
-        rots, poss = self._joint_transforms(q, prm)
-        eye = prm["eye"]
-        m = list(prm["mass"])
-        h = list(prm["first_moment"])
-        inn = list(prm["inertia"])
-        for i in reversed(range(self.nq)):
-            par = self.parents[i]
-            if par < 0:
-                continue
-            r, p = rots[i], poss[i]
-            c = _mv(r, h[i])
-            i_new = (
-                _mm(_mm(r, inn[i]), r.transpose(0, 1))
-                + m[i] * (_dot(p, p) * eye - _outer(p, p))
-                - (_outer(c, p) + _outer(p, c) - 2.0 * _dot(p, c) * eye)
-            )
-            m[par] = m[par] + m[i]
-            h[par] = h[par] + c + m[i] * p
-            inn[par] = inn[par] + i_new
-        n = self.nq
-        entries: list[list[torch.Tensor | None]] = [[None] * n for _ in range(n)]
-        for i in range(n):
-            ax = prm["axes"][i]
-            if self._revolute[i]:
-                fl = _cross(ax, h[i])
-                fa = _mv(inn[i], ax)
-                entries[i][i] = _dot(fa, ax)
-            else:
-                fl = m[i] * ax
-                fa = _cross(h[i], ax)
-                entries[i][i] = _dot(fl, ax)
-            j = i
-            while self.parents[j] >= 0:
-                r, p = rots[j], poss[j]
-                fl = _mv(r, fl)
-                fa = _mv(r, fa) + _cross(p, fl)
-                j = self.parents[j]
-                axj = prm["axes"][j]
-                hij = _dot(fa, axj) if self._revolute[j] else _dot(fl, axj)
-                entries[i][j] = hij
-                entries[j][i] = hij
-        zero = torch.zeros_like(q[0])
-        flat = [zero if e is None else e for row in entries for e in row]
-        return torch.stack(torch.broadcast_tensors(*flat)).reshape(n, n, -1)
-
     def _spatial_pass(
         self,
         q: torch.Tensor,
@@ -935,60 +827,91 @@ class RigidBodyModel(torch.nn.Module):
         """
         sp = prm["sp"]
         n = self.nq
-        q4 = q.unsqueeze(1).unsqueeze(1)  # [n, 1, 1, N]
-        xs = sp["X0"]
-        if sp["X1"] is not None:
-            xs = torch.addcmul(xs, sp["X1"], torch.sin(q4))
-            xs = torch.addcmul(xs, sp["X2"], 1.0 - torch.cos(q4))
-        if sp["X3"] is not None:
-            xs = torch.addcmul(xs, sp["X3"], q4)
-        xs = xs.unbind(0)  # per body [6, 6, N]
+        sin_q = torch.sin(q).unbind(0) if any(self._revolute) else None
+        cos_q = (1.0 - torch.cos(q)).unbind(0) if any(self._revolute) else None
+        q_l = q.unbind(0)
         world = sp["world"] if gravity else torch.zeros_like(sp["world"])
         qd_l = qd.unbind(0) if qd is not None else None
         qdd_l = qdd.unbind(0) if qdd is not None else None
+        n_samples = q.shape[1]
+        # cols[k] [6, 3 + k, N]: v_k, a_k, J_k columns 0..k (later columns are zero)
         cols: list[torch.Tensor] = []
         for k in range(n):
             par = self.parents[k]
-            src = world if par < 0 else cols[par]  # [2 + n, 6, N]
-            new = (xs[k].unsqueeze(0) * src.unsqueeze(1)).sum(2)
+            src = world if par < 0 else cols[par]
+            y = torch.matmul(sp["X_basis"][k], src.flatten(1)).unflatten(1, src.shape[1:])
+            y = y.unflatten(0, (-1, 6))  # X0 src, X1 src, ...
+            if self._revolute[k]:
+                new = torch.addcmul(torch.addcmul(y[0], y[1], sin_q[k]), y[2], cos_q[k])
+            else:
+                new = torch.addcmul(y[0], y[1], q_l[k])
             s_k = sp["S_list"][k]
-            v, a = new[0], new[1]
+            v, a = new[:, 0], new[:, 1]
             if qd_l is not None:
                 v = torch.addcmul(v, s_k, qd_l[k])
-                c = (sp["vel_prod_list"][k] * v.unsqueeze(0)).sum(1)
-                a = torch.addcmul(a, c, qd_l[k])
+                a = torch.addcmul(a, torch.matmul(sp["vel_prod_list"][k], v), qd_l[k])
             if qdd_l is not None:
                 a = torch.addcmul(a, s_k, qdd_l[k])
-            cols.append(torch.cat([torch.stack([v, a]), new[2:] + sp["own_col_list"][k]]))
-        c_all = torch.stack(cols)  # [n, 2 + n, 6, N]
-        jac = c_all[:, 2:]  # [n (body), n (joint), 6, N]
+            parts = [torch.stack([v, a], 1)]
+            if par >= 0:
+                parts.append(new[:, 2:])
+            gap = k - 1 - par  # columns of non-ancestors between the parent and k
+            if gap:
+                parts.append(v.new_zeros(6, gap, v.shape[-1]))
+            parts.append(s_k.expand(6, n_samples).unsqueeze(1))
+            cols.append(torch.cat(parts, 1))
+        # small batches: everything stacked over bodies (fewest ops); large ones: per body on
+        # the trimmed columns 0..k (no big broadcast temporaries, about half the flops)
+        stacked = n_samples <= _SPATIAL_STACK_MAX_BATCH
+        if stacked:
+            c_all = torch.stack(
+                [
+                    torch.nn.functional.pad(c, (0, 0, 0, n - 1 - k)) if k < n - 1 else c
+                    for k, c in enumerate(cols)
+                ]
+            )  # [n, 6, 2 + n, N]
+            va = c_all[:, :, :2]
+            jac = c_all[:, :, 2:]  # [n (body), 6, n (joint), N]
+        else:
+            va = torch.stack([c[:, :2] for c in cols])
         tau = h_mat = None
         if forces:
-            iva = torch.matmul(sp["inertia6"], c_all[:, :2])  # [n, 2, 6, N]: I v, I a
-            vel, mom = c_all[:, 0], iva[:, 0]
+            iva = torch.matmul(sp["inertia6"], va.flatten(2)).unflatten(2, (2, -1))
+            vel, mom = va[:, :, 0], iva[:, :, 0]  # [n, 6, N]: v, I v
             # v ×* (I v) = (w × n + v × f, w × f) for v = (w, v), I v = (n, f)
             wx = torch.linalg.cross(vel[:, None, :3], mom.unflatten(1, (2, 3)), dim=2)
             vf = torch.linalg.cross(vel[:, 3:], mom[:, 3:], dim=1)
-            f = iva[:, 1] + wx.flatten(1, 2)
+            f = iva[:, :, 1] + wx.flatten(1, 2)
             f = f + torch.nn.functional.pad(vf, (0, 0, 0, 3))
-            tau = (jac * f.unsqueeze(1)).sum(2).sum(0)  # chained sums: ~4x faster
+            if stacked:
+                tau = (jac * f.unsqueeze(2)).sum(1).sum(0)  # chained sums: ~4x faster
+            else:
+                f_l = f.unbind(0)
+                for k in range(n):
+                    tk = (cols[k][:, 2:] * f_l[k].unsqueeze(1)).sum(0)
+                    tk = torch.nn.functional.pad(tk, (0, 0, 0, n - 1 - k))
+                    tau = tk if tau is None else tau + tk
         if mass:
-            ij = torch.matmul(sp["inertia6"], jac)  # [n, n, 6, N]
-            h_mat = (jac.unsqueeze(2) * ij.unsqueeze(1)).sum(3).sum(0)
+            if stacked:
+                ij = torch.matmul(sp["inertia6"], jac.flatten(2)).unflatten(2, (n, n_samples))
+                h_mat = (jac.unsqueeze(3) * ij.unsqueeze(2)).sum(1).sum(0)
+            else:
+                for k in range(n):
+                    jk = cols[k][:, 2:]  # [6, k + 1, N]
+                    ijk = torch.matmul(sp["inertia6"][k], jk.flatten(1)).view_as(jk)
+                    hk = (jk.unsqueeze(2) * ijk.unsqueeze(1)).sum(0)
+                    hk = torch.nn.functional.pad(hk, (0, 0, 0, n - 1 - k, 0, n - 1 - k))
+                    h_mat = hk if h_mat is None else h_mat + hk
         return tau, h_mat
 
     def _rnea(
         self, q: torch.Tensor, qd: torch.Tensor, qdd: torch.Tensor, prm: dict, gravity: bool = True
     ) -> torch.Tensor:
         """RNEA on component-major ``[nq, N]`` inputs; returns ``τ [nq, N]``."""
-        if q.shape[1] > _SPATIAL_MAX_BATCH:
-            return self._rnea_loop(q, qd, qdd, prm, gravity)
         return self._spatial_pass(q, qd, qdd, prm, gravity=gravity, mass=False)[0]
 
     def _crba(self, q: torch.Tensor, prm: dict) -> torch.Tensor:
         """Mass matrix ``H [nq, nq, N]`` on ``q [nq, N]``."""
-        if q.shape[1] > _SPATIAL_MAX_BATCH:
-            return self._crba_loop(q, prm)
         return self._spatial_pass(q, None, None, prm, forces=False)[1]
 
     def _forward_dynamics(
@@ -999,11 +922,7 @@ class RigidBodyModel(torch.nn.Module):
         Small batches: LAPACK Cholesky on ``[N, nq, nq]`` (one call); large ones: the
         column-by-column :func:`_cholesky` on ``[nq, nq, N]`` (faster than batched LAPACK).
         """
-        if q.shape[1] > _SPATIAL_MAX_BATCH:
-            bias = self._rnea_loop(q, qd, torch.zeros_like(qd), prm)
-            h_mat = self._crba_loop(q, prm)
-        else:
-            bias, h_mat = self._spatial_pass(q, qd, None, prm)
+        bias, h_mat = self._spatial_pass(q, qd, None, prm)
         rhs = tau - prm["sp"]["damping"] * qd - bias
         if q.shape[1] <= _LAPACK_MAX_BATCH:
             chol = torch.linalg.cholesky_ex(h_mat.permute(2, 0, 1))[0]
