@@ -98,10 +98,21 @@ class TaskConfig:
 
 @dataclass
 class TeacherConfig:
-    """Box-DDP settings for the primal TO update (eq. admm_to)."""
+    """Box-DDP settings for the primal TO update (eq. admm_to) and the TO baseline.
+
+    Attributes:
+        max_iterations, tolerance: ``BoxDDP`` stopping rule.
+        mu_init, regularization: ``BoxDDP``'s initial Levenberg–Marquardt ``μ`` and where it
+            acts (``"state"`` or ``"control"``).
+        warm_start: seed the first solve with the task's ``initial_actions`` heuristic when the
+            task has one (cart-pole: energy-pumping swing-up); DDP then optimizes as usual.
+    """
 
     max_iterations: int = 100
     tolerance: float = 1e-6
+    mu_init: float = 0.0
+    regularization: str = "state"
+    warm_start: bool = False
 
 
 @dataclass
@@ -310,6 +321,13 @@ def _validate(cfg: RecipeConfig) -> None:
     t, a, p, lo, le, ev = cfg.task, cfg.admm, cfg.policy, cfg.loss, cfg.learner, cfg.evaluation
     _check(t.num_initial_conditions >= 1, "task.num_initial_conditions", "must be >= 1", t)
     _check(cfg.teacher.max_iterations >= 1, "teacher.max_iterations", "must be >= 1", cfg.teacher)
+    _check(cfg.teacher.mu_init >= 0, "teacher.mu_init", "must be >= 0", cfg.teacher.mu_init)
+    _check(
+        cfg.teacher.regularization in ("state", "control"),
+        "teacher.regularization",
+        "must be 'state' or 'control'",
+        cfg.teacher.regularization,
+    )
     for k in ("rho_x", "rho_u"):
         _check(getattr(a, k) > 0, f"admm.{k}", "must be > 0", getattr(a, k))
     _check(a.max_iterations >= 1, "admm.max_iterations", "must be >= 1", a.max_iterations)

@@ -143,18 +143,30 @@ def _make_logger(cfg: RecipeConfig, run_dir: Path, variant: str):
     return CSVLogger(variant, log_dir=str(run_dir / "logs"))
 
 
-def _make_teacher(cfg: RecipeConfig, task):
-    from .teacher import ADMMTeacher, BoxDDP, QuadraticCost
+def _make_solver(cfg: RecipeConfig, task):
+    """The recipe's :class:`BoxDDP` for ``task`` (teacher and open-loop baseline alike)."""
+    from .teacher import BoxDDP, QuadraticCost
 
-    solver = BoxDDP(
+    t = cfg.teacher
+    warm = getattr(task, "initial_actions", None) if t.warm_start else None
+    return BoxDDP(
         task.dynamics,
         QuadraticCost(task.Q, task.R, task.Qf),
         task.horizon,
         control_low=task.control_low,
         control_high=task.control_high,
-        max_iterations=cfg.teacher.max_iterations,
-        tolerance=cfg.teacher.tolerance,
+        max_iterations=t.max_iterations,
+        tolerance=t.tolerance,
+        mu_init=t.mu_init,
+        regularization=t.regularization,
+        warm_start=warm,
     )
+
+
+def _make_teacher(cfg: RecipeConfig, task):
+    from .teacher import ADMMTeacher
+
+    solver = _make_solver(cfg, task)
     return ADMMTeacher(
         task,
         solver,
@@ -370,7 +382,8 @@ def _histories(run_dir: Path, cfg: RecipeConfig) -> dict[str, list[dict]]:
 
 def evaluate_run(run_dir: str | os.PathLike, *, progress: bool = True) -> dict:
     """(Re-)run the PyBullet evaluation of a trained run; write ``evaluation.pt``; return it."""
-    from .collectors import evaluate_policies, solve_baseline
+    from .collectors import evaluate_policies
+    from .keys import GOAL, STATE
 
     run_dir = Path(run_dir)
     cfg_path = run_dir / "config.yaml"
@@ -388,7 +401,9 @@ def evaluate_run(run_dir: str | os.PathLike, *, progress: bool = True) -> dict:
     else:
         _log(f"evaluation: TO baseline on {ev.num_initial_conditions} held-out problems")
         torch.manual_seed(derive_seed(ev.seed, "baseline_solve"))
-        baseline = solve_baseline(task, initial, cfg.teacher)
+        # the teacher's solver (warm start, regularization) rather than solve_baseline's defaults
+        solver = _make_solver(cfg, task)
+        baseline = solver.solve(initial.get(STATE), x_goal=task.goal_state(initial.get(GOAL)))
         atomic_torch_save(baseline, base_path)
     _log(f"evaluation: {len(policies)} variants x {len(ev.conditions)} conditions in PyBullet")
     results = evaluate_policies(task, policies, initial, ev, baseline=baseline, progress=progress)

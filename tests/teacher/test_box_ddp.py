@@ -193,3 +193,41 @@ def test_bad_arguments():
 
     with pytest.raises(KeyError, match="state_pl"):
         ddp.solve(torch.zeros(2, 4), targets=TensorDict({}, [2]))
+
+
+def test_warm_start_seeds_the_solve():
+    """A warm start returning the numpy Riccati optimum leaves nothing to improve: the solver
+    stops at its first iteration on that trajectory; a non-callable warm start is refused."""
+    dyn = double_integrator()
+    Q, R, Qf = _weights()
+    cost = QuadraticCost(torch.tensor(Q), torch.tensor(R), torch.tensor(Qf))
+    x0 = np.array([[1.0, -2.0, 0.5, 0.3], [-0.3, 0.7, -1.0, 0.0]])
+    A, B = dyn.A.numpy(), dyn.B.numpy()
+    ref = [_riccati_rollout(A, B, Q, R, Qf, x, T) for x in x0]
+    calls = []
+
+    def warm(x):
+        calls.append(x.shape)
+        return torch.tensor(np.stack([r[1] for r in ref]))
+
+    out = BoxDDP(dyn, cost, T, warm_start=warm).solve(torch.tensor(x0))
+    assert calls == [(2, 4)]
+    assert out["converged"].all() and (out["iterations"] == 1).all()
+    np.testing.assert_allclose(out["state"].numpy(), np.stack([r[0] for r in ref]), atol=1e-8)
+    # an explicit u_init takes precedence over the warm start
+    BoxDDP(dyn, cost, T, warm_start=warm).solve(torch.tensor(x0), u_init=torch.zeros(2, T, 2))
+    assert len(calls) == 1
+    with pytest.raises(ValueError, match="warm_start"):
+        BoxDDP(dyn, cost, T, warm_start=3.0)
+
+
+def test_control_regularization_swings_pendulum_up():
+    """``regularization="control"`` with ``mu_init > 0`` still swings the pendulum up."""
+    dyn = Pendulum()
+    cost = QuadraticCost(torch.diag(torch.tensor([1.0, 0.1])) * 0.01, [0.01], [100.0, 10.0])
+    ddp = BoxDDP(dyn, cost, 60, max_iterations=200, regularization="control", mu_init=1e-2)
+    x0 = torch.tensor([[0.1, 0.0], [-0.2, 0.3]], dtype=torch.float64)
+    out = ddp.solve(x0, x_goal=torch.tensor([np.pi, 0.0], dtype=torch.float64))
+    assert out["converged"].all()
+    assert (out["action"].abs() <= 6.0 + 1e-12).all()
+    assert (torch.cos(out["state"][:, -1, 0]) < -0.99).all()

@@ -33,3 +33,29 @@ def test_kuka3_reach_ends_within_1cm():
     err = task.task_error(out["state"][:, -1], init["goal"])
     assert (err < 0.01).all(), err
     assert (out["action"].abs() <= task.control_high + 1e-6).all()
+
+
+def test_cartpole_heuristic_warm_start():
+    """The task's swing-up heuristic stays in the force limits and brings the pole up on the
+    model; DDP warm-started from it and the ``"control"`` LM schedule ends upright."""
+    task = make_task("cartpole_swingup")
+    init = task.sample(16, generator=torch.Generator().manual_seed(1))
+    u = task.initial_actions(init["state"])
+    assert u.shape == (16, task.horizon, 1)
+    assert (u.abs() <= task.control_high + 1e-6).all()
+    x = init["state"]
+    for t in range(task.horizon):
+        x = task.dynamics.step(x, u[:, t])
+    assert (torch.cos(x[:, 1]) > 0.9).float().mean() >= 0.9, x
+    init4 = init[:4]
+    ddp = BoxDDP(
+        task.dynamics, QuadraticCost(task.Q, task.R, task.Qf), task.horizon,
+        max_iterations=150, tolerance=1e-5, mu_init=1e-2, regularization="control",
+        warm_start=task.initial_actions,
+    )  # fmt: skip
+    out = ddp.solve(init4["state"], x_goal=task.goal_state(init4["goal"]))
+    final = out["state"][:, -1]
+    assert (torch.cos(final[:, 1]) > 0.98).all()
+    assert (task.task_error(final, init4["goal"]) < 0.1).all()
+    with pytest.raises(ValueError, match="state"):
+        task.initial_actions(torch.zeros(4))

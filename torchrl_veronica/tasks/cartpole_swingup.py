@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import math
 import os
 import re
 import tempfile
 
+import numpy as np
 import pybullet_data
+import scipy.linalg
 import torch
 
 from .._utils import atomic_write, check_positive
@@ -19,6 +22,9 @@ POLE_LENGTH = 1.0
 
 POLE_MASS = 0.1
 """Mass (kg) of the pole of ``cartpole.urdf``."""
+
+CART_MASS = 1.0
+"""Mass (kg) of the cart of ``cartpole.urdf``."""
 
 
 def swingup_urdf() -> str:
@@ -70,6 +76,53 @@ class CartPoleSwingUpTask(Task):
     def __init__(self, *, init_low, init_high, **kw) -> None:
         super().__init__(**kw)
         self.init_low, self.init_high = _as_box("initial state", init_low, init_high, 4)
+        self._lqr_gain: torch.Tensor | None = None
+
+    def _upright_lqr_gain(self) -> torch.Tensor:
+        """Discrete LQR gain ``[1, 4]`` of the model linearized upright (``Q``, ``R = 1e-2``)."""
+        if self._lqr_gain is None:
+            z = torch.zeros(1, 4, dtype=self.dtype)
+            with torch.enable_grad():
+                fx, fu = self.dynamics.linearize(z, torch.zeros(1, 1, dtype=self.dtype))
+            A, B = fx[0].detach().double().numpy(), fu[0].detach().double().numpy()
+            Q = self.Q.detach().double().numpy()
+            R = np.array([[1e-2]])
+            P = scipy.linalg.solve_discrete_are(A, B, Q, R)
+            K = np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
+            self._lqr_gain = torch.as_tensor(K, dtype=self.dtype)
+        return self._lqr_gain
+
+    def initial_actions(self, state: torch.Tensor) -> torch.Tensor:
+        """Swing-up heuristic controls ``[B, T, 1]`` from ``state [B, 4]``: a DDP warm start.
+
+        Energy pumping (Åström & Furuta 2000) with cart centring, ``ü = k_E E θ̇ cos θ − 3 x −
+        ẋ`` (``E`` the pole energy relative to upright, ``k_E = 20``), force ``(M + m) ü``,
+        switched to the upright LQR once ``cos θ > 0.7``; rolled out on the task's dynamics and
+        clipped to the force limits. Only an initial guess: :class:`BoxDDP` then optimizes the
+        task cost from it (from zero controls it needs ~2x the iterations and stops at worse
+        local optima, see ``benchmarks/teacher_cartpole_iterations.py``).
+        """
+        state = torch.as_tensor(state).to(self.dtype)
+        if state.ndim != 2 or state.shape[-1] != 4:
+            raise ValueError(f"state must have shape [B, 4], got {tuple(state.shape)}")
+        m, l_c, g = POLE_MASS, 0.5 * POLE_LENGTH, 9.81
+        inertia = m * (0.05**2 + POLE_LENGTH**2) / 12.0 + m * l_c**2  # about the pivot
+        K = self._upright_lqr_gain().to(state)
+        low, high = self.control_low.to(state), self.control_high.to(state)
+        x, us = state, []
+        with torch.no_grad():
+            for _ in range(self.horizon):
+                xc, th, v, w = x.unbind(-1)
+                energy = 0.5 * inertia * w * w + m * g * l_c * (torch.cos(th) - 1.0)
+                accel = 20.0 * energy * w * torch.cos(th) - 3.0 * xc - v
+                u_pump = (CART_MASS + m) * accel
+                th_up = torch.remainder(th + math.pi, 2 * math.pi) - math.pi
+                u_lqr = -(torch.stack([xc, th_up, v, w], -1) @ K.T).squeeze(-1)
+                u = torch.where(torch.cos(th) > 0.7, u_lqr, u_pump).unsqueeze(-1)
+                u = torch.maximum(torch.minimum(u, high), low)
+                us.append(u)
+                x = self.dynamics.step(x, u)
+        return torch.stack(us, 1)
 
     def _sample(self, n, generator):
         state = _uniform(n, self.init_low, self.init_high, generator)

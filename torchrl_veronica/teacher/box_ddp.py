@@ -9,7 +9,7 @@ converged problems are frozen while the others keep iterating.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import torch
 from tensordict import TensorDict
@@ -51,6 +51,9 @@ class BoxDDP:
         regularization: ``"state"`` adds ``μ f_uᵀf_u`` to ``Q_uu`` and ``μ f_uᵀf_x`` to
             ``Q_ux`` (``V_xx + μI``, Tassa et al. 2012), ``"control"`` adds ``μI`` to ``Q_uu``.
         step_decrease, step_increase: thresholds of the ``μ`` schedule above.
+        warm_start: optional initial guess ``x0 [B, nx] → U [B, T, nu]`` used when ``solve``
+            gets no ``u_init`` (e.g. a task's swing-up heuristic); it only seeds the DDP
+            iterations, which then optimize the cost as usual.
 
     Examples:
         >>> class Int(Dynamics):
@@ -87,6 +90,7 @@ class BoxDDP:
         regularization: str = "state",
         step_decrease: float = 0.5,
         step_increase: float = 0.01,
+        warm_start: Callable[[torch.Tensor], torch.Tensor] | None = None,
     ) -> None:
         if not isinstance(dynamics, Dynamics):
             raise ValueError(f"dynamics must be a Dynamics, got {type(dynamics).__name__}")
@@ -124,6 +128,11 @@ class BoxDDP:
         self.regularization = check_choice("regularization", regularization, ("state", "control"))
         self.step_decrease = check_nonnegative("step_decrease", step_decrease)
         self.step_increase = check_nonnegative("step_increase", step_increase)
+        if warm_start is not None and not callable(warm_start):
+            raise ValueError(
+                f"warm_start must be callable or None, got {type(warm_start).__name__}"
+            )
+        self.warm_start = warm_start
         ref = dynamics.control_low
         low = dynamics.control_low if control_low is None else torch.as_tensor(control_low)
         high = dynamics.control_high if control_high is None else torch.as_tensor(control_high)
@@ -243,7 +252,8 @@ class BoxDDP:
 
         Args:
             x0: initial states ``[B, nx]``.
-            u_init: warm start ``[B, T, nu]`` (clipped into the bounds); zeros by default.
+            u_init: warm start ``[B, T, nu]`` (clipped into the bounds); by default the
+                constructor's ``warm_start(x0)``, else zeros.
             targets: TensorDict[B] with ``state_pl [B,T+1,nx]``, ``action_pl [B,T,nu]``,
                 ``dual_state``, ``dual_action`` (same shapes): adds the ADMM residual terms of
                 eq. admm_to with the solver's ``rho_x``, ``rho_u``.
@@ -264,6 +274,8 @@ class BoxDDP:
             raise ValueError(f"x0 must have shape [B, {nx}], got {tuple(x0.shape)}")
         x0 = x0.to(dtype=self.dtype, device=self.device)
         B = x0.shape[0]
+        if u_init is None and self.warm_start is not None:
+            u_init = self.warm_start(x0)
         if u_init is None:
             U = torch.zeros(B, T, nu, dtype=self.dtype, device=self.device)
         else:
