@@ -10,7 +10,7 @@ import pytest
 import torch
 from test_rigid_body_model import _tree_urdf
 
-from torchrl_veronica.systems import RigidBodyModel
+from torchrl_veronica.systems import KukaIiwa, RigidBodyModel
 
 DATA = pybullet_data.getDataPath()
 KUKA = os.path.join(DATA, "kuka_iiwa", "model.urdf")
@@ -69,3 +69,21 @@ def test_every_batch_path_matches_pybullet(urdf, batch, bullet, tmp_path):
     got32 = m32.forward_dynamics(qt.float(), qdt.float(), tau_in.float())
     assert got32.dtype == torch.float32
     torch.testing.assert_close(got32.double(), got, rtol=2e-3, atol=2e-3)
+
+
+@pytest.mark.parametrize("batch", [3, 300])
+def test_linearize_matches_central_differences_on_both_solver_paths(batch):
+    dyn = KukaIiwa(3).double()
+    g = torch.Generator().manual_seed(batch)
+    x = torch.rand(batch, 6, generator=g, dtype=torch.float64) * 4 - 2
+    u = torch.rand(batch, 3, generator=g, dtype=torch.float64) * 40 - 20
+    fx, fu = dyn.linearize(x, u)
+    h = 1e-6
+    fx_fd = torch.stack(
+        [(dyn.step(x + h * e, u) - dyn.step(x - h * e, u)) / (2 * h) for e in torch.eye(6)], -1
+    )
+    fu_fd = torch.stack(
+        [(dyn.step(x, u + h * e) - dyn.step(x, u - h * e)) / (2 * h) for e in torch.eye(3)], -1
+    )
+    torch.testing.assert_close(fx, fx_fd, rtol=1e-6, atol=1e-7)
+    torch.testing.assert_close(fu, fu_fd, rtol=1e-6, atol=1e-7)

@@ -12,7 +12,7 @@ from collections.abc import Sequence
 import torch
 
 from .dynamics import Dynamics
-from .rigid_body_model import RigidBodyModel, _cholesky_solve
+from .rigid_body_model import RigidBodyModel, _spd_solve
 
 
 class RigidBodyDynamics(Dynamics):
@@ -178,7 +178,7 @@ class RigidBodyDynamics(Dynamics):
         tau = self.joint_torques(u).transpose(0, 1)
         prm = model._params(q)
         # one world-frame pass: H, b, q̈ and the RNEA partials at q̈ ([nq, nq, N] each)
-        _, chol, inv_diag, d_q, d_qd = model._forward_dynamics_derivatives(q, qd, tau, prm)
+        _, factor, d_q, d_qd = model._forward_dynamics_derivatives(q, qd, tau, prm)
         damping = prm["damping"].squeeze(-1)
         d_damp = torch.cat(
             [torch.zeros(nq, nq, dtype=x.dtype, device=x.device), torch.diag(damping)]
@@ -192,7 +192,7 @@ class RigidBodyDynamics(Dynamics):
             ],
             1,
         )  # [nq, 2nq + nu, N]
-        sol = _cholesky_solve(chol, inv_diag, rhs)  # [nq, 2nq + nu, N]: H⁻¹ [∂ID/∂q, ∂ID/∂q̇ + D, B]
+        sol = _spd_solve(factor, rhs)  # [nq, 2nq + nu, N]: H⁻¹ [∂ID/∂q, ∂ID/∂q̇ + D, B]
         # q̈' partials: A_q = −sol_q, A_q̇ = −sol_q̇, A_u = sol_u; q̇' = q̇ + dt q̈, q' = q + dt q̇'
         eye = torch.eye(nq, dtype=x.dtype, device=x.device).unsqueeze(-1)
         v_q = sol[:, :nq] * (-dt)

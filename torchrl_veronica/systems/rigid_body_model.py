@@ -196,6 +196,21 @@ def _cholesky_solve(chol: torch.Tensor, inv_diag: torch.Tensor, b: torch.Tensor)
     return torch.stack(xs)
 
 
+def _spd_factor(h: torch.Tensor) -> tuple[torch.Tensor, ...]:
+    """Cholesky factor of ``h [n, n, N]``: LAPACK on ``[N, n, n]`` for small batches (one call),
+    else :func:`_cholesky`'s columns (faster than batched LAPACK on many tiny matrices)."""
+    if h.shape[-1] <= _LAPACK_MAX_BATCH:
+        return (torch.linalg.cholesky_ex(h.permute(2, 0, 1))[0],)
+    return _cholesky(h)
+
+
+def _spd_solve(factor: tuple[torch.Tensor, ...], b: torch.Tensor) -> torch.Tensor:
+    """Solve ``H X = B`` for ``B [n, R, N]`` given :func:`_spd_factor`'s factor."""
+    if len(factor) == 1:
+        return torch.cholesky_solve(b.permute(2, 0, 1), factor[0]).permute(1, 2, 0)
+    return _cholesky_solve(*factor, b)
+
+
 def _skew(a: torch.Tensor) -> torch.Tensor:
     """``[a]×`` ``[3, 3, ...]`` of ``a [3, ...]``."""
     z = torch.zeros_like(a[0])
@@ -924,11 +939,7 @@ class RigidBodyModel(torch.nn.Module):
         """
         bias, h_mat = self._spatial_pass(q, qd, None, prm)
         rhs = tau - prm["sp"]["damping"] * qd - bias
-        if q.shape[1] <= _LAPACK_MAX_BATCH:
-            chol = torch.linalg.cholesky_ex(h_mat.permute(2, 0, 1))[0]
-            return torch.cholesky_solve(rhs.transpose(0, 1).unsqueeze(-1), chol).squeeze(-1)
-        chol, inv_diag = _cholesky(h_mat)
-        return _cholesky_solve(chol, inv_diag, rhs.unsqueeze(1)).squeeze(1).transpose(0, 1)
+        return _spd_solve(_spd_factor(h_mat), rhs.unsqueeze(1)).squeeze(1).transpose(0, 1)
 
     # ---- world-frame pass, vectorised over the bodies (body index = dim 1 of [3, n, N]) ----
     def _tree_accumulate(self, x: torch.Tensor, dim: int) -> torch.Tensor:
@@ -1084,17 +1095,17 @@ class RigidBodyModel(torch.nn.Module):
 
     def _forward_dynamics_derivatives(
         self, q: torch.Tensor, qd: torch.Tensor, tau: torch.Tensor, prm: dict
-    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-        """World-frame pass: ``q̈``, Cholesky factors of ``H``, ``∂ID/∂q``, ``∂ID/∂q̇`` at ``q̈``."""
+    ) -> tuple[torch.Tensor, tuple[torch.Tensor, ...], torch.Tensor, torch.Tensor]:
+        """World-frame pass: ``q̈``, the :func:`_spd_factor` of ``H``, ``∂ID/∂q``, ``∂ID/∂q̇``."""
         t = self._world_terms(q, qd, prm)
         bias, _, _ = self._world_rnea(t, None)
         damping = prm["damping"]
-        chol, inv_diag = _cholesky(self._world_mass_matrix(t))
+        factor = _spd_factor(self._world_mass_matrix(t))
         rhs = tau - damping * qd - bias
-        qdd = _cholesky_solve(chol, inv_diag, rhs.unsqueeze(1)).squeeze(1)
+        qdd = _spd_solve(factor, rhs.unsqueeze(1)).squeeze(1)
         _, acc, fc = self._world_rnea(t, qdd)
         d_q, d_v = self._world_derivatives(t, acc, fc)
-        return qdd, chol, inv_diag, d_q, d_v
+        return qdd, factor, d_q, d_v
 
     def inverse_dynamics_derivatives(
         self, q: torch.Tensor, qd: torch.Tensor, qdd: torch.Tensor
