@@ -110,13 +110,12 @@ def _cross(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     dominates); large ones: six row products (several times faster on CPU than
     ``linalg.cross`` over a strided leading dim)."""
     if max(a.numel(), b.numel()) < _FUSED_CROSS_NUMEL:
-        if a.shape != b.shape:
-            # align the trailing dims as the component-wise form does: a[i] with b[i]
-            if a.ndim < b.ndim:
-                a = a.reshape(3, *([1] * (b.ndim - a.ndim)), *a.shape[1:])
-            elif b.ndim < a.ndim:
-                b = b.reshape(3, *([1] * (a.ndim - b.ndim)), *b.shape[1:])
-            a, b = torch.broadcast_tensors(a, b)
+        # align the trailing dims as the component-wise form does (a[i] with b[i]);
+        # linalg.cross broadcasts the rest itself
+        if a.ndim < b.ndim:
+            a = a.reshape(3, *([1] * (b.ndim - a.ndim)), *a.shape[1:])
+        elif b.ndim < a.ndim:
+            b = b.reshape(3, *([1] * (a.ndim - b.ndim)), *b.shape[1:])
         return torch.linalg.cross(a, b, dim=0)
     return torch.stack(
         [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
@@ -211,16 +210,19 @@ def _spd_solve(factor: tuple[torch.Tensor, ...], b: torch.Tensor) -> torch.Tenso
     return _cholesky_solve(*factor, b)
 
 
+_SKEW_GEN: dict = {}
+
+
 def _skew(a: torch.Tensor) -> torch.Tensor:
-    """``[a]×`` ``[3, 3, ...]`` of ``a [3, ...]``."""
-    z = torch.zeros_like(a[0])
-    return torch.stack(
-        [
-            torch.stack([z, -a[2], a[1]]),
-            torch.stack([a[2], z, -a[0]]),
-            torch.stack([-a[1], a[0], z]),
-        ]
-    )
+    """``[a]×`` ``[3, 3, ...]`` of ``a [3, ...]`` (one matmul with a constant ``[9, 3]`` map)."""
+    key = (a.dtype, a.device)
+    gen = _SKEW_GEN.get(key)
+    if gen is None:
+        g = torch.zeros(3, 3, 3, dtype=torch.float64)
+        for i, j, k in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):  # [a]×_ij = −ε_ijk a_k
+            g[i, j, k], g[j, i, k] = -1.0, 1.0
+        gen = _SKEW_GEN[key] = g.reshape(9, 3).to(dtype=a.dtype, device=a.device)
+    return torch.matmul(gen, a.reshape(3, -1)).reshape(3, 3, *a.shape[1:])
 
 
 # Spatial vectors are pairs (angular, linear) of 3-vectors, in world coordinates at the origin.
