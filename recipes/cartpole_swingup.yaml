@@ -9,6 +9,12 @@ task:
 teacher:
   max_iterations: 100
   tolerance: 1.0e-6
+  # Warm start from the task's energy-pumping swing-up heuristic and a control-space
+  # Levenberg-Marquardt schedule: ~2.3x fewer DDP iterations than zero controls with
+  # state-space regularization, and lower-cost swing-ups (benchmarks/teacher_cartpole_iterations.py).
+  warm_start: true
+  regularization: control
+  mu_init: 1.0e-2
 admm:
   rho_x: 10.0
   rho_u: 1.0
@@ -42,6 +48,6 @@ evaluation:
   conditions: [undisturbed, sensor_noise, transition_noise, model_mismatch]
   sensor_noise_zeta: 0.01
   transition_noise_zeta: 0.01
-  mass_offset: -0.25      # the paper's KUKA mismatch; cart-pole's pole is 0.1 kg, so this
-                          # removes it (floored at MIN_LINK_MASS): a drastic mismatch here
+  mass_offset: -0.05      # half of the 0.1 kg pole (and 5 % of the 1 kg cart); the paper's
+                          # -0.25 kg is for the KUKA arm and would remove the pole entirely
   plot_joint: 1          # pole angle

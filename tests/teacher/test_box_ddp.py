@@ -206,7 +206,8 @@ def test_warm_start_seeds_the_solve():
     ref = [_riccati_rollout(A, B, Q, R, Qf, x, T) for x in x0]
     calls = []
 
-    def warm(x):
+    def warm(x, goal):
+        assert goal is None
         calls.append(x.shape)
         return torch.tensor(np.stack([r[1] for r in ref]))
 

@@ -92,8 +92,10 @@ class CartPoleSwingUpTask(Task):
             self._lqr_gain = torch.as_tensor(K, dtype=self.dtype)
         return self._lqr_gain
 
-    def initial_actions(self, state: torch.Tensor) -> torch.Tensor:
+    def initial_actions(self, state: torch.Tensor, goal_state=None) -> torch.Tensor:
         """Swing-up heuristic controls ``[B, T, 1]`` from ``state [B, 4]``: a DDP warm start.
+
+        ``goal_state`` (``BoxDDP``'s ``warm_start`` signature) is ignored: the goal is upright.
 
         Energy pumping (Åström & Furuta 2000) with cart centring, ``ü = k_E E θ̇ cos θ − 3 x −
         ẋ`` (``E`` the pole energy relative to upright, ``k_E = 20``), force ``(M + m) ü``,

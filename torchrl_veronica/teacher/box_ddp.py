@@ -51,9 +51,10 @@ class BoxDDP:
         regularization: ``"state"`` adds ``μ f_uᵀf_u`` to ``Q_uu`` and ``μ f_uᵀf_x`` to
             ``Q_ux`` (``V_xx + μI``, Tassa et al. 2012), ``"control"`` adds ``μI`` to ``Q_uu``.
         step_decrease, step_increase: thresholds of the ``μ`` schedule above.
-        warm_start: optional initial guess ``x0 [B, nx] → U [B, T, nu]`` used when ``solve``
-            gets no ``u_init`` (e.g. a task's swing-up heuristic); it only seeds the DDP
-            iterations, which then optimize the cost as usual.
+        warm_start: optional initial guess ``warm_start(x0 [B, nx], x_goal [B, nx] or None) →
+            U [B, T, nu]`` used when ``solve`` gets no ``u_init`` (e.g. a task's swing-up
+            heuristic, or gravity compensation plus PD towards the goal); it only seeds the
+            DDP iterations, which then optimize the cost as usual.
 
     Examples:
         >>> class Int(Dynamics):
@@ -90,7 +91,7 @@ class BoxDDP:
         regularization: str = "state",
         step_decrease: float = 0.5,
         step_increase: float = 0.01,
-        warm_start: Callable[[torch.Tensor], torch.Tensor] | None = None,
+        warm_start: Callable[[torch.Tensor, torch.Tensor | None], torch.Tensor] | None = None,
     ) -> None:
         if not isinstance(dynamics, Dynamics):
             raise ValueError(f"dynamics must be a Dynamics, got {type(dynamics).__name__}")
@@ -274,15 +275,6 @@ class BoxDDP:
             raise ValueError(f"x0 must have shape [B, {nx}], got {tuple(x0.shape)}")
         x0 = x0.to(dtype=self.dtype, device=self.device)
         B = x0.shape[0]
-        if u_init is None and self.warm_start is not None:
-            u_init = self.warm_start(x0)
-        if u_init is None:
-            U = torch.zeros(B, T, nu, dtype=self.dtype, device=self.device)
-        else:
-            u_init = torch.as_tensor(u_init)
-            if u_init.shape != (B, T, nu):
-                raise ValueError(f"u_init must have shape {(B, T, nu)}, got {tuple(u_init.shape)}")
-            U = self._clamp(u_init.to(x0))
         x_ref = u_ref = None
         if targets is not None:
             for key, shape in (
@@ -312,6 +304,15 @@ class BoxDDP:
                 raise ValueError(f"cost.x_goal has {goal.shape[0]} problems, x0 has {B}")
         if goal is not None and goal.ndim == 1:
             goal = goal.expand(B, nx)
+        if u_init is None and self.warm_start is not None:
+            u_init = self.warm_start(x0, goal)
+        if u_init is None:
+            U = torch.zeros(B, T, nu, dtype=self.dtype, device=self.device)
+        else:
+            u_init = torch.as_tensor(u_init)
+            if u_init.shape != (B, T, nu):
+                raise ValueError(f"u_init must have shape {(B, T, nu)}, got {tuple(u_init.shape)}")
+            U = self._clamp(u_init.to(x0))
 
         def sub(t, idx):
             return None if t is None else t[idx]
