@@ -5,16 +5,21 @@ trajectory optimisation (TO) discretises, Appendix A). The kinematic tree (joint
 links) comes from pytorch-kinematics, the ``<inertial>``, ``<dynamics damping>`` and
 ``<limit effort>`` data from the URDF parser it bundles, all origins are rebuilt in float64.
 
-Conventions (Featherstone's spatial algebra written with 3-vectors): every body frame is the URDF
+Conventions (Featherstone's spatial algebra): every body frame is the URDF
 child-link frame of its joint; motion vectors ``(ω, v)`` give the angular velocity and the velocity
 of the frame origin, both in body coordinates; a body's inertia is kept as its mass ``m``, first
 moment ``h = m c`` and rotational inertia ``I_o`` about the frame origin, which add up when links
 are merged. Links attached by fixed joints, and the subtrees behind locked joints, are merged into
-their parent body. Everything is batched over any leading shape of ``q`` by a Python loop over the
-(few) bodies, on component-major ``[3, N]`` tensors (the batch flattened and last); there are no
-in-place updates of tensors that may need gradients, so ``torch.func`` transforms (``jacrev``,
-``jacfwd``, ``vmap``) work through every method. The RNEA partials used by
-``RigidBodyDynamics.linearize`` are analytic, in world-frame spatial algebra.
+their parent body (they cost nothing at run time). Everything is batched over any leading shape of
+``q``, on component-major tensors (the batch flattened and last). ``inverse_dynamics``,
+``mass_matrix`` and ``forward_dynamics`` share one body-frame 6-D pass (:meth:`_spatial_pass`): a
+Python loop over the (few) bodies propagates velocity, acceleration and the body Jacobian with
+constant-basis matmuls, then RNEA's backward pass (``τ = Σ Jᵀ f``) and the CRBA
+(``H = Σ Jᵀ I J``) are vectorised over bodies; ``q̈`` comes from LAPACK's Cholesky at batch <= 256
+and a column-by-column one beyond. There are no in-place updates of tensors that may need
+gradients, so ``torch.func`` transforms (``jacrev``, ``jacfwd``, ``vmap``) work through every
+method. The RNEA partials used by ``RigidBodyDynamics.linearize`` are analytic, in world-frame
+spatial algebra written with 3-vectors.
 
 Simulator agreement (tests/systems): PyBullet's ``calculateMassMatrix`` /
 ``calculateInverseDynamics`` to 1e-8 (float64), its torque-controlled ``stepSimulation`` to 1e-10
@@ -1165,8 +1170,9 @@ class RigidBodyModel(torch.nn.Module):
     ) -> torch.Tensor:
         """``q̈ = H(q)⁻¹ (τ − D q̇ − b(q, q̇))`` by a batched Cholesky solve, ``[..., nq]``.
 
-        Body-frame RNEA + CRBA: local coordinates keep float32 errors ~200x smaller than the
-        world-frame pass of ``linearize`` (whose moments about the world origin cancel).
+        Body-frame RNEA + CRBA in one pass (:meth:`_spatial_pass`): local coordinates keep float32
+        errors ~200x smaller than the world-frame pass of ``linearize`` (whose moments about the
+        world origin cancel).
         """
         self._check("q", q)
         self._check("qd", qd)
