@@ -1,13 +1,21 @@
 # Quick demo: cart-pole swing-up, the paper's four variants, small N and few epochs.
-# Finishes in a few minutes on a 2-core CPU including the PyBullet evaluation on 100 ICs.
+# About 3 min on the shared 2-core CPU including the PyBullet evaluation on 100 ICs.
 #   veronica train recipes/quick.yaml [--run-dir DIR] [key=value ...]
 seed: 0
 task:
   name: cartpole_swingup
-  num_initial_conditions: 32
+  num_initial_conditions: 128
+  options:                # a narrower start box than the task's default (half of it)
+    init_low: [-0.25, 2.8416, -0.25, -0.25]    # x, θ = π - 0.3, ẋ, θ̇
+    init_high: [0.25, 3.4416, 0.25, 0.25]      # θ = π + 0.3
 teacher:
-  max_iterations: 25
+  # converged TO: warm start from the task's energy-pumping swing-up, control-space LM
+  # (benchmarks/teacher_cartpole_iterations.py: ~45 iterations on average, max ~115)
+  max_iterations: 100
   tolerance: 1.0e-5
+  warm_start: true
+  regularization: control
+  mu_init: 1.0e-2
 admm:
   rho_x: 10.0
   rho_u: 1.0
@@ -17,7 +25,7 @@ admm:
   pl_lr: 0.01
 policy:
   kind: mlp
-  hidden: [8, 8]
+  hidden: [64, 64]        # larger than the paper's 2x8 so that the few epochs here fit the demos
   activation: tanh
 loss:
   variants: [none, gaussian, adversarial, stackelberg]
@@ -28,9 +36,9 @@ loss:
   init_std: 1.0e-3
   follower: sgd
 learner:
-  epochs: 40
-  batch_size: 128
-  lr: 1.0e-2
+  epochs: 80
+  batch_size: 256
+  lr: 3.0e-3
   weight_decay: 1.0e-2
   grad_clip: null
   averaging_fraction: 0.25
@@ -40,6 +48,6 @@ evaluation:
   conditions: [undisturbed, sensor_noise, transition_noise, model_mismatch]
   sensor_noise_zeta: 0.01
   transition_noise_zeta: 0.01
-  mass_offset: -0.25      # the paper's KUKA mismatch; cart-pole's pole is 0.1 kg, so this
-                          # removes it (floored at MIN_LINK_MASS): a drastic mismatch here
+  mass_offset: -0.05      # half of the 0.1 kg pole (and 5 % of the 1 kg cart); the paper's
+                          # -0.25 kg is for the KUKA arm and would remove the pole entirely
   plot_joint: 1          # pole angle
