@@ -30,6 +30,7 @@ __all__ = [
     "OpenLoopPolicy",
     "evaluate_policies",
     "make_condition_env",
+    "make_solver",
     "rollout",
     "rollout_metrics",
     "solve_baseline",
@@ -116,11 +117,13 @@ def rollout_metrics(task, traj: TensorDict) -> dict[str, torch.Tensor]:
     }
 
 
-def solve_baseline(task, initial: TensorDict, cfg: TeacherConfig) -> TensorDict:
-    """Box-DDP (no ADMM terms) from ``initial`` → TensorDict[B] (``state``, ``action``, ...)."""
+def make_solver(task, cfg: TeacherConfig):
+    """The recipe's :class:`~torchrl_veronica.teacher.BoxDDP` for ``task``: one factory for the
+    ADMM teacher and the open-loop TO baseline, so both solve with the same options."""
     from .teacher import BoxDDP, QuadraticCost
 
-    solver = BoxDDP(
+    warm = getattr(task, "initial_actions", None) if cfg.warm_start else None
+    return BoxDDP(
         task.dynamics,
         QuadraticCost(task.Q, task.R, task.Qf),
         task.horizon,
@@ -128,7 +131,15 @@ def solve_baseline(task, initial: TensorDict, cfg: TeacherConfig) -> TensorDict:
         control_high=task.control_high,
         max_iterations=cfg.max_iterations,
         tolerance=cfg.tolerance,
+        mu_init=cfg.mu_init,
+        regularization=cfg.regularization,
+        warm_start=warm,
     )
+
+
+def solve_baseline(task, initial: TensorDict, cfg: TeacherConfig) -> TensorDict:
+    """Box-DDP (no ADMM terms) from ``initial`` → TensorDict[B] (``state``, ``action``, ...)."""
+    solver = make_solver(task, cfg)
     return solver.solve(initial.get(STATE), x_goal=task.goal_state(initial.get(GOAL)))
 
 

@@ -145,22 +145,9 @@ def _make_logger(cfg: RecipeConfig, run_dir: Path, variant: str):
 
 def _make_solver(cfg: RecipeConfig, task):
     """The recipe's :class:`BoxDDP` for ``task`` (teacher and open-loop baseline alike)."""
-    from .teacher import BoxDDP, QuadraticCost
+    from .collectors import make_solver
 
-    t = cfg.teacher
-    warm = getattr(task, "initial_actions", None) if t.warm_start else None
-    return BoxDDP(
-        task.dynamics,
-        QuadraticCost(task.Q, task.R, task.Qf),
-        task.horizon,
-        control_low=task.control_low,
-        control_high=task.control_high,
-        max_iterations=t.max_iterations,
-        tolerance=t.tolerance,
-        mu_init=t.mu_init,
-        regularization=t.regularization,
-        warm_start=warm,
-    )
+    return make_solver(task, cfg.teacher)
 
 
 def _make_teacher(cfg: RecipeConfig, task):
@@ -382,8 +369,7 @@ def _histories(run_dir: Path, cfg: RecipeConfig) -> dict[str, list[dict]]:
 
 def evaluate_run(run_dir: str | os.PathLike, *, progress: bool = True) -> dict:
     """(Re-)run the PyBullet evaluation of a trained run; write ``evaluation.pt``; return it."""
-    from .collectors import evaluate_policies
-    from .keys import GOAL, STATE
+    from .collectors import evaluate_policies, solve_baseline
 
     run_dir = Path(run_dir)
     cfg_path = run_dir / "config.yaml"
@@ -401,9 +387,7 @@ def evaluate_run(run_dir: str | os.PathLike, *, progress: bool = True) -> dict:
     else:
         _log(f"evaluation: TO baseline on {ev.num_initial_conditions} held-out problems")
         torch.manual_seed(derive_seed(ev.seed, "baseline_solve"))
-        # the teacher's solver (warm start, regularization) rather than solve_baseline's defaults
-        solver = _make_solver(cfg, task)
-        baseline = solver.solve(initial.get(STATE), x_goal=task.goal_state(initial.get(GOAL)))
+        baseline = solve_baseline(task, initial, cfg.teacher)
         atomic_torch_save(baseline, base_path)
     _log(f"evaluation: {len(policies)} variants x {len(ev.conditions)} conditions in PyBullet")
     results = evaluate_policies(task, policies, initial, ev, baseline=baseline, progress=progress)
