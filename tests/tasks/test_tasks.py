@@ -240,3 +240,25 @@ def test_cartpole_urdf_pole_inertia_is_the_box_value(tasks):
         p.disconnect(cid)
     assert mass == pytest.approx(0.1)
     assert inertia[1] == pytest.approx(0.1 * (0.05**2 + 1.0) / 12)
+
+
+@pytest.mark.parametrize("name", ["kuka3_reach", "kuka5_reach", "kuka_pick_place"])
+def test_kuka_warm_start_is_bounded_and_reaches_towards_the_goal(name):
+    task = make_task(name, horizon=100)
+    init = task.sample(4, generator=torch.Generator().manual_seed(0))
+    x_goal = task.goal_state(init["goal"])
+    u = task.initial_actions(init["state"], x_goal)
+    assert u.shape == (4, task.horizon, task.control_dim)
+    assert bool((u <= task.control_high + 1e-9).all() and (u >= task.control_low - 1e-9).all())
+    x = init["state"].to(task.dtype)
+    for t in range(task.horizon):
+        x = task.dynamics.step(x, u[:, t])
+    before = task.task_error(init["state"], init["goal"])
+    after = task.task_error(x, init["goal"])
+    # 1 s of computed-torque PD (k_p = 30, k_d = 8) with the right gravity model (payload
+    # included when grasped: with the free arm's g(q) the loaded arms sag, ending > 0.48 m away)
+    # closes most of the distance.
+    assert bool((after < 0.5 * before + 0.05).all()), (before, after)
+    assert float(after.mean()) < 0.2 * float(before.mean()), (before, after)
+    with pytest.raises(ValueError, match="goal_state"):
+        task.initial_actions(init["state"], x_goal[:2])

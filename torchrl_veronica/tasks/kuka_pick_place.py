@@ -24,6 +24,14 @@ class KukaPickPlaceTask(KukaReachTask):
         super().__init__(**kw)
         self.grasp_probability = float(grasp_probability)
 
+    def _gravity_and_mass(self, x: torch.Tensor, q: torch.Tensor):
+        """Per-sample ``g(q)``, ``H(q)``: the loaded arm where the flag is set, else the free."""
+        free, loaded = self.dynamics.free.model, self.dynamics.loaded.model
+        held = (x[:, -1] >= 0.5).unsqueeze(-1)
+        g = torch.where(held, loaded.gravity_torques(q), free.gravity_torques(q))
+        H = torch.where(held.unsqueeze(-1), loaded.mass_matrix(q), free.mass_matrix(q))
+        return g, H
+
     def _sample(self, n, generator):
         state, goal = super()._sample(n, generator)
         u = torch.rand(n, 1, generator=generator, dtype=torch.float64)

@@ -57,6 +57,46 @@ class KukaReachTask(Task):
         zeros = goal.new_zeros(*goal.shape[:-1], self.state_dim - self.nq)
         return torch.cat([goal, zeros], -1)
 
+    def initial_actions(
+        self, state: torch.Tensor, goal_state: torch.Tensor, *, kp: float = 30.0, kd: float = 8.0
+    ) -> torch.Tensor:
+        """Computed-torque PD controls ``[B, T, n]`` towards ``goal_state``: a DDP warm start.
+
+        ``τ = g(q) + H(q) (k_p (q_goal − q) − k_d q̇)`` on the nominal (free-arm) model, clipped
+        to the torque limits and rolled out on the task's dynamics. Only an initial guess
+        (``BoxDDP(warm_start=task.initial_actions)``): from zero torques the light wrist joints
+        of ``kuka5_reach`` can stay spinning; from this guess DDP converged in 5-6 iterations on
+        the problems measured (``benchmarks/teacher_kuka5_warm_start.py``).
+        """
+        state = torch.as_tensor(state).to(self.dtype)
+        if state.ndim != 2 or state.shape[-1] != self.state_dim:
+            raise ValueError(
+                f"state must have shape [B, {self.state_dim}], got {tuple(state.shape)}"
+            )
+        if goal_state is None or tuple(goal_state.shape) != tuple(state.shape):
+            raise ValueError(
+                f"goal_state must have shape {tuple(state.shape)}, got "
+                f"{None if goal_state is None else tuple(goal_state.shape)}"
+            )
+        n = self.nq
+        q_goal = goal_state[:, :n].to(state)
+        low, high = self.control_low.to(state), self.control_high.to(state)
+        x, us = state, []
+        with torch.no_grad():
+            for _ in range(self.horizon):
+                q, qd = x[:, :n], x[:, n : 2 * n]
+                acc = kp * (q_goal - q) - kd * qd
+                g, H = self._gravity_and_mass(x, q)
+                tau = g + (H @ acc.unsqueeze(-1))[..., 0]
+                u = torch.maximum(torch.minimum(tau, high), low)
+                us.append(u)
+                x = self.dynamics.step(x, u)
+        return torch.stack(us, 1)
+
+    def _gravity_and_mass(self, x: torch.Tensor, q: torch.Tensor):
+        """Gravity torques ``g(q)`` and mass matrix ``H(q)`` of the arm the state ``x`` moves."""
+        return self.kinematics.gravity_torques(q), self.kinematics.mass_matrix(q)
+
     def end_effector(self, q: torch.Tensor) -> torch.Tensor:
         """End-effector position ``[..., 3]`` (m) at joint positions ``q [..., n]``."""
         return self.kinematics.link_position(q, self.ee_link)
