@@ -51,6 +51,13 @@ class BoxDDP:
         regularization: ``"state"`` adds ``μ f_uᵀf_u`` to ``Q_uu`` and ``μ f_uᵀf_x`` to
             ``Q_ux`` (``V_xx + μI``, Tassa et al. 2012), ``"control"`` adds ``μI`` to ``Q_uu``.
         step_decrease, step_increase: thresholds of the ``μ`` schedule above.
+        box_gains: ``"after_full_step"`` (default, Crocoddyl's ``SolverBoxFDDP`` from a start
+            that is not known to be good): until a problem first accepts a full step ``α = 1``
+            its backward pass uses the unconstrained gains ``k = −Q_uu⁻¹Q_u``, ``K = −Q_uu⁻¹Q_ux``
+            (controls are clamped in the forward pass), then the box-QP gains; far from the
+            optimum, box-QP gains freeze the feedback of clamped controls and the line search
+            stalls at tiny steps. ``"always"``: box-QP gains from the first iteration (Tassa et
+            al. 2014; best when the initial guess is already good).
         warm_start: optional initial guess ``warm_start(x0 [B, nx], x_goal [B, nx] or None) →
             U [B, T, nu]`` used when ``solve`` gets no ``u_init`` (e.g. a task's swing-up
             heuristic, or gravity compensation plus PD towards the goal); it only seeds the
@@ -91,6 +98,7 @@ class BoxDDP:
         regularization: str = "state",
         step_decrease: float = 0.5,
         step_increase: float = 0.01,
+        box_gains: str = "after_full_step",
         warm_start: Callable[[torch.Tensor, torch.Tensor | None], torch.Tensor] | None = None,
     ) -> None:
         if not isinstance(dynamics, Dynamics):
@@ -129,6 +137,7 @@ class BoxDDP:
         self.regularization = check_choice("regularization", regularization, ("state", "control"))
         self.step_decrease = check_nonnegative("step_decrease", step_decrease)
         self.step_increase = check_nonnegative("step_increase", step_increase)
+        self.box_gains = check_choice("box_gains", box_gains, ("after_full_step", "always"))
         if warm_start is not None and not callable(warm_start):
             raise ValueError(
                 f"warm_start must be callable or None, got {type(warm_start).__name__}"
@@ -188,8 +197,11 @@ class BoxDDP:
             xs.append(x)
         return torch.stack(xs, 2), torch.stack(us, 2)
 
-    def _backward(self, fx, fu, X, U, goal, x_ref, u_ref, mu, k_warm):
-        """One backward pass for a batch; returns ``k, K, dV1, dV2, ok``."""
+    def _backward(self, fx, fu, X, U, goal, x_ref, u_ref, mu, k_warm, boxed):
+        """One backward pass for a batch; returns ``k, K, dV1, dV2, ok``.
+
+        ``boxed [b]`` selects the box-QP gains; the other problems get unconstrained gains.
+        """
         b, T = U.shape[:2]
         nu = U.shape[-1]
         rx, ru = self.rho_x, self.rho_u
@@ -207,6 +219,10 @@ class BoxDDP:
         dV1 = torch.zeros(b, dtype=U.dtype, device=U.device)
         dV2 = torch.zeros_like(dV1)
         ok = torch.ones(b, dtype=torch.bool, device=U.device)
+        if not bool(boxed.all()):
+            inf = torch.tensor(float("inf"), dtype=U.dtype, device=U.device)
+            low = torch.where(boxed.unsqueeze(-1), low, -inf)
+            high = torch.where(boxed.unsqueeze(-1), high, inf)
         for t in range(T - 1, -1, -1):
             A, Bm = fx[:, t], fu[:, t]
             At, Bt = A.transpose(-1, -2), Bm.transpose(-1, -2)
@@ -329,6 +345,7 @@ class BoxDDP:
         k = torch.zeros_like(U)
         K = torch.zeros(B, T, nu, nx, dtype=self.dtype, device=self.device)
         active = torch.isfinite(J)
+        boxed = torch.full((B,), self.box_gains == "always", dtype=torch.bool, device=self.device)
         converged = torch.zeros(B, dtype=torch.bool, device=self.device)
         iterations = torch.zeros(B, dtype=torch.long, device=self.device)
         for _ in range(self.max_iterations):
@@ -341,7 +358,8 @@ class BoxDDP:
                 fx, fu = dyn.linearize(Xa[:, :-1], Ua)
             fx, fu = fx.detach(), fu.detach()
             ga, xra, ura = sub(goal, idx), sub(x_ref, idx), sub(u_ref, idx)
-            ka, Ka, dV1, dV2, ok = self._backward(fx, fu, Xa, Ua, ga, xra, ura, mua, k[idx])
+            boxa = boxed[idx]
+            ka, Ka, dV1, dV2, ok = self._backward(fx, fu, Xa, Ua, ga, xra, ura, mua, k[idx], boxa)
             # Retry failed backward passes with more regularization (only those problems).
             retry = (~ok).nonzero().squeeze(-1)
             while retry.numel() > 0:
@@ -351,7 +369,7 @@ class BoxDDP:
                     break
                 r = self._backward(
                     fx[retry], fu[retry], Xa[retry], Ua[retry], sub(ga, retry), sub(xra, retry),
-                    sub(ura, retry), mua[retry], ka[retry],
+                    sub(ura, retry), mua[retry], ka[retry], boxa[retry],
                 )  # fmt: skip
                 ka[retry], Ka[retry], dV1[retry], dV2[retry], ok[retry] = r
                 retry = retry[~r[4]]
@@ -398,6 +416,8 @@ class BoxDDP:
             small_step = accepted & ((Ja - Jn) < self.tolerance * scale)
             conv = conv_now | small_step
             X[idx], U[idx], J[idx], mu[idx] = Xn, Un, Jn, mua
+            # Box-QP gains from the first full step on, or when the clamped step found nothing.
+            boxed[idx] = boxa | (accepted & (step >= 1.0)) | ~accepted
             k[idx], K[idx] = ka, Ka
             converged[idx] = conv
             active[idx] = ~conv & (mua <= self.mu_max)
