@@ -9,8 +9,11 @@ The problem is kuka7_reach with zero joint damping (Crocoddyl's free forward dyn
 joint damping; everything else is identical: URDF through Pinocchio, quadratic cost, T, dt,
 semi-implicit Euler, torque limits). Stopping rules differ: ours stops when the expected
 reduction (or the accepted decrease) is below ``tolerance·(1 + |J|)``, Crocoddyl when its
-stopping criterion is below ``th_stop``. Both start from the same gravity-compensating
-controls (a zero-torque start lets the undamped arm fall and diverge over T = 100 steps).
+stopping criterion is below ``th_stop``. Both start from the same controls (a zero-torque
+start lets the undamped arm fall and diverge over T = 100 steps): ``--warm-start gravity``
+holds ``q0`` against gravity (the arm then drifts with its initial velocity: a hard start,
+some problems take 50-100 iterations in both solvers), ``--warm-start task`` is the task's
+computed-torque PD guess ``KukaReachTask.initial_actions`` (what the teacher uses).
 Crocoddyl runs in its default ``is_feasible=False`` mode: FDDP's line search then evaluates
 step sizes < 1 on the linear rollout (multiple shooting), which takes far fewer iterations than
 single-shooting box-DDP (ours, and Crocoddyl with ``is_feasible=True``) on this problem.
@@ -18,7 +21,7 @@ single-shooting box-DDP (ours, and Crocoddyl with ``is_feasible=True``) on this 
 Usage:
     python benchmarks/teacher_throughput.py [--batch-sizes 1 64 1024] [--horizon 100]
         [--max-iterations 100] [--tolerance 1e-6] [--croc-solves 8] [--dtype float64]
-        [--device cpu]
+        [--device cpu] [--warm-start gravity|task]
 """
 
 from __future__ import annotations
@@ -104,6 +107,7 @@ def main() -> None:
     p.add_argument("--device", default="cpu")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--croc-threads", type=int, default=1)
+    p.add_argument("--warm-start", choices=["gravity", "task"], default="gravity")
     args = p.parse_args()
 
     dtype = getattr(torch, args.dtype)
@@ -112,7 +116,11 @@ def main() -> None:
     init = task.sample(max(args.batch_sizes), generator=torch.Generator().manual_seed(args.seed))
     x0_all = init["state"].to(dtype=dtype, device=args.device)
     xg_all = task.goal_state(init["goal"]).to(dtype=dtype, device=args.device)
-    u_init_all = gravity_warm_start(task, x0_all)
+    if args.warm_start == "gravity":
+        u_init_all = gravity_warm_start(task, x0_all)
+    else:
+        task.dynamics.to(dtype=dtype, device=args.device)
+        u_init_all = task.initial_actions(x0_all, xg_all).to(dtype=dtype, device=args.device)
     cost = QuadraticCost(task.Q, task.R, task.Qf)
     ddp = BoxDDP(
         dyn, cost, args.horizon, max_iterations=args.max_iterations, tolerance=args.tolerance
@@ -126,7 +134,8 @@ def main() -> None:
 
     print(
         f"kuka7_reach (zero damping), T={args.horizon}, dt={task.dt}, {args.dtype} on "
-        f"{args.device}, torch threads={torch.get_num_threads()}, tolerance={args.tolerance}"
+        f"{args.device}, torch threads={torch.get_num_threads()}, tolerance={args.tolerance}, "
+        f"warm start: {args.warm_start}"
     )
     n_croc = min(args.croc_solves, max(args.batch_sizes))
     croc = None

@@ -103,15 +103,15 @@ class TeacherConfig:
     Attributes:
         max_iterations, tolerance: ``BoxDDP`` stopping rule.
         mu_init, regularization: ``BoxDDP``'s initial Levenberg–Marquardt ``μ`` and where it
-            acts (``"state"`` or ``"control"``).
+            acts (``"both"``, ``"state"`` or ``"control"``).
         warm_start: seed the first solve with the task's ``initial_actions`` heuristic when the
             task has one (cart-pole: energy-pumping swing-up); DDP then optimizes as usual.
     """
 
     max_iterations: int = 100
     tolerance: float = 1e-6
-    mu_init: float = 0.0
-    regularization: str = "state"
+    mu_init: float = 1e-9
+    regularization: str = "both"
     warm_start: bool = False
 
 
@@ -323,7 +323,7 @@ def _validate(cfg: RecipeConfig) -> None:
     _check(cfg.teacher.max_iterations >= 1, "teacher.max_iterations", "must be >= 1", cfg.teacher)
     _check(cfg.teacher.mu_init >= 0, "teacher.mu_init", "must be >= 0", cfg.teacher.mu_init)
     _check(
-        cfg.teacher.regularization in ("state", "control"),
+        cfg.teacher.regularization in ("both", "state", "control"),
         "teacher.regularization",
         "must be 'state' or 'control'",
         cfg.teacher.regularization,

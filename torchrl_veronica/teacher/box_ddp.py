@@ -44,12 +44,15 @@ class BoxDDP:
             the accepted ``α ≤ step_increase``; ``μ ← μ/factor`` (0 below ``μ_min``) when the
             accepted ``α ≥ step_decrease`` (Crocoddyl's rule); a problem whose ``μ`` exceeds
             ``μ_max`` stops (not converged).
-        line_search: step sizes ``α``; the first is tried alone, the others in one batched
-            rollout, and the largest accepted one is taken.
+        line_search: step sizes ``α``, tried largest first in batched rollouts of groups of
+            step sizes; the largest accepted one is taken.
         armijo: accept ``α`` when ``J_old − J_new ≥ armijo · expected(α)``, with the expected
             reduction ``−(α ΔV₁ + α² ΔV₂)`` of the backward pass.
-        regularization: ``"state"`` adds ``μ f_uᵀf_u`` to ``Q_uu`` and ``μ f_uᵀf_x`` to
-            ``Q_ux`` (``V_xx + μI``, Tassa et al. 2012), ``"control"`` adds ``μI`` to ``Q_uu``.
+        regularization: ``"both"`` (default, Crocoddyl's rule) adds ``μI`` to ``Q_uu`` and to
+            the propagated ``V_xx``; ``"state"`` adds ``μ f_uᵀf_u`` to ``Q_uu`` and
+            ``μ f_uᵀf_x`` to ``Q_ux`` (``V_xx + μI`` in the gains only, Tassa et al. 2012);
+            ``"control"`` adds ``μI`` to ``Q_uu``. The defaults ``μ_init = μ_min = 1e-9``,
+            factor 10, are Crocoddyl's.
         step_decrease, step_increase: thresholds of the ``μ`` schedule above.
         box_gains: ``"after_full_step"`` (default, Crocoddyl's ``SolverBoxFDDP`` from a start
             that is not known to be good): until a problem first accepts a full step ``α = 1``
@@ -89,13 +92,13 @@ class BoxDDP:
         tolerance: float = 1e-6,
         rho_x: float = 0.0,
         rho_u: float = 0.0,
-        mu_init: float = 0.0,
-        mu_min: float = 1e-6,
+        mu_init: float = 1e-9,
+        mu_min: float = 1e-9,
         mu_max: float = 1e10,
         mu_factor: float = 10.0,
         line_search: Sequence[float] = _DEFAULT_ALPHAS,
         armijo: float = 1e-4,
-        regularization: str = "state",
+        regularization: str = "both",
         step_decrease: float = 0.5,
         step_increase: float = 0.01,
         box_gains: str = "after_full_step",
@@ -134,7 +137,9 @@ class BoxDDP:
             )
         self.line_search = alphas
         self.armijo = check_nonnegative("armijo", armijo)
-        self.regularization = check_choice("regularization", regularization, ("state", "control"))
+        self.regularization = check_choice(
+            "regularization", regularization, ("state", "control", "both")
+        )
         self.step_decrease = check_nonnegative("step_decrease", step_decrease)
         self.step_increase = check_nonnegative("step_increase", step_increase)
         self.box_gains = check_choice("box_gains", box_gains, ("after_full_step", "always"))
@@ -201,9 +206,12 @@ class BoxDDP:
         """One backward pass for a batch; returns ``k, K, dV1, dV2, ok``.
 
         ``boxed [b]`` selects the box-QP gains; the other problems get unconstrained gains.
+        Per step, the whole ``Q`` function comes from two products with ``F = [f_x f_u]``:
+        ``q = l + FᵀV_x`` and ``Q = ℓ + Fᵀ V_xx F``; the expected reduction and the finiteness
+        checks are done once after the loop (a failed problem never touches the others).
         """
         b, T = U.shape[:2]
-        nu = U.shape[-1]
+        nx, nu = X.shape[-1], U.shape[-1]
         rx, ru = self.rho_x, self.rho_u
         xr_s = None if x_ref is None else x_ref[:, :-1]
         l_x, l_u, l_xx, l_uu, l_ux = self.cost.stage_derivatives(
@@ -211,49 +219,71 @@ class BoxDDP:
         )
         xr_f = None if x_ref is None else x_ref[:, -1]
         Vx, Vxx = self.cost.terminal_derivatives(X[:, -1], goal, xr_f, rx)
-        Vxx = Vxx.expand(b, *Vxx.shape[-2:])
+        Vxx = Vxx.expand(b, nx, nx)
+        l_vec = torch.cat([l_x, l_u], -1)  # [b, T, nx + nu]
+        l_mat = torch.cat(
+            [torch.cat([l_xx, l_ux.transpose(-1, -2)], -1), torch.cat([l_ux, l_uu], -1)], -2
+        )  # [nx + nu, nx + nu]
+        F = torch.cat([fx, fu], -1)  # [b, T, nx, nx + nu]
+        Ft = F.transpose(-1, -2)
         low, high = self._bounds()
-        eye_u = torch.eye(nu, dtype=U.dtype, device=U.device)
-        k = torch.zeros_like(U)
-        K = torch.zeros(b, T, nu, X.shape[-1], dtype=U.dtype, device=U.device)
-        dV1 = torch.zeros(b, dtype=U.dtype, device=U.device)
-        dV2 = torch.zeros_like(dV1)
-        ok = torch.ones(b, dtype=torch.bool, device=U.device)
+        low, high = (low - U).unbind(1), (high - U).unbind(1)
         if not bool(boxed.all()):
             inf = torch.tensor(float("inf"), dtype=U.dtype, device=U.device)
-            low = torch.where(boxed.unsqueeze(-1), low, -inf)
-            high = torch.where(boxed.unsqueeze(-1), high, inf)
+            lo_inf, hi_inf = (-inf).expand(b, nu), inf.expand(b, nu)
+            bm = boxed.unsqueeze(-1)
+            low = [torch.where(bm, lo, lo_inf) for lo in low]
+            high = [torch.where(bm, hi, hi_inf) for hi in high]
+        mu3 = mu.view(b, 1, 1)
+        reg = self.regularization
+        if reg != "state":
+            mu_u = mu3 * torch.eye(nu, dtype=U.dtype, device=U.device)
+        if reg == "both":
+            mu_x = mu3 * torch.eye(nx, dtype=U.dtype, device=U.device)
+        ks, Ks, qus, quus, oks = [], [], [], [], []
         for t in range(T - 1, -1, -1):
-            A, Bm = fx[:, t], fu[:, t]
-            At, Bt = A.transpose(-1, -2), Bm.transpose(-1, -2)
-            Qx = l_x[:, t] + (At @ Vx.unsqueeze(-1)).squeeze(-1)
-            Qu = l_u[:, t] + (Bt @ Vx.unsqueeze(-1)).squeeze(-1)
-            VB = Vxx @ Bm
-            Qxx = l_xx + At @ Vxx @ A
-            Quu = l_uu + Bt @ VB
-            Qux = l_ux + VB.transpose(-1, -2) @ A
-            Quu = 0.5 * (Quu + Quu.transpose(-1, -2))
-            if self.regularization == "state":
-                H = Quu + mu.view(b, 1, 1) * (Bt @ Bm)
-                Qux_r = Qux + mu.view(b, 1, 1) * (Bt @ A)
+            Ft_t = Ft[:, t]
+            q = torch.baddbmm(l_vec[:, t].unsqueeze(-1), Ft_t, Vx.unsqueeze(-1)).squeeze(-1)
+            Qm = l_mat + Ft_t @ (Vxx @ F[:, t])
+            Qx, Qu = q[:, :nx], q[:, nx:]
+            Qxx, Qux, Quu = Qm[:, :nx, :nx], Qm[:, nx:, :nx], Qm[:, nx:, nx:]
+            if reg == "state":
+                FtF = Ft_t[:, nx:] @ F[:, t]  # [f_uᵀf_x  f_uᵀf_u]
+                H = Quu + mu3 * FtF[:, :, nx:]
+                Qux_r = Qux + mu3 * FtF[:, :, :nx]
             else:
-                H = Quu + mu.view(b, 1, 1) * eye_u
-                Qux_r = Qux
-            res = box_qp(H, Qu, low - U[:, t], high - U[:, t], k_warm[:, t])
-            ok = ok & res.ok & torch.isfinite(res.solution).all(-1)
-            kt = torch.where(ok.unsqueeze(-1), res.solution, torch.zeros_like(res.solution))
-            Kt = -free_subspace_solve(res.cholesky, res.free, Qux_r)
-            Kt = torch.where(ok.view(b, 1, 1), Kt, torch.zeros_like(Kt))
-            k[:, t], K[:, t] = kt, Kt
-            dV1 = dV1 + (kt * Qu).sum(-1)
-            dV2 = dV2 + 0.5 * torch.einsum("bi,bij,bj->b", kt, Quu, kt)
+                H, Qux_r = Quu + mu_u, Qux
+            res = box_qp(H, Qu, low[t], high[t], k_warm[:, t], check=False)
+            kt = res.solution
+            if res.all_free:
+                Kt = -torch.cholesky_solve(Qux_r, res.cholesky)
+            else:
+                Kt = -free_subspace_solve(res.cholesky, res.free, Qux_r)
+            ks.append(kt)
+            Ks.append(Kt)
+            qus.append(Qu)
+            quus.append(Quu)
+            oks.append(res.ok)
             # Value function of the closed-loop policy δu = k + Kδx to first order in the
             # gradient (as Crocoddyl): V_x = Q_x + KᵀQ_u, V_xx = Q_xx + Q_xuK. Without clamped
             # controls and μ = 0 this equals Tassa's form; with clamps it keeps the expected
             # reduction α·ΔV₁ exact to first order, which the Armijo test relies on.
-            Vx = Qx + (Kt.transpose(-1, -2) @ Qu.unsqueeze(-1)).squeeze(-1)
-            Vxx = Qxx + Qux.transpose(-1, -2) @ Kt
+            Vx = torch.baddbmm(Qx.unsqueeze(-1), Kt.transpose(-1, -2), Qu.unsqueeze(-1))
+            Vx = Vx.squeeze(-1)
+            Vxx = torch.baddbmm(Qxx, Qux.transpose(-1, -2), Kt)
             Vxx = 0.5 * (Vxx + Vxx.transpose(-1, -2))
+            if reg == "both":
+                Vxx = Vxx + mu_x
+        k = torch.stack(ks[::-1], 1)
+        K = torch.stack(Ks[::-1], 1)
+        ok = torch.stack(oks, 1).all(1) & torch.isfinite(k).all(-1).all(-1)
+        ok = ok & torch.isfinite(K).flatten(1).all(-1)
+        k = torch.where(ok.view(b, 1, 1), k, torch.zeros_like(k))
+        K = torch.where(ok.view(b, 1, 1, 1), K, torch.zeros_like(K))
+        Qu_all = torch.stack(qus[::-1], 1)
+        Quu_all = torch.stack(quus[::-1], 1)
+        dV1 = (k * Qu_all).sum((-1, -2))
+        dV2 = 0.5 * (k.unsqueeze(-2) @ Quu_all @ k.unsqueeze(-1)).flatten(1).sum(-1)
         return k, K, dV1, dV2, ok
 
     # ------------------------------------------------------------------ solve
@@ -381,16 +411,17 @@ class BoxDDP:
             step = torch.zeros_like(Ja)
             Xn, Un, Jn = Xa.clone(), Ua.clone(), Ja.clone()
             pending = ok & ~conv_now
-            # Small batches: every step size in one batched rollout (per-call overhead dominates);
-            # large ones: the first step size alone, then all the others in one rollout.
-            if int(pending.sum()) * len(self.line_search) <= _ONE_SHOT_ROLLOUTS:
-                groups = (self.line_search,)
-            else:
-                groups = (self.line_search[:1], self.line_search[1:])
-            for group in groups:
+            # Backtracking in groups of step sizes: each group is one batched rollout of about
+            # _ONE_SHOT_ROLLOUTS trajectories (one α at a time for large batches, where compute
+            # dominates; all the remaining ones at once for small batches, where per-call
+            # overhead dominates).
+            remaining = list(self.line_search)
+            while remaining:
                 p = pending.nonzero().squeeze(-1)
-                if p.numel() == 0 or not group:
+                if p.numel() == 0:
                     break
+                size = max(1, _ONE_SHOT_ROLLOUTS // p.numel())
+                group, remaining = remaining[:size], remaining[size:]
                 alphas = torch.tensor(group, dtype=self.dtype, device=self.device)
                 Xt, Ut = self._closed_loop(x0[idx[p]], Xa[p], Ua[p], ka[p], Ka[p], alphas)
                 A, b = len(group), p.numel()

@@ -24,12 +24,15 @@ class BoxQPResult(NamedTuple):
         cholesky: ``L [M, n, n]``, lower Cholesky factor of ``H`` restricted to the free set
             (identity on clamped rows/columns), so ``free_subspace_solve`` gives ``H_ff⁻¹ r_f``.
         ok: bool ``[M]``, False where the free Hessian was not positive definite.
+        all_free: True when no bound is active in any problem (``free`` is all True and
+            ``cholesky`` is the factor of ``H`` itself).
     """
 
     solution: torch.Tensor
     free: torch.Tensor
     cholesky: torch.Tensor
     ok: torch.Tensor
+    all_free: bool = False
 
 
 def _masked_hessian(H: torch.Tensor, free: torch.Tensor) -> torch.Tensor:
@@ -65,13 +68,15 @@ def box_qp(
     step_dec: float = 0.6,
     min_step: float = 1e-22,
     armijo: float = 0.1,
+    check: bool = True,
 ) -> BoxQPResult:
     """Projected-Newton box QP for a batch ``H [M, n, n]``, ``g, lower, upper, x0 [M, n]``.
 
     Bounds may be infinite. Problems whose unconstrained minimizer is inside the box are solved
     by one Cholesky solve; the others run Tassa et al.'s projected Newton iterations (active set
     from bounds and gradient signs, Newton step on the free subspace, projected Armijo line
-    search), all problems in lock-step with per-problem termination.
+    search), all problems in lock-step with per-problem termination. ``check=False`` skips
+    the input validation (for callers that guarantee it, e.g. :class:`BoxDDP`'s inner loop).
 
     Examples:
         >>> H = torch.eye(2).unsqueeze(0); g = torch.tensor([[-2.0, 0.5]])
@@ -79,27 +84,30 @@ def box_qp(
         >>> r.solution.tolist(), r.free.tolist()
         ([[1.0, -0.5]], [[False, True]])
     """
-    if H.ndim != 3 or H.shape[-1] != H.shape[-2]:
-        raise ValueError(f"H must have shape [M, n, n], got {tuple(H.shape)}")
+    if check:
+        if H.ndim != 3 or H.shape[-1] != H.shape[-2]:
+            raise ValueError(f"H must have shape [M, n, n], got {tuple(H.shape)}")
+        for name, t in (("g", g), ("lower", lower), ("upper", upper)):
+            if t.shape != (H.shape[0], H.shape[-1]):
+                raise ValueError(
+                    f"{name} must have shape {(H.shape[0], H.shape[-1])}, got {tuple(t.shape)}"
+                )
+        if bool((lower > upper).any()):
+            raise ValueError("lower must be <= upper")
     M, n = H.shape[0], H.shape[-1]
-    for name, t in (("g", g), ("lower", lower), ("upper", upper)):
-        if t.shape != (M, n):
-            raise ValueError(f"{name} must have shape {(M, n)}, got {tuple(t.shape)}")
-    if bool((lower > upper).any()):
-        raise ValueError("lower must be <= upper")
 
     # Fast path: unconstrained Newton solution inside the box.
     chol, info = torch.linalg.cholesky_ex(H)
     ok = info == 0
     x_star = -torch.cholesky_solve(g.unsqueeze(-1), chol).squeeze(-1)
     inside = ok & ((x_star >= lower) & (x_star <= upper)).all(-1)
-    x = torch.where(inside.unsqueeze(-1), x_star, torch.zeros_like(x_star))
     free = torch.ones(M, n, dtype=torch.bool, device=H.device)
-    eye = torch.eye(n, dtype=H.dtype, device=H.device).expand(M, n, n)
-    chol_out = torch.where(ok.view(M, 1, 1), chol, eye).clone()
     rest = (~inside).nonzero().squeeze(-1)
     if rest.numel() == 0:
-        return BoxQPResult(x, free, chol_out, ok)
+        return BoxQPResult(x_star, free, chol, ok, True)
+    x = torch.where(inside.unsqueeze(-1), x_star, torch.zeros_like(x_star))
+    eye = torch.eye(n, dtype=H.dtype, device=H.device).expand(M, n, n)
+    chol_out = torch.where(ok.view(M, 1, 1), chol, eye).clone()
 
     # Projected Newton on the remaining problems.
     Hr, gr, lo, up = H[rest], g[rest], lower[rest], upper[rest]
