@@ -325,7 +325,7 @@ def _validate(cfg: RecipeConfig) -> None:
     _check(
         cfg.teacher.regularization in ("both", "state", "control"),
         "teacher.regularization",
-        "must be 'state' or 'control'",
+        "must be 'both', 'state' or 'control'",
         cfg.teacher.regularization,
     )
     for k in ("rho_x", "rho_u"):
