@@ -17,7 +17,7 @@ from tensordict import TensorDict
 from .. import keys
 from .._utils import check_choice, check_nonnegative, check_positive
 from ..systems.dynamics import Dynamics
-from .box_qp import box_qp, free_subspace_solve
+from .box_qp import box_qp
 from .quadratic_cost import QuadraticCost
 
 __all__ = ["BoxDDP"]
@@ -255,10 +255,7 @@ class BoxDDP:
                 H, Qux_r = Quu + mu_u, Qux
             res = box_qp(H, Qu, low[t], high[t], k_warm[:, t], check=False)
             kt = res.solution
-            if res.all_free:
-                Kt = -torch.cholesky_solve(Qux_r, res.cholesky)
-            else:
-                Kt = -free_subspace_solve(res.cholesky, res.free, Qux_r)
+            Kt = -(res.inverse @ Qux_r)
             ks.append(kt)
             Ks.append(Kt)
             qus.append(Qu)

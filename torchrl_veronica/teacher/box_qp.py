@@ -26,6 +26,10 @@ class BoxQPResult(NamedTuple):
         ok: bool ``[M]``, False where the free Hessian was not positive definite.
         all_free: True when no bound is active in any problem (``free`` is all True and
             ``cholesky`` is the factor of ``H`` itself).
+        inverse: ``H_ff⁻¹ [M, n, n]`` embedded with zero clamped rows and columns, so
+            ``−inverse @ Q_ux`` is the feedback gain of control-limited DDP (one batched
+            product; batched LU inversion plus a product is ~3x faster than two batched
+            Cholesky solves on many tiny matrices). Garbage where ``ok`` is False.
     """
 
     solution: torch.Tensor
@@ -33,6 +37,7 @@ class BoxQPResult(NamedTuple):
     cholesky: torch.Tensor
     ok: torch.Tensor
     all_free: bool = False
+    inverse: torch.Tensor | None = None
 
 
 def _masked_hessian(H: torch.Tensor, free: torch.Tensor) -> torch.Tensor:
@@ -97,19 +102,25 @@ def box_qp(
     M, n = H.shape[0], H.shape[-1]
 
     # Fast path: unconstrained Newton solution inside the box.
-    chol, info = torch.linalg.cholesky_ex(H)
+    chol, info = torch.linalg.cholesky_ex(H)  # positive-definiteness test and factor
     ok = info == 0
-    x_star = -torch.cholesky_solve(g.unsqueeze(-1), chol).squeeze(-1)
+    h_inv = torch.linalg.inv_ex(H)[0]
+    x_star = -(h_inv @ g.unsqueeze(-1)).squeeze(-1)
     inside = ok & ((x_star >= lower) & (x_star <= upper)).all(-1)
     free = torch.ones(M, n, dtype=torch.bool, device=H.device)
     rest = (~inside).nonzero().squeeze(-1)
     if rest.numel() == 0:
-        return BoxQPResult(x_star, free, chol, ok, True)
+        return BoxQPResult(x_star, free, chol, ok, True, h_inv)
     x = torch.where(inside.unsqueeze(-1), x_star, torch.zeros_like(x_star))
     eye = torch.eye(n, dtype=H.dtype, device=H.device).expand(M, n, n)
     chol_out = torch.where(ok.view(M, 1, 1), chol, eye).clone()
 
-    # Projected Newton on the remaining problems.
+    # Projected Newton on the remaining problems; backtracking steps step_dec^j ≥ min_step.
+    steps: list[float] = []
+    step = step_dec
+    while step >= min_step:
+        steps.append(step)
+        step *= step_dec
     Hr, gr, lo, up = H[rest], g[rest], lower[rest], upper[rest]
     m = rest.numel()
     xr = torch.zeros(m, n, dtype=H.dtype, device=H.device) if x0 is None else x0[rest]
@@ -151,21 +162,35 @@ def box_qp(
         live = ~done
         if not bool(live.any()):
             break
-        # Projected Armijo backtracking, per problem.
-        step = torch.ones(m, dtype=H.dtype, device=H.device)
-        searching = live.clone()
-        xc, vc = xr.clone(), value.clone()
-        while bool(searching.any()):
-            cand = torch.maximum(torch.minimum(xr + step.unsqueeze(-1) * search, up), lo)
-            vcand = _value(Hr, gr, cand)
-            accept = searching & ((vcand - value) / (step * sdotg) >= armijo)
-            xc = torch.where(accept.unsqueeze(-1), cand, xc)
-            vc = torch.where(accept, vcand, vc)
-            searching = searching & ~accept
-            step = torch.where(searching, step * step_dec, step)
-            exhausted = searching & (step < min_step)
-            done = done | exhausted
-            searching = searching & ~exhausted
+        # Projected Armijo backtracking, per problem: the full step first (Newton steps usually
+        # pass), then every smaller step of the schedule in one batched evaluation.
+        cand = torch.maximum(torch.minimum(xr + search, up), lo)
+        vcand = _value(Hr, gr, cand)
+        accept = live & ((vcand - value) / sdotg >= armijo)
+        xc = torch.where(accept.unsqueeze(-1), cand, xr)
+        vc = torch.where(accept, vcand, value)
+        retry = (live & ~accept).nonzero().squeeze(-1)
+        if retry.numel() > 0:
+            if len(steps) == 0:
+                done[retry] = True
+            else:
+                st = torch.tensor(steps, dtype=H.dtype, device=H.device)  # [S]
+                cands = xr[retry].unsqueeze(1) + st.view(1, -1, 1) * search[retry].unsqueeze(1)
+                cands = torch.maximum(
+                    torch.minimum(cands, up[retry].unsqueeze(1)), lo[retry].unsqueeze(1)
+                )  # [r, S, n]
+                g_r = gr[retry].unsqueeze(1)
+                vals = (cands * (g_r + 0.5 * (cands @ Hr[retry]))).sum(-1)  # [r, S]
+                good = (vals - value[retry].unsqueeze(1)) / (
+                    st * sdotg[retry].unsqueeze(1)
+                ) >= armijo
+                found = good.any(1)
+                first = torch.argmax(good.to(torch.uint8), 1)
+                rows = torch.arange(retry.numel(), device=H.device)[found]
+                sel = retry[found]
+                xc[sel] = cands[rows, first[found]]
+                vc[sel] = vals[rows, first[found]]
+                done[retry[~found]] = True  # no step of the schedule decreases enough
         xr = torch.where((~done).unsqueeze(-1), xc, xr)
         value = torch.where(~done, vc, value)
 
@@ -173,4 +198,6 @@ def box_qp(
     free = free.index_copy(0, rest, free_r)
     chol_out = chol_out.index_copy(0, rest, chol_r)
     ok = ok.index_copy(0, rest, okr)
-    return BoxQPResult(x, free, chol_out, ok)
+    both = free_r.unsqueeze(-1) & free_r.unsqueeze(-2)
+    inv_r = torch.where(both, torch.cholesky_inverse(chol_r), torch.zeros_like(chol_r))
+    return BoxQPResult(x, free, chol_out, ok, False, h_inv.index_copy(0, rest, inv_r))
