@@ -85,3 +85,30 @@ def test_kuka7_final_cost_matches_crocoddyl_box_fddp():
         # Same dynamics: our controls rolled out by Crocoddyl give our states.
         xs = np.array(problem.rollout(list(out["action"][i].numpy())))
         np.testing.assert_allclose(xs, out["state"][i].numpy(), atol=1e-9)
+
+
+def test_kuka7_hard_start_matches_crocoddyl():
+    """T = 100 from gravity-holding torques at a moving start: the arm drifts far (initial cost
+    ~1e6). With box-QP gains from the first iteration and state-space μ this stalled at tiny
+    steps (final costs ~3e5); box-QP gains with Crocoddyl's μ end in other local minima (142
+    and 141 against 40 and 207). Crocoddyl's rules (unconstrained gains until the first full
+    step, μ on Q_uu and V_xx) reach Crocoddyl's costs."""
+    task = make_task("kuka7_reach", joint_damping=0.0, horizon=100)
+    dyn = task.dynamics.double()
+    init = task.sample(8, generator=torch.Generator().manual_seed(0))
+    idx = [4, 6]  # the two problems of this sample that stalled before
+    x0 = init["state"].double()[idx]
+    x_goal = task.goal_state(init["goal"].double()[idx])
+    u0 = dyn.model.gravity_torques(x0[:, :7]).clamp(-300.0, 300.0)
+    u0 = u0.unsqueeze(1).expand(-1, 100, -1).contiguous()
+    cost = QuadraticCost(task.Q.double(), task.R.double(), task.Qf.double())
+    out = BoxDDP(dyn, cost, 100, tolerance=1e-6).solve(x0, u_init=u0, x_goal=x_goal)
+    for i in range(2):
+        problem = crocoddyl_problem(task, x0[i].numpy(), x_goal[i].numpy())
+        problem.nthreads = 1
+        solver = crocoddyl.SolverBoxFDDP(problem)
+        solver.th_stop = 1e-6
+        us = list(u0[i].numpy())
+        solver.solve(problem.rollout(us), us, 100, False)
+        assert float(out["cost"][i]) < 1e3
+        np.testing.assert_allclose(float(out["cost"][i]), solver.cost, rtol=1e-3)

@@ -70,3 +70,23 @@ def test_box_qp_bad_input():
         box_qp(torch.eye(2)[None], torch.zeros(1, 2), torch.ones(1, 2), -torch.ones(1, 2))
     with pytest.raises(ValueError, match="g must"):
         box_qp(torch.eye(2)[None], torch.zeros(2), -torch.ones(1, 2), torch.ones(1, 2))
+
+
+@pytest.mark.parametrize("clamp", [False, True])
+def test_inverse_is_free_block_inverse_embedded(clamp):
+    """``inverse`` = H_ff⁻¹ on the free rows/columns and 0 elsewhere (numpy reference)."""
+    rng = np.random.default_rng(2)
+    M, n = 6, 4
+    A = rng.normal(size=(M, n, n))
+    H = A @ A.transpose(0, 2, 1) + 0.5 * np.eye(n)
+    g = rng.normal(size=(M, n)) * (30.0 if clamp else 0.01)
+    r = box_qp(torch.tensor(H), torch.tensor(g), -torch.ones(M, n, dtype=torch.float64),
+               torch.ones(M, n, dtype=torch.float64))  # fmt: skip
+    assert r.all_free == (not clamp)
+    free = r.free.numpy()
+    assert clamp == (not free.all())
+    for i in range(M):
+        f = free[i]
+        ref = np.zeros((n, n))
+        ref[np.ix_(f, f)] = np.linalg.inv(H[i][np.ix_(f, f)])
+        np.testing.assert_allclose(r.inverse[i].numpy(), ref, atol=1e-12)
