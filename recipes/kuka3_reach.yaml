@@ -10,6 +10,10 @@ task:
 teacher:
   max_iterations: 100
   tolerance: 1.0e-6
+  # Seed the first DDP solve with the task's computed-torque PD torques (KukaReachTask.
+  # initial_actions): on kuka7 T=100 DDP then converges in ~3.5 iterations, against ~13 (and
+  # 50-100 on some starts) from gravity-holding torques (benchmarks/teacher_throughput.py).
+  warm_start: true
 admm:
   rho_x: 10.0
   rho_u: 1.0

@@ -6,6 +6,7 @@ from tensordict.nn import TensorDictModule
 
 from torchrl_veronica.collectors import (
     OpenLoopPolicy,
+    TrackingPolicy,
     evaluate_policies,
     make_condition_env,
     rollout,
@@ -129,3 +130,32 @@ def test_baseline_solve_and_bad_condition(task, initial):
         make_condition_env(task, B, "windy", EvaluationConfig())
     with pytest.raises(ValueError, match="actions"):
         OpenLoopPolicy(torch.zeros(3, 2))
+
+
+def test_tracking_policy_is_ddp_local_policy():
+    """u_t = clip(U_t + K_t (x_t − X_t)), hand-computed, one time step per call."""
+    U = torch.tensor([[[0.5], [-0.2]]])
+    X = torch.tensor([[[0.0, 0.0], [1.0, 2.0], [0.0, 0.0]]])
+    K = torch.tensor([[[[1.0, -1.0]], [[2.0, 3.0]]]])
+    pi = TrackingPolicy(U, X, K, torch.tensor([-1.0]), torch.tensor([1.0]))
+    a0 = pi(TensorDict({"state": torch.tensor([[0.25, 0.0]])}, [1]))["action"]
+    torch.testing.assert_close(a0, torch.tensor([[0.75]]))
+    a1 = pi(TensorDict({"state": torch.tensor([[1.0, 2.5]])}, [1]))["action"]
+    torch.testing.assert_close(a1, torch.tensor([[1.0]]))  # -0.2 + 1.5, clipped
+    with pytest.raises(ValueError, match="gains"):
+        TrackingPolicy(U, X, K[:, :1], torch.tensor([-1.0]), torch.tensor([1.0]))
+
+
+def test_baseline_tracks_ddp_solution_in_pybullet():
+    """kuka3_reach, T = 300: replayed open loop, round-off makes the arm drift away from the
+    goal it holds (cm to dm); played with DDP's gains it stays on the solution (< 5 mm)."""
+    task = make_task("kuka3_reach")
+    init = task.sample(2, generator=torch.Generator().manual_seed(10000))
+    sol = solve_baseline(task, init, TeacherConfig(warm_start=True))
+    model_err = task.task_error(sol["state"][:, -1], init["goal"])
+    assert (model_err < 1e-3).all()
+    cfg = EvaluationConfig(num_initial_conditions=2, conditions=("undisturbed",))
+    res = evaluate_policies(task, {}, init, cfg, baseline=sol)
+    assert (res["baseline"]["task_error"] < 5e-3).all(), res["baseline"]["task_error"]
+    open_loop = evaluate_policies(task, {}, init, cfg, baseline=sol.select("action", "cost"))
+    assert (open_loop["baseline"]["task_error"] > 1e-2).any()

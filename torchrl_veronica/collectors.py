@@ -9,9 +9,11 @@ Every policy variant is rolled out from the same held-out initial conditions, ba
   (``TransitionNoise``),
 * ``model_mismatch``: every link's mass changed by ``mass_offset`` (paper: −0.25 kg).
 
-The TO baseline is the box-DDP solution from the same initial conditions replayed open loop in
-the undisturbed simulator. The noise streams are seeded per condition (identical draws for every
-variant) from the evaluation seed.
+The TO baseline is the box-DDP solution from the same initial conditions, played in the
+undisturbed simulator with its own feedback gains (``TrackingPolicy``: the locally optimal
+policy DDP returns; replayed purely open loop, round-off alone makes an arm holding a pose
+drift away within a few seconds, e.g. 0.3 m on kuka3_reach over T = 300). The noise streams
+are seeded per condition (identical draws for every variant) from the evaluation seed.
 """
 
 from __future__ import annotations
@@ -23,11 +25,12 @@ from tensordict import TensorDict
 
 from .config import CONDITIONS, EvaluationConfig, TeacherConfig
 from .evaluation.metrics import cumulative_cost, local_lipschitz, total_variation
-from .keys import ACTION, GOAL, OBSERVATION, REWARD, STATE
+from .keys import ACTION, FEEDBACK_GAIN, GOAL, OBSERVATION, REWARD, STATE
 from .learner import derive_seed
 
 __all__ = [
     "OpenLoopPolicy",
+    "TrackingPolicy",
     "evaluate_policies",
     "make_condition_env",
     "make_solver",
@@ -56,6 +59,44 @@ class OpenLoopPolicy:
         t = min(self.t, self.actions.shape[1] - 1)
         self.t += 1
         td.set(ACTION, self.actions[:, t])
+        return td
+
+
+class TrackingPolicy:
+    """DDP's local policy ``u_t = clip(U_t + K_t (x_t − X_t))`` along a solution (one step per
+    call); reads the true ``state`` of the TensorDict it is given.
+
+    Args:
+        actions: ``U [B, T, nu]``; states: ``X [B, T+1, nx]``; gains: ``K [B, T, nu, nx]``;
+        low, high: control bounds ``[nu]`` (the clip keeps ``u`` in the actuator limits).
+
+    Examples:
+        >>> pi = TrackingPolicy(torch.zeros(1, 2, 1), torch.zeros(1, 3, 2),
+        ...                     torch.ones(1, 2, 1, 2), -torch.ones(1), torch.ones(1))
+        >>> pi(TensorDict({"state": torch.tensor([[0.25, 0.5]])}, batch_size=[1]))["action"]
+        tensor([[0.7500]])
+    """
+
+    def __init__(self, actions, states, gains, low, high) -> None:
+        B, T, nu = actions.shape if actions.dim() == 3 else (None, None, None)
+        if B is None:
+            raise ValueError(f"actions must be [B, T, nu], got shape {tuple(actions.shape)}")
+        nx = states.shape[-1]
+        if tuple(states.shape) != (B, T + 1, nx):
+            raise ValueError(f"states must be [{B}, {T + 1}, nx], got {tuple(states.shape)}")
+        if tuple(gains.shape) != (B, T, nu, nx):
+            raise ValueError(f"gains must be [{B}, {T}, {nu}, {nx}], got {tuple(gains.shape)}")
+        self.actions, self.states, self.gains = actions, states, gains
+        self.low, self.high = torch.as_tensor(low).to(actions), torch.as_tensor(high).to(actions)
+        self.t = 0
+
+    def __call__(self, td: TensorDict) -> TensorDict:
+        t = min(self.t, self.actions.shape[1] - 1)
+        self.t += 1
+        x = td.get(STATE).to(self.actions)
+        dx = (x - self.states[:, t]).unsqueeze(-1)
+        u = self.actions[:, t] + (self.gains[:, t] @ dx).squeeze(-1)
+        td.set(ACTION, torch.maximum(torch.minimum(u, self.high), self.low))
         return td
 
 
@@ -175,7 +216,14 @@ def evaluate_policies(
     env = make_condition_env(task, num, "undisturbed", cfg)
     try:
         torch.manual_seed(derive_seed(cfg.seed, "baseline"))
-        traj = rollout(env, OpenLoopPolicy(baseline.get(ACTION)), initial, steps)
+        if FEEDBACK_GAIN in baseline.keys() and STATE in baseline.keys():
+            pi = TrackingPolicy(
+                baseline.get(ACTION), baseline.get(STATE), baseline.get(FEEDBACK_GAIN),
+                task.control_low, task.control_high,
+            )  # fmt: skip
+        else:  # controls only: replay them
+            pi = OpenLoopPolicy(baseline.get(ACTION))
+        traj = rollout(env, pi, initial, steps)
         m = rollout_metrics(task, traj)
     finally:
         env.close()

@@ -9,8 +9,8 @@
    update (eq. xr_update_main), dual update (eq. dual_updates), then primal TO (eq. admm_to,
    warm-started) for the next iteration, until Q_BC has not decreased for ``admm.patience``
    iterations or ``admm.max_iterations`` is reached. The policy of the best Q_BC is kept.
-3. Every variant and the open-loop TO baseline are evaluated in PyBullet under the disturbance
-   conditions; ``report.md``, ``report.json`` and ``plots/*.png`` are written.
+3. Every variant and the TO baseline (DDP with its gains) are evaluated in PyBullet under the
+   disturbance conditions; ``report.md``, ``report.json`` and ``plots/*.png`` are written.
 
 Run folder: ``config.yaml`` (resolved recipe), ``checkpoints/`` (one atomic file per finished
 stage plus the learner's per-epoch checkpoint), ``demonstrations/``, ``metrics.jsonl`` (one line per
@@ -144,7 +144,7 @@ def _make_logger(cfg: RecipeConfig, run_dir: Path, variant: str):
 
 
 def _make_solver(cfg: RecipeConfig, task):
-    """The recipe's :class:`BoxDDP` for ``task`` (teacher and open-loop baseline alike)."""
+    """The recipe's :class:`BoxDDP` for ``task`` (teacher and TO baseline alike)."""
     from .collectors import make_solver
 
     return make_solver(task, cfg.teacher)

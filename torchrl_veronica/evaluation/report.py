@@ -99,7 +99,7 @@ def render_markdown(report: dict) -> str:
     out = [
         "# VERONICA evaluation report",
         "",
-        f"TO baseline (open loop, undisturbed): task error "
+        f"TO baseline (DDP solution with its feedback gains, undisturbed): task error "
         f"{format_number(b['task_error']['mean'])} ± {format_number(b['task_error']['std'])}, "
         f"cost max {format_number(b['max_cost'])}. A rollout is unstable when its cost exceeds "
         f"{report['unstable_factor']:g} × the baseline maximum.",
