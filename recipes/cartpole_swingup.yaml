@@ -15,6 +15,7 @@ teacher:
   warm_start: true
   regularization: control
   mu_init: 1.0e-2
+  box_gains: always     # box-QP gains from the start: the heuristic is a good guess
 admm:
   rho_x: 10.0
   rho_u: 1.0

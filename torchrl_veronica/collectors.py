@@ -174,6 +174,7 @@ def make_solver(task, cfg: TeacherConfig):
         tolerance=cfg.tolerance,
         mu_init=cfg.mu_init,
         regularization=cfg.regularization,
+        box_gains=cfg.box_gains,
         warm_start=warm,
     )
 
