@@ -90,3 +90,17 @@ def test_inverse_is_free_block_inverse_embedded(clamp):
         ref = np.zeros((n, n))
         ref[np.ix_(f, f)] = np.linalg.inv(H[i][np.ix_(f, f)])
         np.testing.assert_allclose(r.inverse[i].numpy(), ref, atol=1e-12)
+
+
+def test_indefinite_problem_is_flagged_not_raised():
+    """A singular H among clamped problems (its failed factor has a zero pivot, which once made
+    the inverse raise): ``ok`` False for it, the others solved."""
+    H = torch.eye(3, dtype=torch.float64).repeat(3, 1, 1)
+    H[1] = torch.diag(torch.tensor([1.0, 1.0, 0.0], dtype=torch.float64))
+    g = torch.tensor([[-5.0, 0.1, 0.2], [-5.0, 0.1, 0.2], [0.1, 0.2, 5.0]], dtype=torch.float64)
+    one = torch.ones(3, 3, dtype=torch.float64)
+    r = box_qp(H, g, -one, one)
+    assert r.ok.tolist() == [True, False, True]
+    torch.testing.assert_close(r.solution[0], torch.tensor([1.0, -0.1, -0.2], dtype=torch.float64))
+    torch.testing.assert_close(r.solution[2], torch.tensor([-0.1, -0.2, -1.0], dtype=torch.float64))
+    assert torch.isfinite(r.inverse[[0, 2]]).all()

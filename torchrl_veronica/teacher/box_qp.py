@@ -199,5 +199,6 @@ def box_qp(
     chol_out = chol_out.index_copy(0, rest, chol_r)
     ok = ok.index_copy(0, rest, okr)
     both = free_r.unsqueeze(-1) & free_r.unsqueeze(-2)
-    inv_r = torch.where(both, torch.cholesky_inverse(chol_r), torch.zeros_like(chol_r))
+    safe = torch.where(okr.view(m, 1, 1), chol_r, eye[:m])  # failed factors: any invertible
+    inv_r = torch.where(both, torch.cholesky_inverse(safe), torch.zeros_like(chol_r))
     return BoxQPResult(x, free, chol_out, ok, False, h_inv.index_copy(0, rest, inv_r))
