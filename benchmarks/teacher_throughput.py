@@ -14,9 +14,12 @@ start lets the undamped arm fall and diverge over T = 100 steps): ``--warm-start
 holds ``q0`` against gravity (the arm then drifts with its initial velocity: a hard start,
 some problems take 50-100 iterations in both solvers), ``--warm-start task`` is the task's
 computed-torque PD guess ``KukaReachTask.initial_actions`` (what the teacher uses).
-Crocoddyl runs in its default ``is_feasible=False`` mode: FDDP's line search then evaluates
-step sizes < 1 on the linear rollout (multiple shooting), which takes far fewer iterations than
-single-shooting box-DDP (ours, and Crocoddyl with ``is_feasible=True``) on this problem.
+Crocoddyl runs in its default ``is_feasible=False`` mode: from a rollout the gaps are zero, so
+its FDDP steps are DDP steps, but until a full step is accepted its backward pass uses
+unconstrained gains (controls clamped in the forward pass). ``BoxDDP``'s default
+``box_gains="after_full_step"`` follows the same rule, and its default Levenberg-Marquardt
+schedule is Crocoddyl's (μ on Q_uu and V_xx, from 1e-9): both take about the same number of
+iterations here and reach the same costs.
 
 Usage:
     python benchmarks/teacher_throughput.py [--batch-sizes 1 64 1024] [--horizon 100]
