@@ -3,10 +3,11 @@
 Side by side in one process, 32 sampled problems (seed 0), ``max_iterations=300``,
 ``tolerance=1e-5``:
 
-* ``zeros/state``: zero initial controls, state-space LM regularization, ``μ₀ = 0`` (defaults);
+* ``zeros/default``: zero initial controls, ``BoxDDP``'s defaults (Crocoddyl's rules);
 * ``zeros/control``: zero initial controls, control-space LM, ``μ₀ = 1e-2``;
 * ``warm/control``: :meth:`CartPoleSwingUpTask.initial_actions` (energy-pumping swing-up +
-  upright LQR) as initial guess, control-space LM, ``μ₀ = 1e-2``.
+  upright LQR) as initial guess, control-space LM, ``μ₀ = 1e-2``, box-QP gains from the start
+  (the cart-pole recipes' teacher).
 
 Run: ``OMP_NUM_THREADS=1 .venv/bin/python benchmarks/teacher_cartpole_iterations.py``
 """
@@ -27,10 +28,13 @@ def main(n: int = 32) -> None:
     init = task.sample(n, generator=torch.Generator().manual_seed(0))
     cost = QuadraticCost(task.Q, task.R, task.Qf)
     settings = {
-        "zeros/state": dict(),
+        "zeros/default": dict(),
         "zeros/control": dict(regularization="control", mu_init=1e-2),
         "warm/control": dict(
-            regularization="control", mu_init=1e-2, warm_start=task.initial_actions
+            regularization="control",
+            mu_init=1e-2,
+            box_gains="always",
+            warm_start=task.initial_actions,
         ),
     }
     base = None
