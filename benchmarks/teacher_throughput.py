@@ -92,10 +92,12 @@ def solve_crocoddyl(task, x0, x_goal, u_init, tolerance, max_iterations, threads
         us = list(u_init[i])
         xs = problem.rollout(us)
         t = time.perf_counter()
-        solver.solve(xs, us, max_iterations, False)
+        converged = solver.solve(xs, us, max_iterations, False)
         elapsed += time.perf_counter() - t
         costs.append(solver.cost)
-        iters.append(solver.iter)
+        # solver.iter is the 0-based index of the iteration it stopped in: count backward
+        # passes like ours (iterations[i] of BoxDDP)
+        iters.append(solver.iter + 1 if converged else solver.iter)
     return elapsed / x0.shape[0], np.array(costs), np.array(iters)
 
 
