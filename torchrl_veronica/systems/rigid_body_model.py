@@ -1027,10 +1027,22 @@ class RigidBodyModel(torch.nn.Module):
 
     @staticmethod
     def _pair_dot(a: _Sp, b: _Sp) -> torch.Tensor:
-        """``a_j · b_k`` for all body pairs: ``[n, n, N]``."""
-        return (a[0].unsqueeze(2) * b[0].unsqueeze(1)).sum(0) + (
-            a[1].unsqueeze(2) * b[1].unsqueeze(1)
-        ).sum(0)
+        """``a_j · b_k`` for all body pairs: ``[n, n, N]``, as six accumulated outer products
+        (no ``[3, n, n, N]`` temporaries: ~10% off ``linearize`` on kuka7)."""
+        shape = torch.broadcast_shapes(
+            *((*t.shape[1:2], 1, *t.shape[2:]) for t in a), *((1, *t.shape[1:]) for t in b)
+        )
+        out = None
+        for x, y in zip(a, b, strict=True):
+            for c in range(3):
+                xa, yb = x[c].unsqueeze(1), y[c].unsqueeze(0)
+                if out is None:
+                    out = xa * yb
+                    if out.shape != shape:
+                        out = out.expand(shape).clone()
+                else:
+                    out.addcmul_(xa, yb)
+        return out
 
     def _world_mass_matrix(self, t: dict) -> torch.Tensor:
         """``H [nq, nq, N]``: ``H_jk = (I^C_j S_j) · S_k`` for ``k ⪯ j`` (world-frame CRBA)."""
