@@ -124,7 +124,6 @@ def main() -> None:
     if args.warm_start == "gravity":
         u_init_all = gravity_warm_start(task, x0_all)
     else:
-        task.dynamics.to(dtype=dtype, device=args.device)
         u_init_all = task.initial_actions(x0_all, xg_all).to(dtype=dtype, device=args.device)
     cost = QuadraticCost(task.Q, task.R, task.Qf)
     ddp = BoxDDP(

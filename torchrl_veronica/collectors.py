@@ -55,14 +55,17 @@ class OpenLoopPolicy:
         self.actions = actions
         self.t = 0
 
-    def __call__(self, td: TensorDict) -> TensorDict:
+    def _next_step(self) -> int:
         t = min(self.t, self.actions.shape[1] - 1)
         self.t += 1
-        td.set(ACTION, self.actions[:, t])
+        return t
+
+    def __call__(self, td: TensorDict) -> TensorDict:
+        td.set(ACTION, self.actions[:, self._next_step()])
         return td
 
 
-class TrackingPolicy:
+class TrackingPolicy(OpenLoopPolicy):
     """DDP's local policy ``u_t = clip(U_t + K_t (x_t − X_t))`` along a solution (one step per
     call); reads the true ``state`` of the TensorDict it is given.
 
@@ -78,21 +81,18 @@ class TrackingPolicy:
     """
 
     def __init__(self, actions, states, gains, low, high) -> None:
-        B, T, nu = actions.shape if actions.dim() == 3 else (None, None, None)
-        if B is None:
-            raise ValueError(f"actions must be [B, T, nu], got shape {tuple(actions.shape)}")
+        super().__init__(actions)
+        B, T, nu = actions.shape
         nx = states.shape[-1]
         if tuple(states.shape) != (B, T + 1, nx):
             raise ValueError(f"states must be [{B}, {T + 1}, nx], got {tuple(states.shape)}")
         if tuple(gains.shape) != (B, T, nu, nx):
             raise ValueError(f"gains must be [{B}, {T}, {nu}, {nx}], got {tuple(gains.shape)}")
-        self.actions, self.states, self.gains = actions, states, gains
+        self.states, self.gains = states, gains
         self.low, self.high = torch.as_tensor(low).to(actions), torch.as_tensor(high).to(actions)
-        self.t = 0
 
     def __call__(self, td: TensorDict) -> TensorDict:
-        t = min(self.t, self.actions.shape[1] - 1)
-        self.t += 1
+        t = self._next_step()
         x = td.get(STATE).to(self.actions)
         dx = (x - self.states[:, t]).unsqueeze(-1)
         u = self.actions[:, t] + (self.gains[:, t] @ dx).squeeze(-1)

@@ -55,12 +55,16 @@ def crocoddyl_problem(task, x0, x_goal):
     return crocoddyl.ShootingProblem(x0, [running] * task.horizon, terminal)
 
 
-def solve_crocoddyl(task, x0, x_goal, tolerance, max_iterations=200):
+def solve_crocoddyl(task, x0, x_goal, tolerance, max_iterations=200, u_init=None):
+    """Crocoddyl's BoxFDDP from the rollout of ``u_init [T, nu]`` (default: zero torques)."""
     problem = crocoddyl_problem(task, x0, x_goal)
     problem.nthreads = 1
     solver = crocoddyl.SolverBoxFDDP(problem)
     solver.th_stop = tolerance
-    us = [np.zeros(problem.runningModels[0].nu)] * task.horizon
+    if u_init is None:
+        us = [np.zeros(problem.runningModels[0].nu)] * task.horizon
+    else:
+        us = list(u_init)
     solver.solve(problem.rollout(us), us, max_iterations, False)
     return solver, problem
 
@@ -104,11 +108,8 @@ def test_kuka7_hard_start_matches_crocoddyl():
     cost = QuadraticCost(task.Q.double(), task.R.double(), task.Qf.double())
     out = BoxDDP(dyn, cost, 100, tolerance=1e-6).solve(x0, u_init=u0, x_goal=x_goal)
     for i in range(2):
-        problem = crocoddyl_problem(task, x0[i].numpy(), x_goal[i].numpy())
-        problem.nthreads = 1
-        solver = crocoddyl.SolverBoxFDDP(problem)
-        solver.th_stop = 1e-6
-        us = list(u0[i].numpy())
-        solver.solve(problem.rollout(us), us, 100, False)
+        solver, _ = solve_crocoddyl(
+            task, x0[i].numpy(), x_goal[i].numpy(), 1e-6, 100, u_init=u0[i].numpy()
+        )
         assert float(out["cost"][i]) < 1e3
         np.testing.assert_allclose(float(out["cost"][i]), solver.cost, rtol=1e-3)

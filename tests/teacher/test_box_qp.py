@@ -82,7 +82,8 @@ def test_inverse_is_free_block_inverse_embedded(clamp):
     g = rng.normal(size=(M, n)) * (30.0 if clamp else 0.01)
     r = box_qp(torch.tensor(H), torch.tensor(g), -torch.ones(M, n, dtype=torch.float64),
                torch.ones(M, n, dtype=torch.float64))  # fmt: skip
-    assert r.all_free == (not clamp)
+    if not clamp:  # no bound active: ``cholesky`` is the factor of H itself
+        torch.testing.assert_close(r.cholesky @ r.cholesky.mT, torch.tensor(H))
     free = r.free.numpy()
     assert clamp == (not free.all())
     for i in range(M):

@@ -227,13 +227,12 @@ class BoxDDP:
         F = torch.cat([fx, fu], -1)  # [b, T, nx, nx + nu]
         Ft = F.transpose(-1, -2)
         low, high = self._bounds()
-        low, high = (low - U).unbind(1), (high - U).unbind(1)
-        if not bool(boxed.all()):
+        low, high = low - U, high - U  # bounds on δu, [b, T, nu]
+        if not bool(boxed.all()):  # unconstrained gains: no bounds
             inf = torch.tensor(float("inf"), dtype=U.dtype, device=U.device)
-            lo_inf, hi_inf = (-inf).expand(b, nu), inf.expand(b, nu)
-            bm = boxed.unsqueeze(-1)
-            low = [torch.where(bm, lo, lo_inf) for lo in low]
-            high = [torch.where(bm, hi, hi_inf) for hi in high]
+            low = torch.where(boxed.view(b, 1, 1), low, -inf)
+            high = torch.where(boxed.view(b, 1, 1), high, inf)
+        low, high = low.unbind(1), high.unbind(1)
         mu3 = mu.view(b, 1, 1)
         reg = self.regularization
         if reg != "state":

@@ -24,8 +24,6 @@ class BoxQPResult(NamedTuple):
         cholesky: ``L [M, n, n]``, lower Cholesky factor of ``H`` restricted to the free set
             (identity on clamped rows/columns), so ``free_subspace_solve`` gives ``H_ff⁻¹ r_f``.
         ok: bool ``[M]``, False where the free Hessian was not positive definite.
-        all_free: True when no bound is active in any problem (``free`` is all True and
-            ``cholesky`` is the factor of ``H`` itself).
         inverse: ``H_ff⁻¹ [M, n, n]`` embedded with zero clamped rows and columns, so
             ``−inverse @ Q_ux`` is the feedback gain of control-limited DDP (one batched
             product; batched LU inversion plus a product is ~3x faster than two batched
@@ -36,7 +34,6 @@ class BoxQPResult(NamedTuple):
     free: torch.Tensor
     cholesky: torch.Tensor
     ok: torch.Tensor
-    all_free: bool = False
     inverse: torch.Tensor | None = None
 
 
@@ -110,7 +107,7 @@ def box_qp(
     free = torch.ones(M, n, dtype=torch.bool, device=H.device)
     rest = (~inside).nonzero().squeeze(-1)
     if rest.numel() == 0:
-        return BoxQPResult(x_star, free, chol, ok, True, h_inv)
+        return BoxQPResult(x_star, free, chol, ok, h_inv)
     x = torch.where(inside.unsqueeze(-1), x_star, torch.zeros_like(x_star))
     eye = torch.eye(n, dtype=H.dtype, device=H.device).expand(M, n, n)
     chol_out = torch.where(ok.view(M, 1, 1), chol, eye).clone()
@@ -121,6 +118,7 @@ def box_qp(
     while step >= min_step:
         steps.append(step)
         step *= step_dec
+    st = torch.tensor(steps, dtype=H.dtype, device=H.device)  # [S]
     Hr, gr, lo, up = H[rest], g[rest], lower[rest], upper[rest]
     m = rest.numel()
     xr = torch.zeros(m, n, dtype=H.dtype, device=H.device) if x0 is None else x0[rest]
@@ -174,13 +172,11 @@ def box_qp(
             if len(steps) == 0:
                 done[retry] = True
             else:
-                st = torch.tensor(steps, dtype=H.dtype, device=H.device)  # [S]
                 cands = xr[retry].unsqueeze(1) + st.view(1, -1, 1) * search[retry].unsqueeze(1)
                 cands = torch.maximum(
                     torch.minimum(cands, up[retry].unsqueeze(1)), lo[retry].unsqueeze(1)
                 )  # [r, S, n]
-                g_r = gr[retry].unsqueeze(1)
-                vals = (cands * (g_r + 0.5 * (cands @ Hr[retry]))).sum(-1)  # [r, S]
+                vals = _value(Hr[retry].unsqueeze(1), gr[retry].unsqueeze(1), cands)  # [r, S]
                 good = (vals - value[retry].unsqueeze(1)) / (
                     st * sdotg[retry].unsqueeze(1)
                 ) >= armijo
@@ -201,4 +197,4 @@ def box_qp(
     both = free_r.unsqueeze(-1) & free_r.unsqueeze(-2)
     safe = torch.where(okr.view(m, 1, 1), chol_r, eye[:m])  # failed factors: any invertible
     inv_r = torch.where(both, torch.cholesky_inverse(safe), torch.zeros_like(chol_r))
-    return BoxQPResult(x, free, chol_out, ok, False, h_inv.index_copy(0, rest, inv_r))
+    return BoxQPResult(x, free, chol_out, ok, h_inv.index_copy(0, rest, inv_r))
