@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from typing import ClassVar
 
-from tensordict.nn import TensorDictModuleBase
 from torch import Tensor
 
 from ._smoothness_base import SmoothnessRegularizer
@@ -41,15 +40,6 @@ class JacobianSmoothness(SmoothnessRegularizer):
 
     out_keys: ClassVar[list[str]] = ["loss_smooth", "jacobian_sq", "lipschitz"]
     _uses_clean_action: ClassVar[bool] = False
-
-    def __init__(
-        self,
-        actor_network: TensorDictModuleBase,
-        *,
-        alpha: float = 1.0,
-        check_finite: bool = True,
-    ) -> None:
-        super().__init__(actor_network, alpha=alpha, check_finite=check_finite)
 
     def terms(self, policy, obs: Tensor, clean_action: Tensor | None) -> dict[str, Tensor]:
         """Return ``loss_smooth`` = α · mean ||J||_F² and diagnostics (``clean_action`` unused)."""
