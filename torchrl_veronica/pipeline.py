@@ -143,17 +143,11 @@ def _make_logger(cfg: RecipeConfig, run_dir: Path, variant: str):
     return CSVLogger(variant, log_dir=str(run_dir / "logs"))
 
 
-def _make_solver(cfg: RecipeConfig, task):
-    """The recipe's :class:`BoxDDP` for ``task`` (teacher and TO baseline alike)."""
-    from .collectors import make_solver
-
-    return make_solver(task, cfg.teacher)
-
-
 def _make_teacher(cfg: RecipeConfig, task):
+    from .collectors import make_solver  # the TO baseline uses the same factory
     from .teacher import ADMMTeacher
 
-    solver = _make_solver(cfg, task)
+    solver = make_solver(task, cfg.teacher)
     return ADMMTeacher(
         task,
         solver,
