@@ -11,6 +11,7 @@ from torch import nn
 from ..keys import ACTION, OBSERVATION
 from .activations import check_dims
 from .mlp import MLP
+from .normalization import Destandardize, Standardize
 from .residual_mlp import ResidualMLP
 from .squash import TanhSquash
 
@@ -42,6 +43,11 @@ def make_policy(
     activation: str = "tanh",
     action_low=None,
     action_high=None,
+    normalize: bool = False,
+    obs_loc=0.0,
+    obs_scale=1.0,
+    action_loc=0.0,
+    action_scale=1.0,
 ) -> TensorDictModule:
     """Build a deterministic policy ``"observation" -> "action"`` as a ``TensorDictModule``.
 
@@ -59,6 +65,14 @@ def make_policy(
             neither. Given: the output is squashed smoothly, ``c + h·tanh(z)`` (see
             :class:`TanhSquash`). Omitted: plain linear output (the paper's setting; the
             teacher's controls are then learned unbounded and clipped by the env).
+        normalize: wrap the network as ``a_loc + a_scale ⊙ net((o − o_loc) / o_scale)``
+            (:class:`Standardize` / :class:`Destandardize`; the statistics are buffers, so a
+            saved policy is self-contained). With bounds, the squash acts on the
+            destandardized output. ``module[0].scale`` is then the observation scale that
+            the smoothness losses take as ``observation_scale``.
+        obs_loc, obs_scale, action_loc, action_scale: the statistics (scalars or vectors),
+            e.g. from :func:`~torchrl_veronica.modules.standardization_stats` of the
+            demonstrations; only used with ``normalize=True``.
 
     Examples:
         >>> import torch
@@ -80,6 +94,12 @@ def make_policy(
         hidden=_DEFAULT_HIDDEN[kind] if hidden is None else hidden,
         activation=activation,
     )
+    if normalize:
+        net = nn.Sequential(
+            Standardize(in_dim, loc=obs_loc, scale=obs_scale),
+            net,
+            Destandardize(out_dim, loc=action_loc, scale=action_scale),
+        )
     if action_low is not None:
         low = _bound("action_low", action_low, out_dim)
         high = _bound("action_high", action_high, out_dim)

@@ -45,6 +45,22 @@ def _check_generator(generator) -> torch.Generator | None:
     return generator
 
 
+def _check_scale(value) -> Tensor | None:
+    """``observation_scale``: ``None`` or a positive finite vector ``[d_x]`` (detached copy)."""
+    if value is None:
+        return None
+    t = torch.as_tensor(value).detach().clone()
+    if not t.is_floating_point():
+        t = t.to(torch.get_default_dtype())
+    if t.dim() != 1 or t.numel() == 0:
+        raise ValueError(
+            f"observation_scale must be a vector [d_x] or None, got shape {tuple(t.shape)}"
+        )
+    if not bool(torch.isfinite(t).all()) or not bool((t > 0).all()):
+        raise ValueError(f"observation_scale must be finite and > 0, got {t.tolist()}")
+    return t
+
+
 def _check_num_steps(value) -> int:
     if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 0:
         raise ValueError(f"num_steps must be an integer >= 0, got {value!r}")
@@ -195,10 +211,30 @@ class SmoothnessRegularizer(_ActorLoss):
         actor_network: TensorDictModuleBase,
         *,
         alpha: float = 1.0,
+        observation_scale=None,
         check_finite: bool = True,
     ) -> None:
         super().__init__(actor_network, check_finite=check_finite)
         self.alpha = check_nonnegative("alpha", alpha)
+        self.observation_scale = _check_scale(observation_scale)
+
+    def perturbation_terms(self, policy, obs: Tensor, clean_action: Tensor | None):
+        """:meth:`terms` with δ (and ε, σ) in the units of ``observation_scale``.
+
+        With a scale ``s``, the regularizer sees ``y = x / s`` and ``π̃(y) = π(s ⊙ y)``, so a
+        perturbation ``δ`` of ``y`` is ``s ⊙ δ`` of the observation: for a policy that
+        standardizes its input by ``s``, the ε-ball lives in the network's input space.
+        """
+        scale = self.observation_scale
+        if scale is None:
+            return self.terms(policy, obs, clean_action)
+        if scale.shape[-1] != obs.shape[-1]:
+            raise ValueError(
+                f"observation_scale has {scale.shape[-1]} entries but the observation has "
+                f"{obs.shape[-1]}"
+            )
+        scale = scale.to(obs)
+        return self.terms(lambda y: policy(y * scale), obs / scale, clean_action)
 
     @abc.abstractmethod
     def terms(self, policy, obs: Tensor, clean_action: Tensor | None) -> dict[str, Tensor]:
@@ -210,5 +246,5 @@ class SmoothnessRegularizer(_ActorLoss):
         with self.actor_network_params.to_module(self.actor_network):
             policy = self._policy_fn(tensordict)
             clean = policy(obs) if self._uses_clean_action else None
-            out = self.terms(policy, obs, clean)
+            out = self.perturbation_terms(policy, obs, clean)
         return self._finish(out)

@@ -37,6 +37,8 @@ class AdversarialSmoothness(SmoothnessRegularizer):
         init_std: σ >= 0 of δ⁰ (not given in the paper; default 1e-3).
         follower: ``"sgd"`` (paper) or ``"adam"``.
         generator: torch.Generator for δ⁰; ``None`` uses torch's global RNG.
+        observation_scale: optional ``[d_x]`` scale ``s``: δ, ε and σ are then in units of
+            ``x / s`` (the input of a policy that standardizes by ``s``); ``None``: raw units.
         check_finite: raise on non-finite observations (``ValueError``) or loss
             (``FloatingPointError``).
 
@@ -71,9 +73,15 @@ class AdversarialSmoothness(SmoothnessRegularizer):
         init_std: float = 1e-3,
         follower: str = "sgd",
         generator=None,
+        observation_scale=None,
         check_finite: bool = True,
     ) -> None:
-        super().__init__(actor_network, alpha=alpha, check_finite=check_finite)
+        super().__init__(
+            actor_network,
+            alpha=alpha,
+            observation_scale=observation_scale,
+            check_finite=check_finite,
+        )
         self.epsilon = check_nonnegative("epsilon", epsilon)
         self.num_steps = _check_num_steps(num_steps)
         self.step_size = check_nonnegative("step_size", step_size)

@@ -30,6 +30,8 @@ class GaussianSmoothness(SmoothnessRegularizer):
         epsilon: if given, each δᵢ is projected onto the ℓ2 ball of this radius; ``None``
             (default) leaves the Gaussian draw unbounded.
         generator: torch.Generator for δ; ``None`` uses torch's global RNG.
+        observation_scale: optional ``[d_x]`` scale ``s``: δ, ε and σ are then in units of
+            ``x / s`` (the input of a policy that standardizes by ``s``); ``None``: raw units.
         check_finite: raise on non-finite observations (``ValueError``) or loss
             (``FloatingPointError``).
 
@@ -57,9 +59,15 @@ class GaussianSmoothness(SmoothnessRegularizer):
         init_std: float = 1e-3,
         epsilon: float | None = None,
         generator=None,
+        observation_scale=None,
         check_finite: bool = True,
     ) -> None:
-        super().__init__(actor_network, alpha=alpha, check_finite=check_finite)
+        super().__init__(
+            actor_network,
+            alpha=alpha,
+            observation_scale=observation_scale,
+            check_finite=check_finite,
+        )
         self.init_std = check_nonnegative("init_std", init_std)
         self.epsilon = None if epsilon is None else check_nonnegative("epsilon", epsilon)
         self.generator = _check_generator(generator)

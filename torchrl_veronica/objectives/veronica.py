@@ -26,12 +26,21 @@ REGULARIZERS = {
     "jacobian": JacobianSmoothness,
 }
 
-_HYPER = ("alpha", "epsilon", "num_steps", "step_size", "init_std", "follower", "generator")
+_HYPER = (
+    "alpha",
+    "epsilon",
+    "num_steps",
+    "step_size",
+    "init_std",
+    "follower",
+    "generator",
+    "observation_scale",
+)
 _ACCEPTS = {
-    "gaussian": {"alpha", "init_std", "epsilon", "generator"},
+    "gaussian": {"alpha", "init_std", "epsilon", "generator", "observation_scale"},
     "adversarial": set(_HYPER),
     "stackelberg": set(_HYPER),
-    "jacobian": {"alpha"},
+    "jacobian": {"alpha", "observation_scale"},
     "none": set(),
 }
 
@@ -51,7 +60,8 @@ class VeronicaLoss(_ActorLoss):
             ``"jacobian"``, or a :class:`SmoothnessRegularizer` instance built on the same actor
             (its hyper-parameters are used; then pass no hyper-parameters here). Default
             ``"stackelberg"`` (VERONICA-SAR, the paper's method).
-        alpha, epsilon, num_steps, step_size, init_std, follower, generator: forwarded to the
+        alpha, epsilon, num_steps, step_size, init_std, follower, generator, observation_scale:
+            forwarded to the
             regularizer named by ``regularizer`` (``None`` keeps its default); passing one it
             does not take raises ``ValueError``.
         check_finite: raise on non-finite inputs (``ValueError``) or losses
@@ -100,6 +110,7 @@ class VeronicaLoss(_ActorLoss):
         init_std: float | None = None,
         follower: str | None = None,
         generator=None,
+        observation_scale=None,
         check_finite: bool = True,
     ) -> None:
         super().__init__(actor_network, check_finite=check_finite)
@@ -113,6 +124,7 @@ class VeronicaLoss(_ActorLoss):
                 init_std=init_std,
                 follower=follower,
                 generator=generator,
+                observation_scale=observation_scale,
             ).items()
             if value is not None
         }
@@ -153,5 +165,5 @@ class VeronicaLoss(_ActorLoss):
             clean = policy(obs)
             out = {"loss_bc": _bc_term(clean, expert, self.tensor_keys.action)}
             if self.regularizer is not None:
-                out.update(self.regularizer.terms(policy, obs, clean))
+                out.update(self.regularizer.perturbation_terms(policy, obs, clean))
         return self._finish(out)
