@@ -11,9 +11,17 @@ from .metrics import (
 )
 from .plots import make_plots, plot_controls, plot_cost_percentiles, plot_qbc
 from .report import build_report, format_number, render_markdown, write_report
+from .seed_aggregate import (
+    SEED_STATS,
+    aggregate_seed_reports,
+    render_seed_markdown,
+    write_seed_report,
+)
 
 __all__ = [
     "DEFAULT_PERCENTILES",
+    "SEED_STATS",
+    "aggregate_seed_reports",
     "build_report",
     "cumulative_cost",
     "format_number",
@@ -24,8 +32,10 @@ __all__ = [
     "plot_cost_percentiles",
     "plot_qbc",
     "render_markdown",
+    "render_seed_markdown",
     "summarize",
     "total_variation",
     "unstable_mask",
     "write_report",
+    "write_seed_report",
 ]

@@ -1,0 +1,305 @@
+"""Report across training seeds: per-seed ``report.json`` dicts → mean ± sample std over seeds.
+
+A recipe with ``seeds: [0, 1, 2]`` runs one full training + evaluation per seed, each writing its
+own report (:func:`torchrl_veronica.evaluation.build_report`) into ``RUN/seed<k>/``. This module
+aggregates those reports so the top-level ``RUN/report.{md,json}`` shows whether the differences
+between variants are beyond seed noise.
+
+For every condition × variant and every per-seed statistic in :data:`SEED_STATS` (e.g.
+``"task_error.mean"``: the mean task error over that seed's rollouts) the aggregate holds
+``{"mean", "std" (sample std over seeds, ddof=1; 0 for one seed), "min", "max", "values"}``.
+
+The ``"comparisons"`` section asks, per condition, for each pair (A, B) with
+A ∈ {adversarial, stackelberg} and B ∈ {none, gaussian}: is A's across-seed mean of
+``task_error.mean`` below B's by more than ``std_A + std_B`` (``"beyond_spread"``)?
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import statistics
+from collections.abc import Mapping
+from pathlib import Path
+
+from .._utils import atomic_write
+from .report import _label, format_number
+
+__all__ = [
+    "SEED_STATS",
+    "aggregate_seed_reports",
+    "render_seed_markdown",
+    "write_seed_report",
+]
+
+#: Per-seed statistics aggregated across seeds, as ``"metric.stat"`` (``unstable_percent`` is
+#: a scalar of the per-seed report). ``total_variation``/``lipschitz`` ones are skipped when no
+#: seed's report holds that metric.
+SEED_STATS = (
+    "task_error.mean",
+    "task_error.std",
+    "task_error.median",
+    "task_error.p95",
+    "cost.mean",
+    "cost.median",
+    "cost.p95",
+    "unstable_percent",
+    "total_variation.mean",
+    "lipschitz.median",
+)
+#: Baseline statistics aggregated across seeds.
+BASELINE_STATS = ("task_error.mean", "cost.median", "max_cost")
+#: Pairs (A, B) compared on task error: A's error should be below B's.
+_ROBUST = ("adversarial", "stackelberg")
+_REFERENCE = ("none", "gaussian")
+
+_MISSING = object()
+
+
+def _across(values: list[float]) -> dict:
+    """Mean, sample std (ddof=1; 0 for one value), min, max and the values themselves."""
+    vals = [float(v) for v in values]
+    return {
+        "mean": statistics.fmean(vals),
+        "std": statistics.stdev(vals) if len(vals) > 1 else 0.0,
+        "min": min(vals),
+        "max": max(vals),
+        "values": vals,
+    }
+
+
+def _get(entry: dict, stat: str):
+    cur = entry
+    for part in stat.split("."):
+        if not isinstance(cur, Mapping) or part not in cur:
+            return _MISSING
+        cur = cur[part]
+    return cur
+
+
+def _check_shared(reports: dict, seeds: list) -> tuple[list, list, float]:
+    for s in seeds:
+        missing = [
+            k
+            for k in ("unstable_factor", "conditions", "variants", "results", "baseline")
+            if k not in reports[s]
+        ]
+        if missing:
+            raise ValueError(f"seed {s}: report lacks key(s) {missing}")
+    first = seeds[0]
+    factors = {s: float(reports[s]["unstable_factor"]) for s in seeds}
+    if len(set(factors.values())) > 1:
+        raise ValueError(f"unstable_factor mismatch across seeds: {factors}")
+    for key in ("conditions", "variants"):
+        union: list = []
+        for s in seeds:
+            union += [x for x in reports[s][key] if x not in union]
+        for s in seeds:
+            lacking = [x for x in union if x not in reports[s][key]]
+            if lacking:
+                holders = [t for t in seeds if set(lacking) & set(reports[t][key])]
+                raise ValueError(
+                    f"{key} mismatch: seed {s} lacks {lacking} (present in seed(s) {holders})"
+                )
+    return list(reports[first]["conditions"]), list(reports[first]["variants"]), factors[first]
+
+
+def _stat_values(seeds: list, where: str, entries: dict, stat: str):
+    """Per-seed values of ``stat`` in ``entries[seed]``; None if absent in every seed."""
+    vals = {s: _get(entries[s], stat) for s in seeds}
+    absent = [s for s in seeds if vals[s] is _MISSING]
+    if len(absent) == len(seeds):
+        return None
+    if absent:
+        raise ValueError(f"seed(s) {absent}: {where} lacks {stat!r} (present in other seeds)")
+    return [vals[s] for s in seeds]
+
+
+def aggregate_seed_reports(reports: Mapping[int, dict]) -> dict:
+    """Aggregate per-seed reports (``seed → build_report(...) dict``) across seeds.
+
+    Returns a JSON-able dict with ``seeds`` (sorted), ``unstable_factor``, ``conditions``,
+    ``variants`` (first seed's order), ``baseline`` (``{stat: across-seed dict}`` for
+    :data:`BASELINE_STATS`), ``results[cond][variant][stat]`` (across-seed dicts for
+    :data:`SEED_STATS`; a cell absent in every seed is left out) and ``comparisons``.
+
+    Raises:
+        ValueError: no reports; reports differing in ``unstable_factor``, conditions or variants;
+            a condition × variant cell or statistic present in some seeds but not in others.
+    """
+    if not reports:
+        raise ValueError("no per-seed reports to aggregate")
+    reports = dict(reports)
+    seeds = sorted(reports)
+    conditions, variants, factor = _check_shared(reports, seeds)
+
+    baseline = {}
+    for stat in BASELINE_STATS:
+        vals = _stat_values(seeds, "baseline", {s: reports[s]["baseline"] for s in seeds}, stat)
+        if vals is not None:
+            baseline[stat] = _across(vals)
+
+    results: dict = {}
+    for cond in conditions:
+        results[cond] = {}
+        for variant in variants:
+            present = [s for s in seeds if variant in reports[s]["results"].get(cond, {})]
+            if not present:
+                continue
+            if len(present) < len(seeds):
+                absent = [s for s in seeds if s not in present]
+                raise ValueError(
+                    f"seed(s) {absent}: no results for condition {cond!r} × variant "
+                    f"{variant!r} (present in seed(s) {present})"
+                )
+            entries = {s: reports[s]["results"][cond][variant] for s in seeds}
+            cell = {}
+            for stat in SEED_STATS:
+                vals = _stat_values(seeds, f"{cond!r} × {variant!r}", entries, stat)
+                if vals is not None:
+                    cell[stat] = _across(vals)
+            results[cond][variant] = cell
+
+    comparisons = []
+    for cond in conditions:
+        row = results[cond]
+        for a in (v for v in _ROBUST if v in variants):
+            for b in (v for v in _REFERENCE if v in variants):
+                if a not in row or b not in row:
+                    continue
+                ea, eb = row[a]["task_error.mean"], row[b]["task_error.mean"]
+                diff = eb["mean"] - ea["mean"]
+                spread = ea["std"] + eb["std"]
+                if ea["mean"] != 0:
+                    ratio = eb["mean"] / ea["mean"]
+                else:
+                    ratio = math.inf if eb["mean"] > 0 else math.nan
+                comparisons.append(
+                    {
+                        "condition": cond,
+                        "a": a,
+                        "b": b,
+                        "a_mean": ea["mean"],
+                        "a_std": ea["std"],
+                        "b_mean": eb["mean"],
+                        "b_std": eb["std"],
+                        "difference": diff,
+                        "spread": spread,
+                        "ratio": ratio,
+                        "beyond_spread": bool(diff > spread),
+                    }
+                )
+
+    return {
+        "seeds": seeds,
+        "unstable_factor": factor,
+        "conditions": conditions,
+        "variants": variants,
+        "baseline": baseline,
+        "results": results,
+        "comparisons": comparisons,
+    }
+
+
+def _pm(e: dict, fmt=format_number) -> str:
+    return f"{fmt(e['mean'])} ± {fmt(e['std'])}"
+
+
+def _pct(x: float) -> str:
+    return f"{x:.1f}"
+
+
+def _table(aggregate: dict, stat: str, fmt=format_number) -> list[str]:
+    variants = aggregate["variants"]
+    lines = [
+        "| | " + " | ".join(_label(v) for v in variants) + " |",
+        "|---|" + "---|" * len(variants),
+    ]
+    for cond in aggregate["conditions"]:
+        row = aggregate["results"][cond]
+        cells = [_pm(row[v][stat], fmt) if stat in row.get(v, {}) else "—" for v in variants]
+        lines.append(f"| {cond} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def _has(aggregate: dict, stat: str) -> bool:
+    return any(stat in e for row in aggregate["results"].values() for e in row.values())
+
+
+def render_seed_markdown(aggregate: dict) -> str:
+    """Markdown of :func:`aggregate_seed_reports`: per-metric tables and the comparisons."""
+    seeds = aggregate["seeds"]
+    n = len(seeds)
+    noun = "seed" if n == 1 else "seeds"
+    out = [
+        "# VERONICA evaluation report across seeds",
+        "",
+        f"Seeds: {', '.join(str(s) for s in seeds)} (N = {n}). Every cell is "
+        f'"mean ± sample std across {n} {noun}" of the per-seed statistic named in the '
+        "table title (sample std with ddof=1; 0 for a single seed).",
+    ]
+    b = aggregate["baseline"]
+    parts = []
+    if "task_error.mean" in b:
+        parts.append(f"task error (mean) {_pm(b['task_error.mean'])}")
+    if "cost.median" in b:
+        parts.append(f"cost (median) {_pm(b['cost.median'])}")
+    if "max_cost" in b:
+        parts.append(f"cost max {_pm(b['max_cost'])}")
+    out += [
+        "",
+        "TO baseline (DDP solution with its feedback gains, undisturbed): "
+        + ", ".join(parts)
+        + f". A rollout is unstable when its cost exceeds {aggregate['unstable_factor']:g} × "
+        "its seed's baseline maximum.",
+    ]
+    tables = [
+        ("Task error (mean)", "task_error.mean", format_number),
+        ("Task error (median)", "task_error.median", format_number),
+        ("Unstable rollouts (%)", "unstable_percent", _pct),
+        ("Cumulative cost (median)", "cost.median", format_number),
+        ("Smoothness: control total variation (mean)", "total_variation.mean", format_number),
+        (
+            "Smoothness: local Lipschitz constant along the rollout (median)",
+            "lipschitz.median",
+            format_number,
+        ),
+    ]
+    for title, stat, fmt in tables:
+        if _has(aggregate, stat):
+            out += ["", f"## {title}", "", *_table(aggregate, stat, fmt)]
+    out += [
+        "",
+        "## Task error: robust variant A vs reference B",
+        "",
+        "A's and B's task error (mean) across seeds; ratio = B / A. *Beyond spread*: A's mean is "
+        "below B's by more than std_A + std_B.",
+        "",
+    ]
+    if aggregate["comparisons"]:
+        out += [
+            "| Condition | Pair | A | B | Ratio B/A | Beyond spread |",
+            "|---|---|---|---|---|---|",
+        ]
+        for c in aggregate["comparisons"]:
+            a = f"{format_number(c['a_mean'])} ± {format_number(c['a_std'])}"
+            bb = f"{format_number(c['b_mean'])} ± {format_number(c['b_std'])}"
+            ratio = "nan" if math.isnan(c["ratio"]) else f"{c['ratio']:.2f}"
+            out.append(
+                f"| {c['condition']} | {_label(c['a'])} vs {_label(c['b'])} | {a} | {bb} | "
+                f"{ratio} | {'yes' if c['beyond_spread'] else 'no'} |"
+            )
+    else:
+        out.append("No comparable pair of variants in these reports.")
+    return "\n".join(out) + "\n"
+
+
+def write_seed_report(aggregate: dict, run_dir: str | os.PathLike) -> tuple[Path, Path]:
+    """Write the seed aggregate's ``report.json`` and ``report.md`` into ``run_dir`` atomically."""
+    run_dir = Path(run_dir)
+    text = json.dumps(aggregate, indent=2)
+    js = atomic_write(run_dir / "report.json", lambda p: p.write_text(text))
+    md_text = render_seed_markdown(aggregate)
+    md = atomic_write(run_dir / "report.md", lambda p: p.write_text(md_text))
+    return md, js
