@@ -33,7 +33,7 @@ def test_scientific_notation_without_dot_is_a_float():
 def test_unknown_key_names_it_and_lists_valid_keys(tmp_path):
     with pytest.raises(ValueError, match=r"learner\.epoch.*did you mean 'epochs'.*batch_size"):
         load_config({"learner": {"epoch": 3}})
-    with pytest.raises(ValueError, match=r"'bogus'.*valid keys: seed, task"):
+    with pytest.raises(ValueError, match=r"'bogus'.*valid keys: seed, seeds, task"):
         load_config({"bogus": 1})
     with pytest.raises(ValueError, match=r"admm\.rhox"):
         load_config(None, ["admm.rhox=1"])

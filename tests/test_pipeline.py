@@ -22,6 +22,7 @@ TINY = [
     "task.options={horizon: 15}",
     "task.num_initial_conditions=4",
     "teacher.max_iterations=2",
+    "teacher.drop_unconverged=false",  # keep 4 x 15 samples (2 DDP iterations do not converge)
     f"loss.variants=[{', '.join(VARIANTS)}]",
     "learner.epochs=4",
     "learner.batch_size=16",
@@ -194,3 +195,35 @@ def test_default_run_dir_is_fresh_and_resume_picks_the_latest(tmp_path, monkeypa
     for name in ["quick-20260101-000000", "quick-20261213-101010", "quickish-20270101-000000"]:
         (tmp_path / "runs" / name).mkdir(parents=True)
     assert _default_run_dir("quick", resume=True) == Path("runs") / "quick-20261213-101010"
+
+
+def test_seeds_relabel_and_unconverged_counts(tmp_path):
+    """`seeds` runs each seed in its own folder and reports mean ± std across them; DAgger
+    relabelling adds demonstrations; unconverged DDP solutions are left out and counted."""
+    over = [o for o in TINY if not o.startswith("teacher.")] + ["teacher.max_iterations=5"]
+    over += ["evaluation.conditions=[undisturbed]", "seeds=[0, 1]", "admm.relabel_states=1"]
+    run_dir = tmp_path / "seeds"
+    report = run_recipe(RECIPE, run_dir=run_dir, overrides=over, progress=False)
+    assert report["seeds"] == [0, 1]
+    per = {s: json.loads((run_dir / f"seed{s}" / "report.json").read_text()) for s in (0, 1)}
+    for v in VARIANTS:
+        vals = [per[s]["results"]["undisturbed"][v]["task_error"]["mean"] for s in (0, 1)]
+        cell = report["results"]["undisturbed"][v]["task_error.mean"]
+        assert cell["values"] == pytest.approx(vals)
+        assert cell["mean"] == pytest.approx(sum(vals) / 2)
+    assert "across 2 seeds" in (run_dir / "report.md").read_text()
+    for s in (0, 1):
+        sub = run_dir / f"seed{s}"
+        initial = torch.load(sub / "checkpoints" / "initial.pt", weights_only=False)
+        bad = int((~initial["solution"]["converged"]).sum())
+        lines = [json.loads(x) for x in (sub / "metrics.jsonl").read_text().splitlines()]
+        first = [r for r in lines if r["iteration"] == 1]
+        assert all(r["unconverged"] == (bad if bad < 4 else 0) for r in first)
+        assert all(r["relabel_relabeled"] + r["relabel_unconverged"] == 4 for r in first)
+        second = [r for r in lines if r["iteration"] == 2]
+        # iteration 2 trains on the ADMM demonstrations plus the relabeled ones
+        assert all(
+            b["demonstrations"]
+            == a["demonstrations"] + a["relabel_relabeled"] - b["unconverged"] + a["unconverged"]
+            for a, b in zip(first, second, strict=True)
+        )

@@ -110,6 +110,8 @@ class TeacherConfig:
             poor initial guesses) or ``"always"`` (box-QP gains from the first iteration; better
             from a good warm start: on 64 cart-pole swing-ups from the heuristic, mean cost 1112
             against 1372).
+        drop_unconverged: leave the trajectories whose DDP solve did not converge out of the
+            demonstrations (they are counted in ``metrics.jsonl`` as ``unconverged``).
     """
 
     max_iterations: int = 100
@@ -118,6 +120,7 @@ class TeacherConfig:
     regularization: str = "both"
     warm_start: bool = False
     box_gains: str = "after_full_step"
+    drop_unconverged: bool = True
 
 
 @dataclass
@@ -128,7 +131,14 @@ class AdmmConfig:
         rho_x, rho_u: penalties ρx, ρu.
         max_iterations: P, the most ADMM iterations per variant.
         patience: stop once Q_BC has not decreased for this many iterations.
-        pl_steps, pl_lr: gradient steps and step size of the primal PL update.
+        pl_steps, pl_lr: unused since the primal PL update is solved to ``pl_tolerance``
+            (kept so that older recipes load).
+        pl_tolerance, pl_max_iterations: stopping rule of the primal PL update's batched
+            Gauss–Newton solve (eq. xr_update_main with the paper's 1/N in Q_BC).
+        relabel_states: DAgger with the DDP expert (beyond the paper; 0 = off): after each
+            policy update, this many states per training trajectory that the policy visits in
+            the torch model are solved by box-DDP and added to the demonstrations
+            (:class:`~torchrl_veronica.teacher.DaggerRelabeler`).
     """
 
     rho_x: float = 1.0
@@ -137,16 +147,25 @@ class AdmmConfig:
     patience: int = 1
     pl_steps: int = 20
     pl_lr: float = 0.01
+    pl_tolerance: float = 1e-8
+    pl_max_iterations: int = 50
+    relabel_states: int = 0
 
 
 @dataclass
 class PolicyConfig:
-    """Network passed to ``make_policy`` (Appendix C: 2x8 cart-pole, 2x64 KUKA-3)."""
+    """Network passed to ``make_policy`` (Appendix C: 2x8 cart-pole, 2x64 KUKA-3).
+
+    ``normalize``: standardize observations and actions inside the policy with the mean and
+    std of the first demonstrations (saved with the policy); the smoothness losses then measure
+    ε and σ in the standardized observation units.
+    """
 
     kind: str = "mlp"
     hidden: tuple[int, ...] = (64, 64)
     activation: str = "tanh"
     bound_actions: bool = False
+    normalize: bool = True
 
 
 @dataclass
@@ -215,9 +234,14 @@ class EvaluationConfig:
 
 @dataclass
 class RecipeConfig:
-    """A full recipe: everything ``run_recipe`` needs."""
+    """A full recipe: everything ``run_recipe`` needs.
+
+    ``seeds``: when non-empty, one full training + evaluation per seed (``RUN/seed<k>/``, each
+    with ``seed = k``) and a report across seeds (mean ± sample std); ``seed`` is then unused.
+    """
 
     seed: int = 0
+    seeds: tuple[int, ...] = ()
     task: TaskConfig = field(default_factory=TaskConfig)
     teacher: TeacherConfig = field(default_factory=TeacherConfig)
     admm: AdmmConfig = field(default_factory=AdmmConfig)
@@ -344,6 +368,10 @@ def _validate(cfg: RecipeConfig) -> None:
     _check(a.max_iterations >= 1, "admm.max_iterations", "must be >= 1", a.max_iterations)
     _check(a.patience >= 1, "admm.patience", "must be >= 1", a.patience)
     _check(a.pl_steps >= 0, "admm.pl_steps", "must be >= 0", a.pl_steps)
+    _check(a.pl_tolerance > 0, "admm.pl_tolerance", "must be > 0", a.pl_tolerance)
+    _check(a.pl_max_iterations >= 0, "admm.pl_max_iterations", "must be >= 0", a.pl_max_iterations)
+    _check(a.relabel_states >= 0, "admm.relabel_states", "must be >= 0", a.relabel_states)
+    _check(len(set(cfg.seeds)) == len(cfg.seeds), "seeds", "has duplicates", cfg.seeds)
     _check(p.kind in ("mlp", "residual_mlp"), "policy.kind", "must be 'mlp' or 'residual_mlp'", p)
     _check(all(h >= 1 for h in p.hidden), "policy.hidden", "must hold sizes >= 1", p.hidden)
     _check(len(lo.variants) >= 1, "loss.variants", "must name at least one variant", lo.variants)

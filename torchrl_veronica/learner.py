@@ -32,6 +32,9 @@ KILL_AFTER_BATCHES_ENV = "VERONICA_KILL_AFTER_BATCHES"
 
 _BATCHES_THIS_PROCESS = 0
 
+#: Detached loss diagnostics averaged per epoch next to the ``loss_*`` terms (r_adv, ‖δᴷ‖).
+_DIAGNOSTICS = ("r_adv", "delta_norm", "lipschitz")
+
 
 def derive_seed(seed: int, *parts: Any) -> int:
     """A stable 63-bit seed from ``seed`` and any printable ``parts`` (crc32 based)."""
@@ -229,7 +232,7 @@ class PolicyLearner:
                     [p.grad for p in self._params if p.grad is not None]
                 )
             optimizer.step()
-            for k in keys:
+            for k in (*keys, *(d for d in _DIAGNOSTICS if d in out.keys())):
                 sums[k] = sums.get(k, 0.0) + float(out[k].detach())
             sums["loss"] = sums.get("loss", 0.0) + float(loss.detach())
             sums["grad_norm"] = sums.get("grad_norm", 0.0) + float(gn)

@@ -43,9 +43,12 @@ from .learner import PolicyLearner, derive_seed
 
 __all__ = [
     "build_policy",
+    "converged_demonstrations",
     "evaluate_run",
     "load_policies",
     "make_loss",
+    "normalization_stats",
+    "observation_scale",
     "q_bc",
     "report_run",
     "run_recipe",
@@ -71,23 +74,55 @@ def _make_task(cfg: RecipeConfig):
     return make_task(cfg.task.name, **cfg.task.options)
 
 
-def build_policy(cfg: RecipeConfig, task) -> torch.nn.Module:
-    """``make_policy`` from the recipe in the task dtype; the same init for every variant."""
+def build_policy(cfg: RecipeConfig, task, normalization: dict | None = None) -> torch.nn.Module:
+    """``make_policy`` from the recipe in the task dtype; the same init for every variant.
+
+    ``normalization`` (``obs_loc``, ``obs_scale``, ``action_loc``, ``action_scale``) is used
+    when ``policy.normalize``; without it the statistics are placeholders that
+    ``load_state_dict`` of a trained policy overwrites.
+    """
     from .modules import make_policy
 
     torch.manual_seed(derive_seed(cfg.seed, "policy_init"))
-    bounds = {}
+    extra: dict = {}
     if cfg.policy.bound_actions:
-        bounds = {"action_low": task.control_low, "action_high": task.control_high}
+        extra = {"action_low": task.control_low, "action_high": task.control_high}
+    if cfg.policy.normalize:
+        extra["normalize"] = True
+        extra.update(normalization or {})
     policy = make_policy(
         cfg.policy.kind,
         task.obs_dim,
         task.control_dim,
         hidden=tuple(cfg.policy.hidden),
         activation=cfg.policy.activation,
-        **bounds,
+        **extra,
     )
     return policy.to(task.dtype)
+
+
+def normalization_stats(demos: TensorDict) -> dict:
+    """Observation and action mean/std of demonstrations (``make_policy(normalize=True)``)."""
+    from .modules import standardization_stats
+
+    obs_loc, obs_scale = standardization_stats(demos.get(OBSERVATION))
+    action_loc, action_scale = standardization_stats(demos.get(ACTION))
+    return {
+        "obs_loc": obs_loc,
+        "obs_scale": obs_scale,
+        "action_loc": action_loc,
+        "action_scale": action_scale,
+    }
+
+
+def observation_scale(policy) -> torch.Tensor | None:
+    """The input scale of a normalized policy (its first ``Standardize``), else ``None``."""
+    from .modules import Standardize
+
+    for module in policy.modules():
+        if type(module) is Standardize:
+            return module.scale.detach().clone()
+    return None
 
 
 def make_loss(cfg: RecipeConfig, policy, variant: str):
@@ -110,7 +145,11 @@ def make_loss(cfg: RecipeConfig, policy, variant: str):
         "adversarial": tuple(every),
         "stackelberg": tuple(every),
     }[variant]
-    return VeronicaLoss(policy, regularizer=variant, **{k: every[k] for k in takes})
+    kwargs = {k: every[k] for k in takes}
+    scale = observation_scale(policy)
+    if variant != "none" and scale is not None:
+        kwargs["observation_scale"] = scale  # ε, σ in the policy's standardized input units
+    return VeronicaLoss(policy, regularizer=variant, **kwargs)
 
 
 def q_bc(policy, demos: TensorDict, *, chunk: int = 65536) -> float:
@@ -153,8 +192,8 @@ def _make_teacher(cfg: RecipeConfig, task):
         solver,
         rho_x=cfg.admm.rho_x,
         rho_u=cfg.admm.rho_u,
-        pl_steps=cfg.admm.pl_steps,
-        pl_lr=cfg.admm.pl_lr,
+        pl_tolerance=cfg.admm.pl_tolerance,
+        pl_max_iterations=cfg.admm.pl_max_iterations,
     )
 
 
@@ -227,11 +266,35 @@ def _initial_stage(cfg: RecipeConfig, task, run_dir: Path) -> dict:
     teacher = _make_teacher(cfg, task)
     teacher.reset(initial)
     solution = teacher.primal_to_update()
-    state = {"initial": initial, "teacher": teacher.state_dict(), "solution": solution}
-    buffer = _make_buffer(cfg, teacher.demonstrations(), task.dtype)
+    demos, dropped = converged_demonstrations(cfg, teacher)
+    state = {
+        "initial": initial,
+        "teacher": teacher.state_dict(),
+        "solution": solution,
+        "normalization": normalization_stats(demos),
+    }
+    _log(
+        f"teacher: {int(solution.get('converged').sum())}/{solution.batch_size[0]} converged"
+        + (f", {dropped} left out of the demonstrations" if dropped else "")
+    )
+    buffer = _make_buffer(cfg, demos, task.dtype)
     buffer.dumps(str(run_dir / "demonstrations" / "initial"))
     atomic_torch_save(state, path)
     return state
+
+
+def converged_demonstrations(cfg: RecipeConfig, teacher) -> tuple[TensorDict, int]:
+    """The teacher's demonstrations ``[N', T]``, without the trajectories whose last DDP solve
+    did not converge when ``teacher.drop_unconverged``; also returns how many were dropped."""
+    from .keys import CONVERGED
+
+    demos = teacher.demonstrations()
+    if not cfg.teacher.drop_unconverged or teacher.solution is None:
+        return demos, 0
+    ok = teacher.solution.get(CONVERGED).to("cpu")
+    if bool(ok.all()) or not bool(ok.any()):  # keep everything rather than nothing
+        return demos, 0
+    return demos[ok], int((~ok).sum())
 
 
 def _run_variant(cfg, task, run_dir: Path, variant: str, shared: dict, progress: bool) -> dict:
@@ -241,7 +304,7 @@ def _run_variant(cfg, task, run_dir: Path, variant: str, shared: dict, progress:
     if final_path.is_file():
         return _load(final_path)
     chain_path = vdir / "chain.pt"
-    policy = build_policy(cfg, task)
+    policy = build_policy(cfg, task, shared.get("normalization"))
     loss = make_loss(cfg, policy, variant)
     teacher = _make_teacher(cfg, task)
     teacher.reset(shared["initial"])
@@ -285,14 +348,22 @@ def _run_variant(cfg, task, run_dir: Path, variant: str, shared: dict, progress:
             teacher.primal_to_update()
             save("to_done")
         if chain["stage"] == "to_done":
-            demos = teacher.demonstrations()
-            buffer = _make_buffer(cfg, demos, task.dtype)
+            demos, dropped = converged_demonstrations(cfg, teacher)
+            extra = chain.get("relabeled")
+            train = demos if extra is None else torch.cat([demos, extra], 0)
+            buffer = _make_buffer(cfg, train, task.dtype)
             epochs = learner.fit(buffer, tag=f"iteration{p}")
             chain["pending"] = {
                 "q_bc": q_bc(policy, demos),
                 "train_loss": epochs[-1]["loss"],
+                "unconverged": dropped,
+                "demonstrations": int(train.batch_size[0]),
+                **{k: v for k, v in epochs[-1].items() if k in ("r_adv", "delta_norm")},
             }
             del buffer
+            if cfg.admm.relabel_states and p < cfg.admm.max_iterations:
+                chain["relabeled"], stats = _relabel(cfg, task, teacher, policy, variant, p, extra)
+                chain["pending"].update({f"relabel_{k}": v for k, v in stats.items()})
             save("policy_done")
         if chain["stage"] == "policy_done":
             torch.manual_seed(derive_seed(cfg.seed, variant, p, "primal_pl"))
@@ -336,6 +407,33 @@ def _run_variant(cfg, task, run_dir: Path, variant: str, shared: dict, progress:
             save("dual_done", iteration=p + 1)
 
 
+def _relabel(cfg, task, teacher, policy, variant: str, p: int, extra):
+    """DAgger stage: relabel policy-visited states with box-DDP; returns the grown extra set."""
+    from .collectors import make_solver
+    from .teacher import DaggerRelabeler
+
+    relabeler = DaggerRelabeler(
+        task,
+        make_solver(task, cfg.teacher),
+        states_per_trajectory=cfg.admm.relabel_states,
+        drop_unconverged=cfg.teacher.drop_unconverged,
+    )
+    gen = torch.Generator().manual_seed(derive_seed(cfg.seed, variant, p, "relabel"))
+    torch.manual_seed(derive_seed(cfg.seed, variant, p, "relabel_solve"))
+    first_id = teacher.num_trajectories + (0 if extra is None else int(extra.batch_size[0]))
+    states = teacher.demonstrations().get("state").reshape(-1, task.state_dim)
+    new, stats = relabeler.relabel(
+        policy, teacher.initial, demo_states=states, generator=gen, first_trajectory_id=first_id
+    )
+    _log(
+        f"{variant}: DAgger relabeled {int(stats['relabeled'])} visited states "
+        f"(covariate shift median {stats['shift_median']:.3g} std units)"
+    )
+    if new.batch_size[0] == 0:
+        return extra, stats
+    return (new if extra is None else torch.cat([extra, new], 0)), stats
+
+
 def load_policies(run_dir: str | os.PathLike, cfg: RecipeConfig | None = None, task=None):
     """The final policy of every variant of a finished run: ``{variant: TensorDictModule}``."""
     run_dir = Path(run_dir)
@@ -370,6 +468,8 @@ def evaluate_run(run_dir: str | os.PathLike, *, progress: bool = True) -> dict:
     if not cfg_path.is_file():
         raise FileNotFoundError(f"{str(run_dir)!r} is not a run folder (no config.yaml)")
     cfg = load_config(cfg_path)
+    if cfg.seeds:
+        return {s: evaluate_run(_seed_dir(run_dir, s), progress=progress) for s in cfg.seeds}
     task = _make_task(cfg)
     policies = load_policies(run_dir, cfg, task)
     ev = cfg.evaluation
@@ -397,11 +497,19 @@ def report_run(run_dir: str | os.PathLike) -> dict:
     cfg_path = run_dir / "config.yaml"
     if not cfg_path.is_file():
         raise FileNotFoundError(f"{str(run_dir)!r} is not a run folder (no config.yaml)")
+    top = load_config(cfg_path)
+    if top.seeds:
+        from .evaluation import aggregate_seed_reports, write_seed_report
+
+        reports = {s: report_run(_seed_dir(run_dir, s)) for s in top.seeds}
+        aggregate = aggregate_seed_reports(reports)
+        write_seed_report(aggregate, run_dir)
+        return aggregate
     ev_path = run_dir / "evaluation.pt"
     if not ev_path.is_file():
         raise FileNotFoundError(f"{str(ev_path)!r} is missing; run `veronica evaluate` first")
     cfg = load_config(cfg_path)
-    results = _load(ev_path)
+    results = _load(ev_path)  # per-seed run (a multi-seed run returned above)
     hist = {
         v: [{"iteration": h["iteration"], "q_bc": h["q_bc"]} for h in hs]
         for v, hs in _histories(run_dir, cfg).items()
@@ -417,6 +525,29 @@ def report_run(run_dir: str | os.PathLike) -> dict:
         unstable_factor=cfg.evaluation.unstable_factor,
         joint_index=cfg.evaluation.plot_joint,
     )
+    return report
+
+
+def _seed_config(cfg: RecipeConfig, seed: int) -> RecipeConfig:
+    one = copy.deepcopy(cfg)
+    object.__setattr__(one, "seed", int(seed))
+    object.__setattr__(one, "seeds", ())
+    return one
+
+
+def _seed_dir(run_dir: Path, seed: int) -> Path:
+    return run_dir / f"seed{seed}"
+
+
+def _run_seeds(cfg: RecipeConfig, run_dir: Path, resume: bool, progress: bool) -> dict:
+    """One full run per seed in ``RUN/seed<k>/``, then the report across seeds."""
+    for seed in cfg.seeds:
+        sub = _seed_dir(run_dir, seed)
+        _log(f"seed {seed}: {sub}")
+        again = resume and (sub / "config.yaml").is_file()
+        run_recipe(_seed_config(cfg, seed), run_dir=sub, resume=again, progress=progress)
+    report = report_run(run_dir)
+    _log(f"done: {run_dir / 'report.md'}")
     return report
 
 
@@ -461,6 +592,8 @@ def run_recipe(
             )
     cfg = _prepare_run_dir(cfg, run_dir, resume)
     progress = cfg.learner.progress if progress is None else progress
+    if cfg.seeds:
+        return _run_seeds(cfg, run_dir, resume, progress)
     seed_everything(cfg.seed)
     shared = _initial_stage(cfg, task, run_dir)
     histories = {}

@@ -1,6 +1,12 @@
 """ADMMTeacher: residuals shrink under a fixed policy, the dual update is eq. dual_updates
-(hand-computed numbers), the PL update matches its closed form, resume round-trips."""
+(hand-computed numbers), the PL update (eq. xr_update_main, paper Q_BC scaling 1/N) matches
+its closed form for constant and linear policies and is a stationary point for an MLP,
+argument validation, resume round-trips."""
 
+import functools
+
+import numpy as np
+import pytest
 import torch
 from teacher_linear_system import double_integrator
 from tensordict import TensorDict
@@ -97,8 +103,9 @@ def test_dual_update_follows_paper_formula_hand_computed():
     assert abs(r["primal"] - expected) < 1e-9
 
 
-def test_pl_update_matches_closed_form_for_constant_policy():
-    _, teacher = _teacher(rho_x=2.0, rho_u=3.0, pl_steps=600, pl_lr=0.05)
+@pytest.mark.parametrize(("bc_scale", "w"), [("mean_trajectories", 1 / 6), ("sum", 1.0)])
+def test_pl_update_matches_closed_form_for_constant_policy(bc_scale, w):
+    _, teacher = _teacher(rho_x=2.0, rho_u=3.0, bc_scale=bc_scale)
     c = torch.tensor([0.4, -0.7])
 
     class Const(torch.nn.Module):
@@ -110,19 +117,204 @@ def test_pl_update_matches_closed_form_for_constant_policy():
             return self.c.expand(*obs.shape[:-1], 2) + 0 * obs[..., :2]
 
     policy = TensorDictModule(Const(), in_keys=["observation"], out_keys=["action"])
-    teacher.primal_to_update()
-    v = teacher.variables
+    teacher.variables = v = _first_to_variables().clone()
     v["dual_state"].normal_()
     v["dual_action"].normal_()
     x_to, u_to = v["state_to"].clone(), v["action_to"].clone()
     lx, lu = v["dual_state"].clone(), v["dual_action"].clone()
-    teacher.primal_pl_update(policy)
-    # argmin_U ||c − U||² + ρu/2 ||U_TO − U + λu||²  =  (2c + ρu (U_TO + λu)) / (2 + ρu)
-    u_ref = (2 * c.double() + 3.0 * (u_to + lu)) / 5.0
-    torch.testing.assert_close(v["action_pl"], u_ref, atol=2e-3, rtol=0)
-    torch.testing.assert_close(v["state_pl"], x_to + lx, atol=2e-3, rtol=0)
+    out = teacher.primal_pl_update(policy)
+    # argmin_U w||c − U||² + ρu/2 ||U_TO − U + λu||²  =  (2wc + ρu (U_TO + λu)) / (2w + ρu)
+    u_ref = (2 * w * c.double() + 3.0 * (u_to + lu)) / (2 * w + 3.0)
+    torch.testing.assert_close(v["action_pl"], u_ref, atol=1e-12, rtol=0)
+    torch.testing.assert_close(v["state_pl"], x_to + lx, atol=1e-12, rtol=0)
+    assert out["converged"] and out["iterations"] == 0 and out["max_grad_norm"] < 1e-12
+    q_bc = float((c.double() - u_ref).square().sum()) / 6
+    assert out["q_bc"] == pytest.approx(q_bc, rel=1e-12)
     r = teacher.residuals()
     assert r["dual"] > 0
+
+
+@functools.cache
+def _first_to_variables() -> TensorDict:
+    """The ADMM variables after the first TO update (independent of ρ), solved once."""
+    _, teacher = _teacher()
+    teacher.primal_to_update()
+    return teacher.variables.clone()
+
+
+def _with_duals(teacher, seed=3):
+    """The first TO update's variables with nonzero duals and a moved X^PL."""
+    teacher.variables = v = _first_to_variables().clone()
+    g = torch.Generator().manual_seed(seed)
+    for key in ("dual_state", "dual_action"):
+        v[key] = 0.5 * torch.randn(v[key].shape, generator=g, dtype=v[key].dtype)
+    v["state_pl"] = v["state_pl"] + 0.1 * torch.randn(v["state_pl"].shape, generator=g).double()
+    return v.clone()
+
+
+def _objective(policy, task, goal, X, U, b, a, w, rho_x, rho_u):
+    """Full objective of eq. xr_update_main with BC weight ``w`` (torch, differentiable)."""
+    n, T = U.shape[:2]
+    obs = task.observation(X[:, :T], goal.unsqueeze(1).expand(n, T, -1))
+    pi = policy(TensorDict({"observation": obs}, [n, T]))["action"]
+    bc = (pi - U).square().sum()
+    return w * bc + rho_x / 2 * (X - b).square().sum() + rho_u / 2 * (U - a).square().sum(), bc
+
+
+@pytest.mark.parametrize("chunk_size", [None, 4])
+@pytest.mark.parametrize(("bc_scale", "w"), [("mean_trajectories", 1 / 6), ("sum", 1.0)])
+def test_pl_update_matches_normal_equations_for_linear_policy(bc_scale, w, chunk_size):
+    rho_x, rho_u = 2.0, 3.0
+    _, teacher = _teacher(rho_x=rho_x, rho_u=rho_u, bc_scale=bc_scale, chunk_size=chunk_size)
+    g = torch.Generator().manual_seed(5)
+    lin = torch.nn.Linear(6, 2).double()
+    with torch.no_grad():
+        lin.weight.copy_(torch.randn(2, 6, generator=g, dtype=torch.float64))
+        lin.bias.copy_(torch.randn(2, generator=g, dtype=torch.float64))
+    policy = TensorDictModule(lin, in_keys=["observation"], out_keys=["action"])
+    v0 = _with_duals(teacher)
+    out = teacher.primal_pl_update(policy)
+
+    # numpy reference: per sample z = (x, u), residuals √w(Kx x + Kg goal + k − u),
+    # √(ρx/2)(x − b), √(ρu/2)(u − a); normal equations AᵀA z = Aᵀd for all samples at once.
+    K, k = lin.weight.detach().numpy(), lin.bias.detach().numpy()
+    Kx, Kg = K[:, :4], K[:, 4:]
+    b = (v0["state_to"] + v0["dual_state"]).numpy()
+    a = (v0["action_to"] + v0["dual_action"]).numpy()
+    goal = teacher.initial["goal"].numpy()
+    n, T = a.shape[:2]
+    sw, sx, su = np.sqrt(w), np.sqrt(rho_x / 2), np.sqrt(rho_u / 2)
+    A = np.block(
+        [
+            [sw * Kx, -sw * np.eye(2)],
+            [sx * np.eye(4), np.zeros((4, 2))],
+            [np.zeros((2, 4)), su * np.eye(2)],
+        ]
+    )
+    d = np.concatenate(
+        [
+            np.broadcast_to(-sw * (goal @ Kg.T + k)[:, None], (n, T, 2)),
+            sx * b[:, :T],
+            su * a,
+        ],
+        -1,
+    ).reshape(-1, 8)
+    z = np.linalg.solve(A.T @ A, (d @ A).T).T.reshape(n, T, 6)
+    v = teacher.variables
+    np.testing.assert_allclose(v["state_pl"][:, :T].numpy(), z[..., :4], rtol=0, atol=1e-8)
+    np.testing.assert_allclose(v["action_pl"].numpy(), z[..., 4:], rtol=0, atol=1e-8)
+    np.testing.assert_allclose(v["state_pl"][:, T].numpy(), b[:, T], rtol=0, atol=1e-12)
+    # Newton on a quadratic: one step, then the gradient test passes.
+    assert out["converged"] and out["iterations"] == 1 and out["max_grad_norm"] < 1e-8
+    pi = (np.concatenate([z[..., :4], np.broadcast_to(goal[:, None], (n, T, 2))], -1) @ K.T) + k
+    bc = float(np.square(pi - z[..., 4:]).sum())
+    obj = w * bc + rho_x / 2 * np.square(z[..., :4] - b[:, :T]).sum()
+    obj += rho_u / 2 * np.square(z[..., 4:] - a).sum()
+    assert out["q_bc"] == pytest.approx(bc / n, rel=1e-9)
+    assert out["objective"] == pytest.approx(obj, rel=1e-9)
+
+
+def _tanh_mlp(seed=7, dtype=torch.float64):
+    torch.manual_seed(seed)
+    net = torch.nn.Sequential(
+        torch.nn.Linear(6, 16), torch.nn.Tanh(), torch.nn.Linear(16, 16), torch.nn.Tanh()
+    )
+    net.append(torch.nn.Linear(16, 2))
+    with torch.no_grad():
+        for p in net.parameters():
+            p.mul_(3.0)  # strongly nonlinear in the state over the trajectories' range
+    return TensorDictModule(net.to(dtype), in_keys=["observation"], out_keys=["action"])
+
+
+@pytest.mark.parametrize(("bc_scale", "w"), [("mean_trajectories", 1 / 6), ("sum", 1.0)])
+def test_pl_update_is_stationary_point_for_tanh_mlp(bc_scale, w):
+    rho_x, rho_u = 1.0, 1.0
+    task, teacher = _teacher(rho_x=rho_x, rho_u=rho_u, bc_scale=bc_scale)
+    policy = _tanh_mlp()
+    policy.train()
+    v0 = _with_duals(teacher)
+    out = teacher.primal_pl_update(policy)
+    assert policy.training and all(p.grad is None for p in policy.parameters())
+    assert out["converged"] and 1 <= out["iterations"] < teacher.pl_max_iterations
+    v = teacher.variables
+    goal = teacher.initial["goal"]
+    b, a = v0["state_to"] + v0["dual_state"], v0["action_to"] + v0["dual_action"]
+
+    def F(X, U):
+        return _objective(policy, task, goal, X, U, b, a, w, rho_x, rho_u)
+
+    X = v["state_pl"].clone().requires_grad_(True)
+    U = v["action_pl"].clone().requires_grad_(True)
+    total, bc = F(X, U)
+    gX, gU = torch.autograd.grad(total, [X, U])
+    # The stated rule, per sample: ||∇_x|| <= tol (1 + ||∇g(b)||) with ∇g(b) the gradient at
+    # x = b, u = its closed form (the envelope of the u-minimization).
+    n, T = a.shape[:2]
+    Xb = b.clone().requires_grad_(True)
+    with torch.no_grad():
+        obs = task.observation(b[:, :T], goal.unsqueeze(1).expand(n, T, -1))
+        pib = policy(TensorDict({"observation": obs}, [n, T]))["action"]
+    Ub = (w * pib + rho_u / 2 * a) / (w + rho_u / 2)
+    (gb,) = torch.autograd.grad(F(Xb, Ub)[0], [Xb])
+    bound = teacher.pl_tolerance * (1 + gb[:, :T].norm(dim=-1))
+    assert bool((gX[:, :T].norm(dim=-1) <= 1.01 * bound).all())
+    assert gX[:, T].abs().max() < 1e-12 and gU.abs().max() < 1e-10
+    assert float(gX.norm(dim=-1).max()) == pytest.approx(out["max_grad_norm"], abs=1e-8)
+    assert gb.norm(dim=-1).max() > 1.0  # the start really was far from stationary
+    assert out["objective"] == pytest.approx(total.item(), rel=1e-12)
+    assert out["q_bc"] == pytest.approx(bc.item() / n, rel=1e-12)
+    # Lower than at the start (the previous X^PL, U^PL; the TO target) and than nearby points.
+    with torch.no_grad():
+        assert float(total) < float(F(v0["state_pl"], v0["action_pl"])[0])
+        assert float(total) < float(F(b, Ub)[0])
+        g = torch.Generator().manual_seed(11)
+        for scale in (1e-4, 1e-2, 1e-1):
+            dX = scale * torch.randn(X.shape, generator=g, dtype=X.dtype)
+            dU = scale * torch.randn(U.shape, generator=g, dtype=U.dtype)
+            assert float(total) < float(F(X + dX, U + dU)[0])
+
+
+def test_pl_update_float32_policy_reaches_float32_precision():
+    """A float32 policy: the solve stops at the policy's precision, close to the float64 one."""
+    _, teacher = _teacher(bc_scale="sum")
+    v0 = _with_duals(teacher)
+    out32 = teacher.primal_pl_update(_tanh_mlp(dtype=torch.float32))
+    x32 = teacher.variables["state_pl"].clone()
+    teacher.variables = v0
+    out64 = teacher.primal_pl_update(_tanh_mlp(dtype=torch.float64))
+    assert out64["converged"]
+    assert out32["iterations"] < teacher.pl_max_iterations and out32["max_grad_norm"] < 1e-4
+    torch.testing.assert_close(x32, teacher.variables["state_pl"], atol=1e-5, rtol=0)
+
+
+def test_arguments_and_policy_are_validated():
+    with pytest.raises(ValueError, match=r"bc_scale.*'mean_trajectories'.*'sum'.*'mean'"):
+        _teacher(bc_scale="mean")
+    with pytest.raises(ValueError, match="pl_tolerance"):
+        _teacher(pl_tolerance=-1e-3)
+    for bad in (-1, 2.5):
+        with pytest.raises(ValueError, match="pl_max_iterations"):
+            _teacher(pl_max_iterations=bad)
+    _, teacher = _teacher()  # deprecated pl_steps / pl_lr are still accepted (and ignored)
+    _with_duals(teacher)
+
+    class NoParams(torch.nn.Module):
+        def forward(self, obs):
+            return 2 * obs[..., :2]
+
+    with pytest.raises(ValueError, match="has none"):
+        teacher.primal_pl_update(TensorDictModule(NoParams(), ["observation"], ["action"]))
+
+    class NoGrad(torch.nn.Linear):
+        def forward(self, obs):
+            with torch.no_grad():
+                return super().forward(obs)
+
+    with pytest.raises(ValueError, match="differentiable"):
+        teacher.primal_pl_update(TensorDictModule(NoGrad(6, 2), ["observation"], ["action"]))
+    wrong = TensorDictModule(torch.nn.Linear(6, 3), ["observation"], ["action"])
+    with pytest.raises(ValueError, match="shape"):
+        teacher.primal_pl_update(wrong)
 
 
 def test_demonstrations_and_resume():

@@ -6,10 +6,14 @@ Holds, for N trajectories, the TO solution ``(X^TO, U^TO)``, the policy-learning
 
 * primal TO update (eq. admm_to): box-DDP with the residual terms
   ``ρx/2‖X − X^PL + λx‖² + ρu/2‖U − U^PL + λu‖²`` (absent at the first iteration), warm-started;
-* primal PL update (eq. xr_update_main):
-  ``min_{X,U} Q_BC(X, U, W) + ρx/2‖X^TO − X + λx‖² + ρu/2‖U^TO − U + λu‖²`` with
-  ``Q_BC = Σ_t ‖π(obs(x_t, goal)) − u_t‖²``, by Adam on all trajectories at once (the objective
-  is separable per trajectory and Adam is element-wise, so this equals N independent solves);
+* primal PL update (eq. xr_update_main), solved to a stated tolerance:
+  ``min_{X,U} w Σ_{i,t} ‖π(obs(x_i^t, goal_i)) − u_i^t‖² + ρx/2‖X^TO − X + λx‖²
+  + ρu/2‖U^TO − U + λu‖²`` with the paper's ``Q_BC = (1/N) Σ_{i,t} ‖π(x_i^t) − u_i^t‖²``, i.e.
+  ``w = 1/N`` (``bc_scale="mean_trajectories"``, default) or ``w = 1`` (``bc_scale="sum"``).
+  The problem separates per sample ``(i, t)``: ``u`` has a closed form given ``x`` and the
+  remaining ``x``-problem is a small nonlinear least-squares problem, solved for all ``N·T``
+  samples at once by a damped Newton / Levenberg–Marquardt method in float64 to a stated
+  gradient tolerance (see :meth:`ADMMTeacher.primal_pl_update`);
 * dual update (eq. dual_updates): ``λ ← λ + X^TO − X^PL`` (and likewise for U).
 
 Residuals (documented choice, RMS over trajectories of per-trajectory Frobenius norms):
@@ -33,6 +37,14 @@ ACTION_TO = "action_to"
 #: per-trajectory solver outputs kept by ``state_dict`` (states/actions live in the variables,
 #: feedback gains are not kept: they are large and recomputed by the next TO update).
 _SUMMARY = (keys.COST, "task_cost", keys.CONVERGED, keys.ITERATIONS)
+#: allowed ``bc_scale`` values: BC weight ``w = 1/N`` (paper) or ``w = 1``.
+BC_SCALES = ("mean_trajectories", "sum")
+#: Levenberg–Marquardt: relative damping after a first rejection, and the level past which a
+#: sample counts as stalled (no decrease found: round-off floor reached).
+_MU_FIRST, _MU_STALL = 1e-3, 1e6
+#: a sample also stops when its step is below ``_STEP_FLOOR·eps·(1 + ‖x‖)`` (``eps`` of the
+#: policy dtype): the policy cannot resolve a smaller change of its input.
+_STEP_FLOOR = 1.0
 
 
 def _rms_norm(d: torch.Tensor) -> float:
@@ -46,9 +58,16 @@ class ADMMTeacher:
         task: a ``Task`` (``goal_state``, ``observation``, ``horizon``).
         solver: a :class:`BoxDDP` for the task; its ``rho_x``/``rho_u`` are set to these.
         rho_x, rho_u: ADMM penalties (paper: ρx ∈ {1, 10, 50}, ρu = 1).
-        pl_steps: Adam steps of the primal PL update.
-        pl_lr: Adam learning rate of the primal PL update.
-        chunk_size: solve the TO problems in batches of this many (``None``: all at once).
+        bc_scale: weight ``w`` of the behaviour-cloning term in the primal PL update:
+            ``"mean_trajectories"`` (default, the paper's ``Q_BC = (1/N) Σ_{i,t}``, ``w = 1/N``)
+            or ``"sum"`` (``w = 1``, the un-normalized sum of earlier versions).
+        pl_tolerance: stopping tolerance of the primal PL solve: every sample's gradient norm
+            must satisfy ``‖∇g(x)‖ ≤ pl_tolerance·(1 + ‖∇g(b)‖)`` (see :meth:`primal_pl_update`).
+        pl_max_iterations: at most this many damped Newton iterations per PL update.
+        pl_steps, pl_lr: **deprecated, ignored.** Step count and learning rate of the former
+            Adam-based PL update; still accepted so that existing callers keep working.
+        chunk_size: solve the TO problems (and the PL problems) in batches of this many
+            trajectories (``None``: all at once).
 
     Examples:
         See ``tests/teacher/test_admm_teacher.py``.
@@ -61,10 +80,14 @@ class ADMMTeacher:
         *,
         rho_x: float,
         rho_u: float,
-        pl_steps: int = 50,
-        pl_lr: float = 1e-2,
+        bc_scale: str = "mean_trajectories",
+        pl_tolerance: float = 1e-8,
+        pl_max_iterations: int = 50,
+        pl_steps: int | None = None,
+        pl_lr: float | None = None,
         chunk_size: int | None = None,
     ) -> None:
+        del pl_steps, pl_lr  # deprecated: the PL update is an exact solve (primal_pl_update)
         if not isinstance(solver, BoxDDP):
             raise ValueError(f"solver must be a BoxDDP, got {type(solver).__name__}")
         if solver.horizon != task.horizon:
@@ -74,10 +97,15 @@ class ADMMTeacher:
         self.rho_x = check_positive("rho_x", rho_x)
         self.rho_u = check_positive("rho_u", rho_u)
         solver.rho_x, solver.rho_u = self.rho_x, self.rho_u
-        if int(pl_steps) < 0:
-            raise ValueError(f"pl_steps must be >= 0, got {pl_steps!r}")
-        self.pl_steps = int(pl_steps)
-        self.pl_lr = check_nonnegative("pl_lr", pl_lr)
+        if not isinstance(bc_scale, str) or bc_scale not in BC_SCALES:
+            raise ValueError(f"bc_scale must be one of {list(BC_SCALES)!r}, got {bc_scale!r}")
+        self.bc_scale = bc_scale
+        self.pl_tolerance = check_nonnegative("pl_tolerance", pl_tolerance)
+        if isinstance(pl_max_iterations, bool) or int(pl_max_iterations) != pl_max_iterations:
+            raise ValueError(f"pl_max_iterations must be an integer, got {pl_max_iterations!r}")
+        if int(pl_max_iterations) < 0:
+            raise ValueError(f"pl_max_iterations must be >= 0, got {pl_max_iterations!r}")
+        self.pl_max_iterations = int(pl_max_iterations)
         if chunk_size is not None and int(chunk_size) < 1:
             raise ValueError(f"chunk_size must be >= 1 or None, got {chunk_size!r}")
         self.chunk_size = None if chunk_size is None else int(chunk_size)
@@ -170,53 +198,215 @@ class ADMMTeacher:
         self.iteration += 1
         return out
 
-    def primal_pl_update(self, policy) -> dict[str, float]:
-        """Eq. xr_update_main by ``pl_steps`` Adam steps over all trajectories at once.
+    def primal_pl_update(self, policy) -> dict:
+        """Eq. xr_update_main: the exact primal PL update for all N trajectories at once.
+
+        With ``w`` the BC weight (``bc_scale``), ``a = U^TO + λu`` and ``b = X^TO + λx``, the
+        objective ``w Σ_{i,t<T} ‖π(obs(x_i^t, goal_i)) − u_i^t‖² + ρx/2‖X − b‖² + ρu/2‖U − a‖²``
+        separates per sample ``(i, t)``. The terminal state only enters the residual, so
+        ``x_T = b_T``. Given ``x_t`` the minimizing control is
+        ``u_t = (w·π(o_t) + ρu/2·a_t) / (w + ρu/2)``; substituting it leaves
+        ``g(x) = κ‖π(obs(x)) − a‖² + ρx/2‖x − b‖²`` with ``κ = w·(ρu/2) / (w + ρu/2)``, whose
+        gradient equals the gradient of the full objective w.r.t. ``x_t`` at that ``u_t``.
+
+        ``g`` is minimized for all ``N·T`` samples at once (a Python loop over iterations
+        only) by a damped Newton / Levenberg–Marquardt method in float64. With
+        ``J = ∂π/∂x`` (through ``task.observation``: one batched vector-Jacobian product per
+        action dimension, then one double backward per state dimension for the curvature),
+        ``H_GN = 2κ JᵀJ + ρx I`` and ``H = H_GN + 2κ Σ_k (π_k − a_k) ∇²π_k`` (the exact
+        Hessian), the step solves ``(H + μ·s I) δ = −∇g`` with ``s = tr(H_GN)/nx``, falling
+        back to ``H_GN + μ·s I`` (Gauss–Newton, always positive definite) for samples where
+        that matrix is not positive definite. Plain Gauss–Newton converges only linearly here
+        when the BC residuals are large (``bc_scale="sum"``, small ``ρx``); with the exact
+        Hessian a handful of iterations reach 1e-8. Each sample starts from whichever of
+        ``b`` and the previous ``X^PL`` has the lower ``g``. A step is accepted when it
+        decreases ``g`` (or, within round-off of ``g``, decreases ``‖∇g‖``); the per-sample
+        damping ``μ`` (0 at first) shrinks ×10 on acceptance and grows ×10 (from 1e-3) on
+        rejection.
+
+        Stopping rule: a sample has converged when
+        ``‖∇g(x)‖₂ ≤ pl_tolerance·(1 + ‖∇g(b)‖₂)`` (``∇g(b)``: the gradient at the TO
+        target, so the test does not depend on the start). A sample also stops, without
+        converging, when its damping exceeds 1e6 or its step is below
+        ``eps·(1 + ‖x‖)`` (``eps`` of the policy dtype): no decrease is left above round-off.
+        That is how a float32 policy ends: its outputs are float32-accurate only, so the
+        attainable ``‖∇g‖`` is ~1e-6 to 1e-5 rather than 1e-8, and ``converged`` is ``False``
+        while ``X^PL`` is exact to float32 precision. The loop ends when every sample has
+        stopped or after ``pl_max_iterations`` iterations. The policy runs in eval mode on
+        inputs cast to its parameters' dtype and device; its training flags, parameters and
+        their ``.grad`` are left as they were.
 
         Args:
-            policy: a ``TensorDictModule`` reading ``"observation"`` and writing ``"action"``;
-                its parameters are not updated.
+            policy: a ``TensorDictModule`` reading ``"observation"`` and writing ``"action"``,
+                with parameters and differentiable in its input.
 
         Returns:
-            ``{"q_bc": ..., "objective": ...}`` at the final iterate (sums over trajectories).
+            ``q_bc``: the paper's ``Q_BC = (1/N) Σ_{i,t} ‖π(x_i^t) − u_i^t‖²`` at the solution
+            (always ``1/N``-scaled, whatever ``bc_scale``); ``objective``: the minimized
+            objective above (BC term weighted by ``w``); ``iterations``: iterations used (max
+            over chunks); ``max_grad_norm``: ``max ‖∇g‖₂`` over samples; ``converged``: whether
+            every sample met the tolerance. All at the float64 solution, before ``X^PL`` and
+            ``U^PL`` are stored in the variables' dtype.
         """
         self._require("primal_pl_update()")
-        v = self.variables
-        X_to, U_to = v.get(STATE_TO), v.get(ACTION_TO)
-        lam_x, lam_u = v.get(keys.DUAL_STATE), v.get(keys.DUAL_ACTION)
-        X_old, U_old = v.get(keys.STATE_PL), v.get(keys.ACTION_PL)
-        X = X_old.detach().clone().requires_grad_(True)
-        U = U_old.detach().clone().requires_grad_(True)
-        n, T = U.shape[:2]
-        goal = self.initial.get(keys.GOAL).unsqueeze(1).expand(n, T, -1)
-        params = [p for p in policy.parameters()]
-        p_dtype = params[0].dtype if params else X.dtype
-        p_device = params[0].device if params else X.device
-
-        def objective():
-            obs = self.task.observation(X[:, :T], goal.to(X))
-            td = TensorDict(
-                {keys.OBSERVATION: obs.to(dtype=p_dtype, device=p_device)}, batch_size=[n, T]
+        params = list(policy.parameters())
+        if not params:
+            raise ValueError(
+                "primal_pl_update needs a policy module with parameters (their dtype and "
+                f"device set the policy input); {type(policy).__name__} has none"
             )
-            act = policy(td).get(keys.ACTION).to(U)
-            q_bc = (act - U).square().sum()
-            res = 0.5 * self.rho_x * (X_to - X + lam_x).square().sum()
-            res = res + 0.5 * self.rho_u * (U_to - U + lam_u).square().sum()
-            return q_bc, q_bc + res
-
-        opt = torch.optim.Adam([X, U], lr=self.pl_lr)
-        with torch.enable_grad():
-            for _ in range(self.pl_steps):
-                _, total = objective()
-                gx, gu = torch.autograd.grad(total, [X, U])
-                X.grad, U.grad = gx, gu
-                opt.step()
-            q_bc, total = objective()
-        X, U = X.detach(), U.detach()
+        p_dtype, p_device = params[0].dtype, params[0].device
+        v = self.variables
+        f64 = torch.float64
+        X_to, U_to = v.get(STATE_TO).to(f64), v.get(ACTION_TO).to(f64)
+        lam_x, lam_u = v.get(keys.DUAL_STATE).to(f64), v.get(keys.DUAL_ACTION).to(f64)
+        X_old, U_old = v.get(keys.STATE_PL), v.get(keys.ACTION_PL)
+        n, T = U_to.shape[:2]
+        w = 1.0 / n if self.bc_scale == "mean_trajectories" else 1.0
+        B, A = X_to + lam_x, U_to + lam_u
+        goal = self.initial.get(keys.GOAL).to(f64)
+        X, U, P = B.clone(), torch.empty_like(A), torch.empty_like(A)
+        iterations, max_grad, converged = 0, 0.0, True
+        step = self.chunk_size or n
+        flags = [(m, m.training) for m in policy.modules()]
+        policy.eval()
+        try:
+            for i in range(0, n, step):
+                sl = slice(i, i + step)
+                x, pi, gn, ok, it = self._solve_pl(
+                    policy, p_dtype, p_device, w, B[sl, :T], A[sl], goal[sl], X_old[sl, :T]
+                )
+                X[sl, :T], P[sl] = x, pi
+                iterations, max_grad = max(iterations, it), max(max_grad, float(gn.max()))
+                converged = converged and bool(ok.all())
+        finally:
+            for m, training in flags:
+                m.training = training
+        hu = 0.5 * self.rho_u
+        U = (w * P + hu * A) / (w + hu)
+        bc = (P - U).square().sum()
+        total = w * bc + 0.5 * self.rho_x * (B - X).square().sum() + hu * (A - U).square().sum()
+        X, U = X.to(X_old.dtype), U.to(U_old.dtype)
         self._pl_change = (_rms_norm(X - X_old), _rms_norm(U - U_old))
         v.set(keys.STATE_PL, X)
         v.set(keys.ACTION_PL, U)
-        return {"q_bc": float(q_bc.detach()), "objective": float(total.detach())}
+        return {
+            "q_bc": float(bc) / n,
+            "objective": float(total),
+            "iterations": int(iterations),
+            "max_grad_norm": max_grad,
+            "converged": converged,
+        }
+
+    def _policy_derivatives(self, policy, p_dtype, p_device, x, goal, a):
+        """``π(obs(x, goal)) [S, nu]``, ``J = ∂π/∂x [S, nu, nx]`` and the curvature term
+        ``Σ_k (π_k − a_k) ∇²π_k [S, nx, nx]``, all in float64 (double backward through the
+        policy; zero where the policy has no second-order graph, e.g. ReLU networks)."""
+        S, nx = x.shape
+        nu = a.shape[-1]
+        with torch.enable_grad():
+            xr = x.detach().requires_grad_(True)
+            obs = self.task.observation(xr, goal)
+            td = TensorDict({keys.OBSERVATION: obs.to(dtype=p_dtype, device=p_device)}, [S])
+            act = policy(td).get(keys.ACTION)
+            if tuple(act.shape) != (S, nu):
+                raise ValueError(
+                    f"policy returned an action of shape {tuple(act.shape)}, expected {(S, nu)}"
+                )
+            pi = act.to(dtype=x.dtype, device=x.device)
+            if not pi.requires_grad:
+                raise ValueError(
+                    "primal_pl_update needs a policy differentiable w.r.t. its observation: "
+                    "its action does not require grad (no autograd path from the input)"
+                )
+            rows = []
+            for k in range(nu):
+                (gk,) = torch.autograd.grad(
+                    pi[:, k].sum(), xr, retain_graph=True, create_graph=True, allow_unused=True
+                )
+                rows.append(torch.zeros_like(xr) if gk is None else gk)
+            J = torch.stack(rows, 1)
+            h = (J * (pi - a).detach().unsqueeze(-1)).sum(1)  # Σ_k r_k ∇π_k, per sample
+            curv = torch.zeros(S, nx, nx, dtype=x.dtype, device=x.device)
+            if h.requires_grad:
+                for j in range(nx):
+                    (hj,) = torch.autograd.grad(
+                        h[:, j].sum(), xr, retain_graph=j < nx - 1, allow_unused=True
+                    )
+                    if hj is not None:
+                        curv[:, j] = hj
+        return pi.detach(), J.detach(), 0.5 * (curv + curv.transpose(-1, -2))
+
+    def _solve_pl(self, policy, p_dtype, p_device, w, b, a, goal, x_prev):
+        """Damped Newton / Gauss–Newton on ``g`` (see :meth:`primal_pl_update`) for
+        ``b [n,T,nx]``, ``a [n,T,nu]``; returns ``x``, ``π(x)`` (both ``[n,T,·]``), the final
+        ``‖∇g‖ [S]``, the converged mask ``[S]`` and the iteration count."""
+        nc, T, nx = b.shape
+        nu = a.shape[-1]
+        S = nc * T
+        b, a = b.reshape(S, nx), a.reshape(S, nu)
+        goal = goal.unsqueeze(1).expand(nc, T, goal.shape[-1]).reshape(S, -1)
+        x_prev = x_prev.to(b).reshape(S, nx)
+        rho_x, hx, hu = self.rho_x, 0.5 * self.rho_x, 0.5 * self.rho_u
+        kappa = w * hu / (w + hu)
+        eye = torch.eye(nx, dtype=b.dtype, device=b.device)
+        eps = torch.finfo(p_dtype).eps
+
+        def evaluate(x, idx):
+            pi, J, curv = self._policy_derivatives(policy, p_dtype, p_device, x, goal[idx], a[idx])
+            r, d = pi - a[idx], x - b[idx]
+            g = kappa * r.square().sum(-1) + hx * d.square().sum(-1)
+            grad = 2 * kappa * torch.einsum("sij,si->sj", J, r) + rho_x * d
+            return [x, pi, J, curv, g, grad]
+
+        def select(mask, new, old):
+            return [
+                torch.where(mask.view(-1, *[1] * (o.dim() - 1)), n, o)
+                for n, o in zip(new, old, strict=True)
+            ]
+
+        every = torch.arange(S, device=b.device)
+        state = evaluate(b.clone(), every)  # x, pi, J, curv, g, grad
+        tol = self.pl_tolerance * (1 + state[5].norm(dim=-1))
+        if not torch.equal(x_prev, b):
+            cand = evaluate(x_prev, every)
+            state = select(cand[4] < state[4], cand, state)
+        mu = torch.zeros(S, dtype=b.dtype, device=b.device)
+        stalled = torch.zeros(S, dtype=torch.bool, device=b.device)
+        it = 0
+        while True:
+            x, pi, J, curv, g, grad = state
+            gn = grad.norm(dim=-1)
+            done = gn <= tol
+            active = ~done & ~stalled
+            if it >= self.pl_max_iterations or not bool(active.any()):
+                break
+            idx = active.nonzero().squeeze(-1)
+            Ja = J[idx]
+            H_gn = 2 * kappa * Ja.transpose(-1, -2) @ Ja + rho_x * eye
+            damp = (mu[idx] * H_gn.diagonal(dim1=-2, dim2=-1).mean(-1))[:, None, None] * eye
+            H = H_gn + 2 * kappa * curv[idx] + damp
+            L, info = torch.linalg.cholesky_ex(H)
+            indefinite = info != 0
+            if bool(indefinite.any()):  # Newton matrix not positive definite: Gauss–Newton
+                L[indefinite] = torch.linalg.cholesky(H_gn[indefinite] + damp[indefinite])
+            delta = -torch.cholesky_solve(grad[idx].unsqueeze(-1), L).squeeze(-1)
+            xa = x[idx]
+            # A step the policy cannot resolve (below its input precision): stop the sample.
+            tiny = delta.norm(dim=-1) <= _STEP_FLOOR * eps * (1 + xa.norm(dim=-1))
+            trial = evaluate(xa + delta, idx)
+            gt, g0 = trial[4], g[idx]
+            gnt = trial[5].norm(dim=-1)
+            ok = (gt < g0) | ((gt <= g0 + 16 * eps * g0) & (gnt < gn[idx]))
+            ok &= torch.isfinite(gt) & torch.isfinite(trial[5]).all(-1) & ~tiny
+            acc, rej = idx[ok], idx[~ok]
+            for s, t in zip(state, trial, strict=True):
+                s[acc] = t[ok]
+            mu[acc] = mu[acc] / 10
+            mu[rej] = torch.clamp(mu[rej] * 10, min=_MU_FIRST)
+            stalled[rej] = (mu[rej] > _MU_STALL) | tiny[~ok]
+            it += 1
+        return x.view(nc, T, nx), pi.view(nc, T, nu), gn, done, it
 
     def dual_update(self) -> None:
         """Eq. dual_updates: ``λx ← λx + X^TO − X^PL``, ``λu ← λu + U^TO − U^PL``."""

@@ -1,0 +1,66 @@
+"""DAgger relabelling: visited states vs a hand rollout, labels vs an independent solve."""
+
+import numpy as np
+import torch
+from tensordict.nn import TensorDictModule
+
+from torchrl_veronica.collectors import make_solver
+from torchrl_veronica.config import TeacherConfig
+from torchrl_veronica.tasks import make_task
+from torchrl_veronica.teacher import DaggerRelabeler, covariate_shift
+
+
+class _Zero(torch.nn.Module):
+    def __init__(self, nu):
+        super().__init__()
+        self.nu = nu
+        self.dummy = torch.nn.Parameter(torch.zeros(()))
+
+    def forward(self, obs):
+        return obs.new_zeros(*obs.shape[:-1], self.nu) + 0.0 * self.dummy
+
+
+def test_covariate_shift_matches_brute_force():
+    rng = np.random.default_rng(0)
+    v, d, s = rng.standard_normal((7, 3)), rng.standard_normal((11, 3)), np.array([1.0, 2.0, 0.5])
+    ref = np.sqrt((((v[:, None] - d[None]) / s) ** 2).sum(-1)).min(1)
+    got = covariate_shift(torch.from_numpy(v), torch.from_numpy(d), torch.from_numpy(s))
+    np.testing.assert_allclose(got.numpy(), ref, rtol=1e-10)
+
+
+def test_relabel_solves_from_the_states_the_policy_visits():
+    task = make_task("cartpole_swingup", horizon=12)
+    cfg = TeacherConfig(max_iterations=30, warm_start=True, regularization="control", mu_init=1e-2)
+    init = task.sample(3, generator=torch.Generator().manual_seed(0))
+    policy = TensorDictModule(_Zero(1).to(task.dtype), ["observation"], ["action"])
+    relabeler = DaggerRelabeler(task, make_solver(task, cfg), states_per_trajectory=2,
+                                drop_unconverged=False)  # fmt: skip
+    # the passive rollout (zero force) by hand
+    x, states = init["state"], [init["state"]]
+    for _ in range(task.horizon):
+        x = task.dynamics.step(x, torch.zeros(3, 1, dtype=x.dtype))
+        states.append(x)
+    states = torch.stack(states, 1)
+    torch.testing.assert_close(relabeler.rollout_states(policy, init), states)
+    demos, stats = relabeler.relabel(
+        policy, init, demo_states=states[:, :1].reshape(3, 4),
+        generator=torch.Generator().manual_seed(5), first_trajectory_id=10,
+    )  # fmt: skip
+    times = torch.randint(1, task.horizon, (3, 2), generator=torch.Generator().manual_seed(5))
+    x0 = states[torch.arange(3).unsqueeze(1).expand(3, 2), times].reshape(6, 4)
+    assert tuple(demos.batch_size) == (6, task.horizon) and stats["relabeled"] == 6
+    torch.testing.assert_close(demos["state"][:, 0], x0.to(demos["state"].dtype))
+    ref = make_solver(task, cfg).solve(x0, x_goal=task.goal_state(init["goal"][:1].expand(6, 0)))
+    torch.testing.assert_close(demos["action"], ref["action"].to(demos["action"].dtype))
+    assert demos["trajectory_id"][:, 0].tolist() == list(range(10, 16))
+    assert stats["shift_median"] > 0
+
+
+def test_relabel_drops_unconverged_solutions():
+    task = make_task("cartpole_swingup", horizon=12)
+    cfg = TeacherConfig(max_iterations=1, warm_start=False)  # one iteration: none converges
+    init = task.sample(2, generator=torch.Generator().manual_seed(0))
+    policy = TensorDictModule(_Zero(1).to(task.dtype), ["observation"], ["action"])
+    demos, stats = DaggerRelabeler(task, make_solver(task, cfg)).relabel(policy, init)
+    assert demos.batch_size[0] == stats["relabeled"] == 2 - stats["unconverged"]
+    assert stats["unconverged"] >= 1

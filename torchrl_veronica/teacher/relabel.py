@@ -1,0 +1,154 @@
+"""DAgger with the DDP expert: relabel states the policy visits (an option beyond the paper).
+
+Behaviour cloning on TO trajectories sees only the expert's state distribution; a policy that
+drifts off it meets states it never saw (covariate shift, Ross et al. 2011).
+:class:`DaggerRelabeler`
+rolls the current policy out in the teacher's own torch model from the training initial
+conditions (batched, ``TorchTaskEnv``), measures how far its states are from the demonstration
+states, picks ``states_per_trajectory`` visited states per rollout at uniformly drawn times, and
+solves a full-horizon box-DDP problem from each (same goal, the task's warm start). The converged
+solutions are new demonstrations ``[M, T]`` that the learner aggregates with the ADMM ones: the
+time-invariant policy then imitates the receding-horizon expert on its own state distribution.
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDict
+
+from .. import keys
+
+__all__ = ["DaggerRelabeler", "covariate_shift"]
+
+
+def covariate_shift(visited: torch.Tensor, demo: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
+    """Per visited state, the distance to the nearest demonstration state in ``scale`` units.
+
+    Args:
+        visited: ``[M, nx]`` states the policy visited.
+        demo: ``[K, nx]`` demonstration states.
+        scale: ``[nx]`` per-entry scale (e.g. the demonstrations' std).
+
+    Returns:
+        ``[M]`` ``min_k ‖(visited − demo_k) / scale‖``, computed in chunks of 4096 visited states.
+
+    Examples:
+        >>> covariate_shift(torch.tensor([[1.0, 0.0]]), torch.zeros(3, 2), torch.ones(2))
+        tensor([1.])
+    """
+    v, d = visited / scale, demo / scale
+    out = [torch.cdist(v[i : i + 4096], d).amin(-1) for i in range(0, v.shape[0], 4096)]
+    return torch.cat(out) if out else v.new_zeros(0)
+
+
+class DaggerRelabeler:
+    """Relabel policy-visited states with box-DDP solutions (DAgger, Ross et al. 2011).
+
+    Args:
+        task: the ``Task``.
+        solver: a :class:`~torchrl_veronica.teacher.BoxDDP` for the task (no ADMM targets are
+            passed: the expert is the plain TO of eq. TO).
+        states_per_trajectory: visited states relabeled per training rollout.
+        drop_unconverged: keep only converged DDP solutions.
+
+    Examples:
+        See ``tests/teacher/test_relabel.py``.
+    """
+
+    def __init__(self, task, solver, *, states_per_trajectory: int = 1, drop_unconverged=True):
+        if int(states_per_trajectory) != states_per_trajectory or states_per_trajectory < 1:
+            raise ValueError(
+                f"states_per_trajectory must be an integer >= 1, got {states_per_trajectory!r}"
+            )
+        self.task = task
+        self.solver = solver
+        self.states_per_trajectory = int(states_per_trajectory)
+        self.drop_unconverged = bool(drop_unconverged)
+
+    def rollout_states(self, policy, initial: TensorDict) -> torch.Tensor:
+        """``[N, T+1, nx]`` states of the policy rolled out in the torch model from ``initial``."""
+        from ..collectors import rollout
+        from ..envs import TorchTaskEnv
+
+        n = initial.batch_size[0]
+        env = TorchTaskEnv(self.task, n)
+        was_training = policy.training
+        policy.eval()
+        try:
+            traj = rollout(env, policy, initial, self.task.horizon)
+        finally:
+            policy.train(was_training)
+        return torch.cat([traj.get(keys.STATE)[:, :1], traj.get(("next", keys.STATE))], dim=1)
+
+    def relabel(
+        self,
+        policy,
+        initial: TensorDict,
+        *,
+        demo_states: torch.Tensor | None = None,
+        generator: torch.Generator | None = None,
+        first_trajectory_id: int = 0,
+    ) -> tuple[TensorDict, dict[str, float]]:
+        """New demonstrations from the states ``policy`` visits.
+
+        Args:
+            policy: ``TensorDictModule`` ``"observation"`` → ``"action"``.
+            initial: training initial conditions TensorDict[N] (``"state"``, ``"goal"``).
+            demo_states: optional ``[K, nx]`` demonstration states for the covariate-shift
+                statistic (distance of visited states to the nearest one, in std units).
+            generator: CPU generator of the relabel times.
+            first_trajectory_id: ``trajectory_id`` of the first new trajectory.
+
+        Returns:
+            ``(demos [M, T], stats)`` with the demonstration keys (``observation``, ``action``,
+            ``goal``, ``state``, ``trajectory_id``, ``time_index``, ``cost``) and stats
+            ``relabeled`` (M), ``unconverged`` (dropped), ``shift_median``/``shift_p90``
+            (covariate shift, when ``demo_states`` is given).
+        """
+        task, T = self.task, self.task.horizon
+        states = self.rollout_states(policy, initial)
+        n, k = states.shape[0], self.states_per_trajectory
+        times = torch.randint(1, T, (n, k), generator=generator)
+        rows = torch.arange(n).unsqueeze(1).expand(n, k)
+        x0 = states[rows, times].reshape(n * k, -1)
+        goal = initial.get(keys.GOAL).unsqueeze(1).expand(n, k, -1).reshape(n * k, -1)
+        stats: dict[str, float] = {}
+        if demo_states is not None:
+            scale = demo_states.std(0).clamp_min(1e-3)
+            visited = states[:, 1:].reshape(-1, states.shape[-1])
+            shift = covariate_shift(visited.double(), demo_states.double(), scale.double())
+            stats["shift_median"] = float(shift.median())
+            stats["shift_p90"] = float(torch.quantile(shift, 0.9))
+        finite = torch.isfinite(x0).all(-1)
+        x0, goal = x0[finite], goal[finite]
+        s = self.solver
+        sol = s.solve(
+            x0.to(dtype=s.dtype, device=s.device),
+            x_goal=task.goal_state(goal.to(dtype=s.dtype, device=s.device)),
+        )
+        keep = (
+            sol.get(keys.CONVERGED)
+            if self.drop_unconverged
+            else torch.ones_like(sol.get(keys.CONVERGED))
+        )
+        stats["unconverged"] = float((~sol.get(keys.CONVERGED)).sum()) + float((~finite).sum())
+        sol, goal = sol[keep], goal[keep.to(goal.device)]
+        m = sol.batch_size[0]
+        stats["relabeled"] = float(m)
+        X, U = sol.get(keys.STATE)[:, :T], sol.get(keys.ACTION)
+        g = goal.to(X).unsqueeze(1).expand(m, T, -1)
+        fdt = torch.get_default_dtype()
+        ids = torch.arange(first_trajectory_id, first_trajectory_id + m).view(m, 1).expand(m, T)
+        demos = TensorDict(
+            {
+                keys.OBSERVATION: task.observation(X, g).to(fdt),
+                keys.ACTION: U.to(fdt),
+                keys.GOAL: g.to(fdt),
+                keys.STATE: X.to(fdt),
+                keys.TRAJECTORY_ID: ids,
+                keys.TIME_INDEX: torch.arange(T).view(1, T).expand(m, T),
+                keys.COST: sol.get("task_cost", sol.get(keys.COST)).to(fdt).view(m, 1).expand(m, T),
+            },
+            batch_size=[m, T],
+        )
+        return demos.to("cpu").clone(), stats
