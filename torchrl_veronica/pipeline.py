@@ -51,6 +51,7 @@ __all__ = [
     "observation_scale",
     "q_bc",
     "report_run",
+    "report_settings",
     "run_recipe",
 ]
 
@@ -489,6 +490,37 @@ def evaluate_run(run_dir: str | os.PathLike, *, progress: bool = True) -> dict:
     return results
 
 
+def report_settings(cfg: RecipeConfig) -> dict:
+    """What a report's numbers depend on, in words (listed in ``report.md``)."""
+    ev, lo = cfg.evaluation, cfg.loss
+    units = "standardized observation units" if cfg.policy.normalize else "raw observation units"
+    return {
+        "task": f"{cfg.task.name} {cfg.task.options or ''}".strip(),
+        "training": (
+            f"seed {cfg.seed}, N = {cfg.task.num_initial_conditions} trajectories, "
+            f"{cfg.learner.epochs} epochs x at most {cfg.admm.max_iterations} ADMM iterations, "
+            f"batch {cfg.learner.batch_size}"
+            + (
+                f", DAgger {cfg.admm.relabel_states} state(s)/trajectory"
+                if cfg.admm.relabel_states
+                else ""
+            )
+        ),
+        "evaluation starts": f"{ev.num_initial_conditions} held-out, seed {ev.seed}",
+        "disturbances": (
+            f"sensor noise ζ = {ev.sensor_noise_zeta:g}, transition noise ζ = "
+            f"{ev.transition_noise_zeta:g} (uniform, ℓ∞), model mismatch {ev.mass_offset:+g} kg "
+            "per link"
+        ),
+        "regularizers": (
+            f"α = {lo.alpha:g}; AR/SAR: ε = {lo.epsilon:g}, K = {lo.num_steps}, "
+            f"{lo.follower} follower step {lo.step_size:g}, δ⁰ ~ N(0, σ²I) with σ = "
+            f"{lo.init_std:g}; Gaussian: the randomized-smoothing consistency term "
+            f"||π(x) − π(x + δ)||², δ ~ N(0, σ²I), σ = {lo.init_std:g}; all in {units}"
+        ),
+    }
+
+
 def report_run(run_dir: str | os.PathLike) -> dict:
     """(Re-)write ``report.md``, ``report.json`` and ``plots/`` from ``evaluation.pt``."""
     from .evaluation import build_report, make_plots, write_report
@@ -503,6 +535,11 @@ def report_run(run_dir: str | os.PathLike) -> dict:
 
         reports = {s: report_run(_seed_dir(run_dir, s)) for s in top.seeds}
         aggregate = aggregate_seed_reports(reports)
+        settings = report_settings(top)
+        settings["training"] = settings["training"].replace(
+            f"seed {top.seed},", f"seeds {list(top.seeds)},"
+        )
+        aggregate["settings"] = settings
         write_seed_report(aggregate, run_dir)
         return aggregate
     ev_path = run_dir / "evaluation.pt"
@@ -515,7 +552,10 @@ def report_run(run_dir: str | os.PathLike) -> dict:
         for v, hs in _histories(run_dir, cfg).items()
     }
     report = build_report(
-        results, unstable_factor=cfg.evaluation.unstable_factor, admm_history=hist
+        results,
+        unstable_factor=cfg.evaluation.unstable_factor,
+        admm_history=hist,
+        settings=report_settings(cfg),
     )
     write_report(report, run_dir)
     make_plots(

@@ -4,7 +4,13 @@ import re
 import torch
 
 from torchrl_veronica.config import VARIANT_LABELS
-from torchrl_veronica.evaluation import build_report, format_number, make_plots, write_report
+from torchrl_veronica.evaluation import (
+    build_report,
+    format_number,
+    make_plots,
+    render_markdown,
+    write_report,
+)
 
 
 def _fake_results():
@@ -79,3 +85,33 @@ def test_plots_written(tmp_path):
     assert names == ["controls.png", "cost_percentiles.png", "q_bc.png"]
     for p in paths:
         assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_settings_are_listed_first_in_the_report():
+    from torchrl_veronica.config import load_config
+    from torchrl_veronica.pipeline import report_settings
+
+    cfg = load_config(
+        {"evaluation": {"sensor_noise_zeta": 0.05, "mass_offset": -0.25, "seed": 7}},
+        overrides=["loss.init_std=0.002", "policy.normalize=false"],
+    )
+    settings = report_settings(cfg)
+    assert "ζ = 0.05" in settings["disturbances"] and "-0.25 kg" in settings["disturbances"]
+    assert "seed 7" in settings["evaluation starts"]
+    assert (
+        "σ = 0.002" in settings["regularizers"]
+        and "raw observation units" in settings["regularizers"]
+    )
+    results = {
+        "baseline": {"cost": torch.tensor([1.0, 2.0]), "task_error": torch.tensor([0.1, 0.2])},
+        "rollouts": {
+            "undisturbed": {
+                "none": {"cost": torch.tensor([1.0, 5.0]), "task_error": torch.tensor([0.1, 0.3])}
+            }
+        },
+    }
+    report = build_report(results, settings=settings)
+    md = render_markdown(report)
+    assert report["settings"] == settings
+    assert md.index("## Settings") < md.index("## Task error")
+    assert f"* disturbances: {settings['disturbances']}" in md

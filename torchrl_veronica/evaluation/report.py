@@ -41,7 +41,11 @@ def _label(variant: str) -> str:
 
 
 def build_report(
-    results: dict, *, unstable_factor: float = 2.0, admm_history: dict | None = None
+    results: dict,
+    *,
+    unstable_factor: float = 2.0,
+    admm_history: dict | None = None,
+    settings: dict | None = None,
 ) -> dict:
     """Aggregate evaluation results into the JSON-able report dict.
 
@@ -49,6 +53,9 @@ def build_report(
         results: evaluation results (see module docstring).
         unstable_factor: threshold factor on the baseline's maximum cost.
         admm_history: optional ``{variant: [{"iteration": p, "q_bc": ...}, ...]}``.
+        settings: optional ``{name: value}`` of what the numbers depend on (ζ, mass offset,
+            the evaluation starts' seed and count, ε, σ and their units, the Gaussian
+            baseline's definition); copied to the report and listed first in ``report.md``.
     """
     if "baseline" not in results or "rollouts" not in results:
         raise KeyError("results must hold 'baseline' and 'rollouts'")
@@ -77,6 +84,8 @@ def build_report(
             report["results"][cond][variant] = entry
     if admm_history:
         report["admm"] = admm_history
+    if settings:
+        report["settings"] = dict(settings)
     return report
 
 
@@ -104,6 +113,11 @@ def render_markdown(report: dict) -> str:
         f"cost max {format_number(b['max_cost'])}. A rollout is unstable when its cost exceeds "
         f"{report['unstable_factor']:g} × the baseline maximum.",
         "",
+        *(
+            ["## Settings", "", *(f"* {k}: {v}" for k, v in report["settings"].items()), ""]
+            if report.get("settings")
+            else []
+        ),
         "## Task error (mean ± std)",
         "",
         *_table(

@@ -254,6 +254,8 @@ def render_seed_markdown(aggregate: dict) -> str:
         + f". A rollout is unstable when its cost exceeds {aggregate['unstable_factor']:g} × "
         "its seed's baseline maximum.",
     ]
+    if aggregate.get("settings"):
+        out += ["", "## Settings", "", *(f"* {k}: {v}" for k, v in aggregate["settings"].items())]
     tables = [
         ("Task error (mean)", "task_error.mean", format_number),
         ("Task error (median)", "task_error.median", format_number),
