@@ -21,8 +21,6 @@ admm:
   rho_u: 1.0
   max_iterations: 15
   patience: 1
-  pl_steps: 20
-  pl_lr: 0.01
 policy:
   kind: mlp
   hidden: [8, 8]

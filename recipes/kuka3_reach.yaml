@@ -19,11 +19,10 @@ admm:
   rho_u: 1.0
   max_iterations: 15
   patience: 1
-  pl_steps: 20
-  pl_lr: 0.01
 policy:
   kind: mlp
   hidden: [64, 64]
+  normalize: true        # standardized inputs/outputs: ε, σ in standardized observation units
   activation: tanh
 loss:
   variants: [none, gaussian, adversarial, stackelberg]
