@@ -7,6 +7,7 @@ import torch
 
 from torchrl_veronica.config import VARIANT_LABELS
 from torchrl_veronica.evaluation import (
+    COMPARED_STATS,
     SEED_STATS,
     aggregate_seed_reports,
     build_report,
@@ -136,7 +137,12 @@ def test_aggregate_matches_hand_computation(raws, reports, tmp_path):
 
 def test_comparisons_flag_beyond_spread(reports):
     agg = aggregate_seed_reports(reports)
-    comps = {(c["condition"], c["a"], c["b"]): c for c in agg["comparisons"]}
+    assert {c["stat"] for c in agg["comparisons"]} <= set(COMPARED_STATS)
+    comps = {
+        (c["condition"], c["a"], c["b"]): c
+        for c in agg["comparisons"]
+        if c["stat"] == "task_error.mean"
+    }
     assert set(comps) == {
         (cond, a, b)
         for cond in CONDITIONS
@@ -164,9 +170,26 @@ def test_comparisons_only_for_present_variants(raws):
             del per["none"], per["adversarial"]
         reports[s] = build_report(r, unstable_factor=1.5)
     agg = aggregate_seed_reports(reports)
-    assert [(c["condition"], c["a"], c["b"]) for c in agg["comparisons"]] == [
-        (cond, "stackelberg", "gaussian") for cond in CONDITIONS
-    ]
+    assert [
+        (c["condition"], c["a"], c["b"])
+        for c in agg["comparisons"]
+        if c["stat"] == "task_error.mean"
+    ] == [(cond, "stackelberg", "gaussian") for cond in CONDITIONS]
+
+
+def test_every_compared_metric_against_a_hand_computation(reports):
+    agg = aggregate_seed_reports(reports)
+    md = render_seed_markdown(agg)
+    for c in agg["comparisons"]:
+        va = np.array(agg["results"][c["condition"]][c["a"]][c["stat"]]["values"])
+        vb = np.array(agg["results"][c["condition"]][c["b"]][c["stat"]]["values"])
+        spread = va.std(ddof=1) + vb.std(ddof=1)
+        assert c["beyond_spread"] == bool(vb.mean() - va.mean() > spread)
+        if va.mean() != 0:
+            np.testing.assert_allclose(c["ratio"], vb.mean() / va.mean(), rtol=1e-12)
+    section = md.split("## Robust variants against the baselines, every metric\n")[1]
+    rows = [r for r in section.split("\n## ")[0].splitlines() if r.startswith("| unstable")]
+    assert len(rows) == len(CONDITIONS)
 
 
 def _row(md, title, cond):

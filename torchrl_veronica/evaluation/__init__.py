@@ -12,6 +12,7 @@ from .metrics import (
 from .plots import make_plots, plot_controls, plot_cost_percentiles, plot_qbc
 from .report import build_report, format_number, render_markdown, write_report
 from .seed_aggregate import (
+    COMPARED_STATS,
     SEED_STATS,
     aggregate_seed_reports,
     render_seed_markdown,
@@ -19,6 +20,7 @@ from .seed_aggregate import (
 )
 
 __all__ = [
+    "COMPARED_STATS",
     "DEFAULT_PERCENTILES",
     "SEED_STATS",
     "aggregate_seed_reports",

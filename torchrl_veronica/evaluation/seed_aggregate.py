@@ -9,9 +9,9 @@ For every condition × variant and every per-seed statistic in :data:`SEED_STATS
 ``"task_error.mean"``: the mean task error over that seed's rollouts) the aggregate holds
 ``{"mean", "std" (sample std over seeds, ddof=1; 0 for one seed), "min", "max", "values"}``.
 
-The ``"comparisons"`` section asks, per condition, for each pair (A, B) with
-A ∈ {adversarial, stackelberg} and B ∈ {none, gaussian}: is A's across-seed mean of
-``task_error.mean`` below B's by more than ``std_A + std_B`` (``"beyond_spread"``)?
+The ``"comparisons"`` section asks, per statistic of :data:`COMPARED_STATS` and condition, for
+each pair (A, B) with A ∈ {adversarial, stackelberg} and B ∈ {none, gaussian}: is A's across-seed
+mean below B's by more than ``std_A + std_B`` (``"beyond_spread"``)?
 """
 
 from __future__ import annotations
@@ -27,11 +27,22 @@ from .._utils import atomic_write
 from .report import _label, format_number
 
 __all__ = [
+    "COMPARED_STATS",
     "SEED_STATS",
     "aggregate_seed_reports",
     "render_seed_markdown",
     "write_seed_report",
 ]
+
+#: Statistics on which the robust variants (AR, SAR) are compared with the baselines (lower is
+#: better for each).
+COMPARED_STATS = (
+    "task_error.mean",
+    "unstable_percent",
+    "cost.median",
+    "total_variation.mean",
+    "lipschitz.median",
+)
 
 #: Per-seed statistics aggregated across seeds, as ``"metric.stat"`` (``unstable_percent`` is
 #: a scalar of the per-seed report). ``total_variation``/``lipschitz`` ones are skipped when no
@@ -162,13 +173,13 @@ def aggregate_seed_reports(reports: Mapping[int, dict]) -> dict:
             results[cond][variant] = cell
 
     comparisons = []
-    for cond in conditions:
+    for stat, cond in ((st, c) for st in COMPARED_STATS for c in conditions):
         row = results[cond]
         for a in (v for v in _ROBUST if v in variants):
             for b in (v for v in _REFERENCE if v in variants):
-                if a not in row or b not in row:
+                if a not in row or b not in row or stat not in row[a] or stat not in row[b]:
                     continue
-                ea, eb = row[a]["task_error.mean"], row[b]["task_error.mean"]
+                ea, eb = row[a][stat], row[b][stat]
                 diff = eb["mean"] - ea["mean"]
                 spread = ea["std"] + eb["std"]
                 if ea["mean"] != 0:
@@ -177,6 +188,7 @@ def aggregate_seed_reports(reports: Mapping[int, dict]) -> dict:
                     ratio = math.inf if eb["mean"] > 0 else math.nan
                 comparisons.append(
                     {
+                        "stat": stat,
                         "condition": cond,
                         "a": a,
                         "b": b,
@@ -271,6 +283,7 @@ def render_seed_markdown(aggregate: dict) -> str:
     for title, stat, fmt in tables:
         if _has(aggregate, stat):
             out += ["", f"## {title}", "", *_table(aggregate, stat, fmt)]
+    out += _verdicts(aggregate)
     out += [
         "",
         "## Task error: robust variant A vs reference B",
@@ -279,12 +292,13 @@ def render_seed_markdown(aggregate: dict) -> str:
         "below B's by more than std_A + std_B.",
         "",
     ]
-    if aggregate["comparisons"]:
+    task_error = [c for c in aggregate["comparisons"] if c.get("stat", _TE) == _TE]
+    if task_error:
         out += [
             "| Condition | Pair | A | B | Ratio B/A | Beyond spread |",
             "|---|---|---|---|---|---|",
         ]
-        for c in aggregate["comparisons"]:
+        for c in task_error:
             a = f"{format_number(c['a_mean'])} ± {format_number(c['a_std'])}"
             bb = f"{format_number(c['b_mean'])} ± {format_number(c['b_std'])}"
             ratio = "nan" if math.isnan(c["ratio"]) else f"{c['ratio']:.2f}"
@@ -295,6 +309,46 @@ def render_seed_markdown(aggregate: dict) -> str:
     else:
         out.append("No comparable pair of variants in these reports.")
     return "\n".join(out) + "\n"
+
+
+_TE = "task_error.mean"
+
+
+def _verdicts(aggregate: dict) -> list[str]:
+    """One table: rows condition × metric, columns the pairs, cells "ratio B/A (yes|no)"."""
+    comps = aggregate["comparisons"]
+    pairs = list(dict.fromkeys((c["a"], c["b"]) for c in comps))
+    if not pairs:
+        return []
+    cell = {(c.get("stat", _TE), c["condition"], c["a"], c["b"]): c for c in comps}
+    out = [
+        "",
+        "## Robust variants against the baselines, every metric",
+        "",
+        "Lower is better for every metric; each cell is B / A of the across-seed means and whether "
+        "A is below B by more than std_A + std_B (**yes**) or not (no).",
+        "",
+        "| Metric | Condition | "
+        + " | ".join(f"{_label(a)} vs {_label(b)}" for a, b in pairs)
+        + " |",
+        "|---|---|" + "---|" * len(pairs),
+    ]
+    for stat in COMPARED_STATS:
+        for cond in aggregate["conditions"]:
+            row = [cell.get((stat, cond, a, b)) for a, b in pairs]
+            if all(c is None for c in row):
+                continue
+            cells = [
+                "—"
+                if c is None
+                else (
+                    ("nan" if math.isnan(c["ratio"]) else f"{c['ratio']:.2f}")
+                    + (" **yes**" if c["beyond_spread"] else " no")
+                )
+                for c in row
+            ]
+            out.append(f"| {stat} | {cond} | " + " | ".join(cells) + " |")
+    return out
 
 
 def write_seed_report(aggregate: dict, run_dir: str | os.PathLike) -> tuple[Path, Path]:
