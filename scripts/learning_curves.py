@@ -65,8 +65,9 @@ from torchrl_veronica.pipeline import (
     normalization_stats,
     q_bc,
 )
+from torchrl_veronica.teacher import trajectory_demonstrations
 
-__all__ = ["build_parser", "demonstrations_from_solution", "main"]
+__all__ = ["build_parser", "main"]
 
 VARIANTS = ("none", "gaussian", "jacobian", "adversarial", "stackelberg")
 _START = time.monotonic()
@@ -144,35 +145,6 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def demonstrations_from_solution(task, initial: TensorDict, solution: TensorDict) -> TensorDict:
-    """Demonstrations ``[N, T]`` from a box-DDP solve, laid out as
-    ``ADMMTeacher.demonstrations()`` (observation, action, goal, state, trajectory_id,
-    time_index, cost; floating entries in torch's default dtype, on the CPU)."""
-    X, U = solution.get(keys.STATE), solution.get(keys.ACTION)
-    n, T = U.shape[:2]
-    goal = initial.get(keys.GOAL).to(X).unsqueeze(1).expand(n, T, -1)
-    obs = task.observation(X[:, :T], goal)
-    cost = solution.get("task_cost")
-    fdt = torch.get_default_dtype()
-    return (
-        TensorDict(
-            {
-                keys.OBSERVATION: obs.to(fdt),
-                keys.ACTION: U.to(fdt),
-                keys.GOAL: goal.to(fdt),
-                keys.STATE: X[:, :T].to(fdt),
-                keys.TRAJECTORY_ID: torch.arange(n, device=X.device).view(n, 1).expand(n, T),
-                keys.TIME_INDEX: torch.arange(T, device=X.device).view(1, T).expand(n, T),
-                keys.COST: cost.to(fdt).view(n, 1).expand(n, T),
-            },
-            batch_size=[n, T],
-            device=X.device,
-        )
-        .to("cpu")
-        .clone()
-    )
-
-
 def _solve(cfg, task, n: int, seed: int, name: str) -> tuple[TensorDict, int]:
     """Sample ``n`` initial conditions, solve them in one batched box-DDP; drop unconverged."""
     from torchrl_veronica.collectors import make_solver
@@ -185,7 +157,10 @@ def _solve(cfg, task, n: int, seed: int, name: str) -> tuple[TensorDict, int]:
         initial.get(keys.STATE), x_goal=task.goal_state(initial.get(keys.GOAL))
     )
     ok = solution.get(keys.CONVERGED).to("cpu").bool()
-    demos = demonstrations_from_solution(task, initial, solution)
+    demos = trajectory_demonstrations(
+        task, solution.get(keys.STATE), solution.get(keys.ACTION), initial.get(keys.GOAL),
+        solution.get("task_cost"),
+    )  # fmt: skip
     dropped = int((~ok).sum())
     if cfg.teacher.drop_unconverged and dropped:
         demos = demos[ok]

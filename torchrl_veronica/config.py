@@ -141,7 +141,7 @@ class AdmmConfig:
         relabel_states: DAgger with the DDP expert (beyond the paper; 0 = off): after each
             policy update, this many states per training trajectory that the policy visits in
             the torch model are solved by box-DDP and added to the demonstrations
-            (:class:`~torchrl_veronica.teacher.DaggerRelabeler`).
+            (:class:`~torchrl_veronica.dagger.DaggerRelabeler`).
     """
 
     rho_x: float = 1.0

@@ -411,7 +411,7 @@ def _run_variant(cfg, task, run_dir: Path, variant: str, shared: dict, progress:
 def _relabel(cfg, task, teacher, policy, variant: str, p: int, extra):
     """DAgger stage: relabel policy-visited states with box-DDP; returns the grown extra set."""
     from .collectors import make_solver
-    from .teacher import DaggerRelabeler
+    from .dagger import DaggerRelabeler
 
     relabeler = DaggerRelabeler(
         task,

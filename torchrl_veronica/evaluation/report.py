@@ -156,11 +156,12 @@ def render_markdown(report: dict) -> str:
     return "\n".join(out) + "\n"
 
 
-def write_report(report: dict, run_dir: str | os.PathLike) -> tuple[Path, Path]:
-    """Write ``report.json`` and ``report.md`` into ``run_dir`` (atomically)."""
+def write_report(report: dict, run_dir: str | os.PathLike, *, render=None) -> tuple[Path, Path]:
+    """Write ``report.json`` and ``report.md`` (``render(report)``, default
+    :func:`render_markdown`) into ``run_dir`` (atomically)."""
     run_dir = Path(run_dir)
     text = json.dumps(report, indent=2)
     js = atomic_write(run_dir / "report.json", lambda p: p.write_text(text))
-    md_text = render_markdown(report)
+    md_text = (render or render_markdown)(report)
     md = atomic_write(run_dir / "report.md", lambda p: p.write_text(md_text))
     return md, js

@@ -16,15 +16,13 @@ mean below B's by more than ``std_A + std_B`` (``"beyond_spread"``)?
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import statistics
 from collections.abc import Mapping
 from pathlib import Path
 
-from .._utils import atomic_write
-from .report import _label, format_number
+from .report import _label, format_number, write_report
 
 __all__ = [
     "COMPARED_STATS",
@@ -353,9 +351,4 @@ def _verdicts(aggregate: dict) -> list[str]:
 
 def write_seed_report(aggregate: dict, run_dir: str | os.PathLike) -> tuple[Path, Path]:
     """Write the seed aggregate's ``report.json`` and ``report.md`` into ``run_dir`` atomically."""
-    run_dir = Path(run_dir)
-    text = json.dumps(aggregate, indent=2)
-    js = atomic_write(run_dir / "report.json", lambda p: p.write_text(text))
-    md_text = render_seed_markdown(aggregate)
-    md = atomic_write(run_dir / "report.md", lambda p: p.write_text(md_text))
-    return md, js
+    return write_report(aggregate, run_dir, render=render_seed_markdown)

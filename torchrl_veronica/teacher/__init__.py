@@ -3,15 +3,14 @@
 from .admm_teacher import ADMMTeacher
 from .box_ddp import BoxDDP
 from .box_qp import BoxQPResult, box_qp
+from .demonstrations import trajectory_demonstrations
 from .quadratic_cost import QuadraticCost
-from .relabel import DaggerRelabeler, covariate_shift
 
 __all__ = [
     "ADMMTeacher",
     "BoxDDP",
     "BoxQPResult",
-    "DaggerRelabeler",
     "QuadraticCost",
     "box_qp",
-    "covariate_shift",
+    "trajectory_demonstrations",
 ]

@@ -29,6 +29,7 @@ from tensordict import TensorDict
 from .. import keys
 from .._utils import check_nonnegative, check_positive
 from .box_ddp import BoxDDP
+from .demonstrations import trajectory_demonstrations
 
 __all__ = ["ADMMTeacher"]
 
@@ -438,30 +439,13 @@ class ADMMTeacher:
         """
         self._require("demonstrations()")
         v = self.variables
-        X, U = v.get(keys.STATE_PL), v.get(keys.ACTION_PL)
-        n, T = U.shape[:2]
-        goal = self.initial.get(keys.GOAL).unsqueeze(1).expand(n, T, -1)
-        obs = self.task.observation(X[:, :T], goal.to(X))
         cost = self.solution.get("task_cost") if self.solution is not None else None
-        if cost is None:
-            cost = torch.full((n,), float("nan"), dtype=X.dtype, device=X.device)
-        fdt = torch.get_default_dtype()
-        return (
-            TensorDict(
-                {
-                    keys.OBSERVATION: obs.to(fdt),
-                    keys.ACTION: U.to(fdt),
-                    keys.GOAL: goal.to(fdt),
-                    keys.STATE: X[:, :T].to(fdt),
-                    keys.TRAJECTORY_ID: torch.arange(n, device=X.device).view(n, 1).expand(n, T),
-                    keys.TIME_INDEX: torch.arange(T, device=X.device).view(1, T).expand(n, T),
-                    keys.COST: cost.to(fdt).view(n, 1).expand(n, T),
-                },
-                batch_size=[n, T],
-                device=X.device,
-            )
-            .to("cpu")
-            .clone()
+        return trajectory_demonstrations(
+            self.task,
+            v.get(keys.STATE_PL),
+            v.get(keys.ACTION_PL),
+            self.initial.get(keys.GOAL),
+            cost,
         )
 
     # ------------------------------------------------------------------ resume

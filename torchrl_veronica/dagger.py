@@ -16,7 +16,10 @@ from __future__ import annotations
 import torch
 from tensordict import TensorDict
 
-from .. import keys
+from . import keys
+from .collectors import rollout
+from .envs import TorchTaskEnv
+from .teacher.demonstrations import trajectory_demonstrations
 
 __all__ = ["DaggerRelabeler", "covariate_shift"]
 
@@ -52,7 +55,7 @@ class DaggerRelabeler:
         drop_unconverged: keep only converged DDP solutions.
 
     Examples:
-        See ``tests/teacher/test_relabel.py``.
+        See ``tests/test_dagger.py``.
     """
 
     def __init__(self, task, solver, *, states_per_trajectory: int = 1, drop_unconverged=True):
@@ -67,9 +70,6 @@ class DaggerRelabeler:
 
     def rollout_states(self, policy, initial: TensorDict) -> torch.Tensor:
         """``[N, T+1, nx]`` states of the policy rolled out in the torch model from ``initial``."""
-        from ..collectors import rollout
-        from ..envs import TorchTaskEnv
-
         n = initial.batch_size[0]
         env = TorchTaskEnv(self.task, n)
         was_training = policy.training
@@ -133,22 +133,13 @@ class DaggerRelabeler:
         )
         stats["unconverged"] = float((~sol.get(keys.CONVERGED)).sum()) + float((~finite).sum())
         sol, goal = sol[keep], goal[keep.to(goal.device)]
-        m = sol.batch_size[0]
-        stats["relabeled"] = float(m)
-        X, U = sol.get(keys.STATE)[:, :T], sol.get(keys.ACTION)
-        g = goal.to(X).unsqueeze(1).expand(m, T, -1)
-        fdt = torch.get_default_dtype()
-        ids = torch.arange(first_trajectory_id, first_trajectory_id + m).view(m, 1).expand(m, T)
-        demos = TensorDict(
-            {
-                keys.OBSERVATION: task.observation(X, g).to(fdt),
-                keys.ACTION: U.to(fdt),
-                keys.GOAL: g.to(fdt),
-                keys.STATE: X.to(fdt),
-                keys.TRAJECTORY_ID: ids,
-                keys.TIME_INDEX: torch.arange(T).view(1, T).expand(m, T),
-                keys.COST: sol.get("task_cost", sol.get(keys.COST)).to(fdt).view(m, 1).expand(m, T),
-            },
-            batch_size=[m, T],
+        stats["relabeled"] = float(sol.batch_size[0])
+        demos = trajectory_demonstrations(
+            task,
+            sol.get(keys.STATE),
+            sol.get(keys.ACTION),
+            goal,
+            sol.get("task_cost", sol.get(keys.COST)),
+            first_trajectory_id=first_trajectory_id,
         )
-        return demos.to("cpu").clone(), stats
+        return demos, stats
