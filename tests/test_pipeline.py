@@ -227,3 +227,22 @@ def test_seeds_relabel_and_unconverged_counts(tmp_path):
             == a["demonstrations"] + a["relabel_relabeled"] - b["unconverged"] + a["unconverged"]
             for a, b in zip(first, second, strict=True)
         )
+
+
+def test_reevaluate_sensor_noise_script_reproduces_the_run_at_its_own_zeta(reference_run):
+    """At the run's own ζ the re-evaluation script gives the numbers of the run's report."""
+    import importlib.util
+
+    path = ROOT / "scripts" / "reevaluate_sensor_noise.py"
+    spec = importlib.util.spec_from_file_location("reevaluate_sensor_noise", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    out = mod.main([str(reference_run), "0.01"])
+    report = json.loads((reference_run / "report.json").read_text())
+    for v in VARIANTS:
+        got, want = out["results"][v], report["results"]["sensor_noise"][v]
+        assert got["task_error"] == pytest.approx(want["task_error"]["mean"], rel=1e-9)
+        assert got["cost_median"] == pytest.approx(want["cost"]["median"], rel=1e-9)
+        assert got["unstable"] == want["unstable_percent"]
+    with pytest.raises(SystemExit):
+        mod.main([str(reference_run), "-1"])
