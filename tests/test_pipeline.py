@@ -246,3 +246,25 @@ def test_reevaluate_sensor_noise_script_reproduces_the_run_at_its_own_zeta(refer
         assert got["unstable"] == want["unstable_percent"]
     with pytest.raises(SystemExit):
         mod.main([str(reference_run), "-1"])
+
+
+def test_multi_seed_run_killed_in_its_second_seed_resumes_to_the_same_report(tmp_path):
+    """A `seeds` run killed in the middle of seed 1 resumes (seed 0 untouched) and ends with
+    exactly the report of an uninterrupted run."""
+    extra = ["seeds=[0, 1]", "evaluation.conditions=[undisturbed]"]
+    ref = tmp_path / "ref"
+    out = _train(ref, *extra)
+    assert out.returncode == 0, out.stderr[-3000:]
+    run = tmp_path / "killed"
+    # 64 optimisation steps per seed (2 variants x 32): die in seed 1, variant none
+    out = _train(run, *extra, env={KILL_AFTER_BATCHES_ENV: "80"})
+    assert out.returncode == -signal.SIGKILL, out.stderr[-3000:]
+    assert (run / "seed0" / "report.json").is_file() and not (
+        run / "seed1" / "report.json"
+    ).exists()
+    seed0 = (run / "seed0" / "report.json").stat().st_mtime_ns
+    out = _train(run, *extra, "--resume")
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert (run / "seed0" / "report.json").stat().st_mtime_ns == seed0
+    for name in ("report.json", "seed0/report.json", "seed1/report.json", "seed1/metrics.jsonl"):
+        assert (run / name).read_text() == (ref / name).read_text(), name

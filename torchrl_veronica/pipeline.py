@@ -521,8 +521,12 @@ def report_settings(cfg: RecipeConfig) -> dict:
     }
 
 
-def report_run(run_dir: str | os.PathLike) -> dict:
-    """(Re-)write ``report.md``, ``report.json`` and ``plots/`` from ``evaluation.pt``."""
+def report_run(run_dir: str | os.PathLike, *, rebuild_seeds: bool = True) -> dict:
+    """(Re-)write ``report.md``, ``report.json`` and ``plots/`` from ``evaluation.pt``.
+
+    For a multi-seed run, the report across seeds; ``rebuild_seeds=False`` reads the seeds'
+    ``report.json`` as they are instead of rewriting them first.
+    """
     from .evaluation import build_report, make_plots, write_report
 
     run_dir = Path(run_dir)
@@ -533,7 +537,12 @@ def report_run(run_dir: str | os.PathLike) -> dict:
     if top.seeds:
         from .evaluation import aggregate_seed_reports, write_seed_report
 
-        reports = {s: report_run(_seed_dir(run_dir, s)) for s in top.seeds}
+        reports = {
+            s: report_run(_seed_dir(run_dir, s))
+            if rebuild_seeds
+            else json.loads((_seed_dir(run_dir, s) / "report.json").read_text())
+            for s in top.seeds
+        }
         aggregate = aggregate_seed_reports(reports)
         settings = report_settings(top)
         settings["training"] = settings["training"].replace(
@@ -583,10 +592,13 @@ def _run_seeds(cfg: RecipeConfig, run_dir: Path, resume: bool, progress: bool) -
     """One full run per seed in ``RUN/seed<k>/``, then the report across seeds."""
     for seed in cfg.seeds:
         sub = _seed_dir(run_dir, seed)
+        if resume and (sub / "report.json").is_file():  # written last: this seed is finished
+            _log(f"seed {seed}: finished earlier ({sub})")
+            continue
         _log(f"seed {seed}: {sub}")
         again = resume and (sub / "config.yaml").is_file()
         run_recipe(_seed_config(cfg, seed), run_dir=sub, resume=again, progress=progress)
-    report = report_run(run_dir)
+    report = report_run(run_dir, rebuild_seeds=False)
     _log(f"done: {run_dir / 'report.md'}")
     return report
 
