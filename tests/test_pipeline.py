@@ -229,23 +229,30 @@ def test_seeds_relabel_and_unconverged_counts(tmp_path):
         )
 
 
-def test_reevaluate_sensor_noise_script_reproduces_the_run_at_its_own_zeta(reference_run):
-    """At the run's own ζ the re-evaluation script gives the numbers of the run's report."""
-    import importlib.util
+def test_evaluate_with_overrides_writes_a_sub_folder_and_keeps_the_run(reference_run):
+    """`veronica evaluate RUN evaluation.k=v` re-evaluates the saved policies into
+    RUN/evaluations/<k=v>/; at the run's own settings it reproduces the run's numbers."""
+    from torchrl_veronica.cli import main
 
-    path = ROOT / "scripts" / "reevaluate_sensor_noise.py"
-    spec = importlib.util.spec_from_file_location("reevaluate_sensor_noise", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    out = mod.main([str(reference_run), "0.01"])
-    report = json.loads((reference_run / "report.json").read_text())
-    for v in VARIANTS:
-        got, want = out["results"][v], report["results"]["sensor_noise"][v]
-        assert got["task_error"] == pytest.approx(want["task_error"]["mean"], rel=1e-9)
-        assert got["cost_median"] == pytest.approx(want["cost"]["median"], rel=1e-9)
-        assert got["unstable"] == want["unstable_percent"]
-    with pytest.raises(SystemExit):
-        mod.main([str(reference_run), "-1"])
+    report_path = reference_run / "report.json"
+    before = report_path.stat().st_mtime_ns
+    report = json.loads(report_path.read_text())
+    assert main(["evaluate", str(reference_run), "evaluation.sensor_noise_zeta=0.01"]) == 0
+    same = reference_run / "evaluations" / "sensor_noise_zeta=0.01"
+    again = json.loads((same / "report.json").read_text())
+    for cond in report["conditions"]:
+        for v in VARIANTS:
+            assert again["results"][cond][v] == report["results"][cond][v], (cond, v)
+    assert "ζ = 0.01" in (same / "report.md").read_text()
+    assert main(["evaluate", str(reference_run), "evaluation.sensor_noise_zeta=0.2"]) == 0
+    strong = json.loads(
+        (reference_run / "evaluations" / "sensor_noise_zeta=0.2" / "report.json").read_text()
+    )
+    assert "ζ = 0.2" in strong["settings"]["disturbances"]
+    te = [strong["results"]["sensor_noise"][v]["task_error"]["mean"] for v in VARIANTS]
+    assert te != [report["results"]["sensor_noise"][v]["task_error"]["mean"] for v in VARIANTS]
+    assert report_path.stat().st_mtime_ns == before  # the run's own report is untouched
+    assert main(["evaluate", str(reference_run), "learner.epochs=3"]) == 2
 
 
 def test_multi_seed_run_killed_in_its_second_seed_resumes_to_the_same_report(tmp_path):

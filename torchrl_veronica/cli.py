@@ -2,7 +2,9 @@
 
 ``veronica train RECIPE [--run-dir DIR] [--resume] [key=value ...]`` trains, evaluates and reports
 (:func:`torchrl_veronica.pipeline.run_recipe`); ``veronica evaluate RUN_DIR`` re-runs the PyBullet
-evaluation of a trained run and rewrites its report; ``veronica report RUN_DIR`` rewrites
+evaluation of a trained run and rewrites its report (``veronica evaluate RUN_DIR
+evaluation.sensor_noise_zeta=0.05`` evaluates under other settings into
+``RUN_DIR/evaluations/sensor_noise_zeta=0.05/``); ``veronica report RUN_DIR`` rewrites
 ``report.md``, ``report.json`` and ``plots/`` from the saved evaluation.
 
 Examples:
@@ -40,8 +42,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--resume", action="store_true", help="continue the interrupted run in --run-dir"
     )
     train.add_argument("--no-progress", action="store_true", help="hide progress bars")
-    ev = sub.add_parser("evaluate", help="re-run the PyBullet evaluation of a trained run")
+    ev = sub.add_parser(
+        "evaluate",
+        help="re-run the PyBullet evaluation of a trained run; with evaluation.<key>=<value> "
+        "overrides, into RUN/evaluations/<overrides>/ (the run's own report is kept)",
+    )
     ev.add_argument("run_dir")
+    ev.add_argument("overrides", nargs="*", metavar="evaluation.key=value")
     ev.add_argument("--no-progress", action="store_true", help="hide progress output")
     rep = sub.add_parser("report", help="rewrite report.md/report.json/plots of a run")
     rep.add_argument("run_dir")
@@ -53,10 +60,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args, extra = parser.parse_known_args(argv)
     flags = [x for x in extra if x.startswith("-")]
-    if flags or (extra and args.command != "train"):
+    if flags or (extra and args.command not in ("train", "evaluate")):
         parser.error(f"unrecognized arguments: {' '.join(flags or extra)}")
-    if args.command == "train":
-        args.overrides = [*args.overrides, *extra]  # key=value given after --run-dir/--resume
+    if args.command in ("train", "evaluate"):
+        args.overrides = [*args.overrides, *extra]  # key=value given after the flags
     logging.getLogger("torchrl").setLevel(logging.WARNING)  # storage-allocation chatter
     from . import pipeline
 
@@ -73,8 +80,11 @@ def main(argv: Sequence[str] | None = None) -> int:
                 progress=False if args.no_progress else None,
             )
         elif args.command == "evaluate":
-            pipeline.evaluate_run(args.run_dir, progress=not args.no_progress)
-            pipeline.report_run(args.run_dir)
+            pipeline.evaluate_run(
+                args.run_dir, overrides=args.overrides, progress=not args.no_progress
+            )
+            if not args.overrides:
+                pipeline.report_run(args.run_dir)
         else:
             pipeline.report_run(args.run_dir)
     except (FileNotFoundError, FileExistsError, ValueError, KeyError) as err:

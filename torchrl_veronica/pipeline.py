@@ -460,23 +460,60 @@ def _histories(run_dir: Path, cfg: RecipeConfig) -> dict[str, list[dict]]:
     return out
 
 
-def evaluate_run(run_dir: str | os.PathLike, *, progress: bool = True) -> dict:
-    """(Re-)run the PyBullet evaluation of a trained run; write ``evaluation.pt``; return it."""
+def _evaluation_overrides(overrides: Iterable[str]) -> tuple[list[str], str]:
+    """Check that every override is ``evaluation.<key>=<value>``; return them and their folder
+    name (``sensor_noise_zeta=0.05,mass_offset=-0.1``)."""
+    overrides = [o.strip() for o in overrides]
+    bad = [o for o in overrides if not o.startswith("evaluation.") or "=" not in o]
+    if bad:
+        raise ValueError(
+            f"veronica evaluate takes only evaluation.<key>=<value> overrides, got {bad}"
+        )
+    name = ",".join(o[len("evaluation.") :].replace("/", "_").replace(" ", "") for o in overrides)
+    return overrides, name
+
+
+def evaluate_run(
+    run_dir: str | os.PathLike, *, overrides: Iterable[str] = (), progress: bool = True
+) -> dict:
+    """(Re-)run the PyBullet evaluation of a trained run; write ``evaluation.pt``; return it.
+
+    With ``overrides`` (``evaluation.<key>=<value>`` only, e.g.
+    ``evaluation.sensor_noise_zeta=0.05``) the saved policies are evaluated under those settings
+    and everything (``config.yaml``, ``evaluation.pt``, ``report.md``/``.json``, ``plots/``) goes
+    to ``RUN/evaluations/<overrides>/``; the run's own results are left untouched. A multi-seed
+    run evaluates every seed so and writes the report across seeds there too.
+    """
     from .collectors import evaluate_policies, solve_baseline
 
     run_dir = Path(run_dir)
     cfg_path = run_dir / "config.yaml"
     if not cfg_path.is_file():
         raise FileNotFoundError(f"{str(run_dir)!r} is not a run folder (no config.yaml)")
-    cfg = load_config(cfg_path)
+    overrides, name = _evaluation_overrides(overrides)
+    base_cfg = load_config(cfg_path)
+    cfg = load_config(cfg_path, overrides)
+    out_dir = run_dir / "evaluations" / name if overrides else run_dir
     if cfg.seeds:
-        return {s: evaluate_run(_seed_dir(run_dir, s), progress=progress) for s in cfg.seeds}
+        results = {
+            s: evaluate_run(_seed_dir(run_dir, s), overrides=overrides, progress=progress)
+            for s in cfg.seeds
+        }
+        if overrides:
+            dump_config(cfg, out_dir / "config.yaml")
+            sub = Path("evaluations") / name
+            _write_seed_report(cfg, out_dir, {s: _seed_dir(run_dir, s) / sub for s in cfg.seeds})
+        return results
     task = _make_task(cfg)
     policies = load_policies(run_dir, cfg, task)
     ev = cfg.evaluation
     gen = torch.Generator().manual_seed(ev.seed)
     initial = task.sample(ev.num_initial_conditions, generator=gen)
-    base_path = run_dir / "checkpoints" / "baseline.pt"
+    same_starts = (ev.seed, ev.num_initial_conditions) == (
+        base_cfg.evaluation.seed,
+        base_cfg.evaluation.num_initial_conditions,
+    )
+    base_path = (run_dir if same_starts else out_dir) / "checkpoints" / "baseline.pt"
     if base_path.is_file():
         baseline = _load(base_path)
     else:
@@ -486,7 +523,12 @@ def evaluate_run(run_dir: str | os.PathLike, *, progress: bool = True) -> dict:
         atomic_torch_save(baseline, base_path)
     _log(f"evaluation: {len(policies)} variants x {len(ev.conditions)} conditions in PyBullet")
     results = evaluate_policies(task, policies, initial, ev, baseline=baseline, progress=progress)
-    atomic_torch_save(results, run_dir / "evaluation.pt")
+    if overrides:
+        dump_config(cfg, out_dir / "config.yaml")
+        atomic_torch_save(results, out_dir / "evaluation.pt")
+        _write_run_report(cfg, results, _admm_history(run_dir, cfg), out_dir)
+    else:
+        atomic_torch_save(results, run_dir / "evaluation.pt")
     return results
 
 
@@ -521,60 +563,69 @@ def report_settings(cfg: RecipeConfig) -> dict:
     }
 
 
-def report_run(run_dir: str | os.PathLike, *, rebuild_seeds: bool = True) -> dict:
-    """(Re-)write ``report.md``, ``report.json`` and ``plots/`` from ``evaluation.pt``.
-
-    For a multi-seed run, the report across seeds; ``rebuild_seeds=False`` reads the seeds'
-    ``report.json`` as they are instead of rewriting them first.
-    """
-    from .evaluation import build_report, make_plots, write_report
-
-    run_dir = Path(run_dir)
-    cfg_path = run_dir / "config.yaml"
-    if not cfg_path.is_file():
-        raise FileNotFoundError(f"{str(run_dir)!r} is not a run folder (no config.yaml)")
-    top = load_config(cfg_path)
-    if top.seeds:
-        from .evaluation import aggregate_seed_reports, write_seed_report
-
-        reports = {
-            s: report_run(_seed_dir(run_dir, s))
-            if rebuild_seeds
-            else json.loads((_seed_dir(run_dir, s) / "report.json").read_text())
-            for s in top.seeds
-        }
-        aggregate = aggregate_seed_reports(reports)
-        settings = report_settings(top)
-        settings["training"] = settings["training"].replace(
-            f"seed {top.seed},", f"seeds {list(top.seeds)},"
-        )
-        aggregate["settings"] = settings
-        write_seed_report(aggregate, run_dir)
-        return aggregate
-    ev_path = run_dir / "evaluation.pt"
-    if not ev_path.is_file():
-        raise FileNotFoundError(f"{str(ev_path)!r} is missing; run `veronica evaluate` first")
-    cfg = load_config(cfg_path)
-    results = _load(ev_path)  # per-seed run (a multi-seed run returned above)
-    hist = {
+def _admm_history(run_dir: Path, cfg: RecipeConfig) -> dict:
+    return {
         v: [{"iteration": h["iteration"], "q_bc": h["q_bc"]} for h in hs]
         for v, hs in _histories(run_dir, cfg).items()
     }
+
+
+def _write_run_report(cfg: RecipeConfig, results: dict, hist: dict, out_dir: Path) -> dict:
+    """``report.md``, ``report.json`` and ``plots/`` of one run's evaluation results."""
+    from .evaluation import build_report, make_plots, write_report
+
     report = build_report(
         results,
         unstable_factor=cfg.evaluation.unstable_factor,
         admm_history=hist,
         settings=report_settings(cfg),
     )
-    write_report(report, run_dir)
+    write_report(report, out_dir)
     make_plots(
         results,
-        run_dir / "plots",
+        out_dir / "plots",
         admm_history=hist,
         unstable_factor=cfg.evaluation.unstable_factor,
         joint_index=cfg.evaluation.plot_joint,
     )
     return report
+
+
+def _write_seed_report(cfg: RecipeConfig, out_dir: Path, seed_dirs: dict) -> dict:
+    """The report across seeds from each seed's ``report.json`` (``{seed: folder}``)."""
+    from .evaluation import aggregate_seed_reports, write_seed_report
+
+    reports = {s: json.loads((d / "report.json").read_text()) for s, d in seed_dirs.items()}
+    aggregate = aggregate_seed_reports(reports)
+    settings = report_settings(cfg)
+    settings["training"] = settings["training"].replace(
+        f"seed {cfg.seed},", f"seeds {list(cfg.seeds)},"
+    )
+    aggregate["settings"] = settings
+    write_seed_report(aggregate, out_dir)
+    return aggregate
+
+
+def report_run(run_dir: str | os.PathLike, *, rebuild_seeds: bool = True) -> dict:
+    """(Re-)write ``report.md``, ``report.json`` and ``plots/`` from ``evaluation.pt``.
+
+    For a multi-seed run, the report across seeds; ``rebuild_seeds=False`` reads the seeds'
+    ``report.json`` as they are instead of rewriting them first.
+    """
+    run_dir = Path(run_dir)
+    cfg_path = run_dir / "config.yaml"
+    if not cfg_path.is_file():
+        raise FileNotFoundError(f"{str(run_dir)!r} is not a run folder (no config.yaml)")
+    cfg = load_config(cfg_path)
+    if cfg.seeds:
+        if rebuild_seeds:
+            for s in cfg.seeds:
+                report_run(_seed_dir(run_dir, s))
+        return _write_seed_report(cfg, run_dir, {s: _seed_dir(run_dir, s) for s in cfg.seeds})
+    ev_path = run_dir / "evaluation.pt"
+    if not ev_path.is_file():
+        raise FileNotFoundError(f"{str(ev_path)!r} is missing; run `veronica evaluate` first")
+    return _write_run_report(cfg, _load(ev_path), _admm_history(run_dir, cfg), run_dir)
 
 
 def _seed_config(cfg: RecipeConfig, seed: int) -> RecipeConfig:
