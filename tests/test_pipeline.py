@@ -275,3 +275,30 @@ def test_multi_seed_run_killed_in_its_second_seed_resumes_to_the_same_report(tmp
     assert (run / "seed0" / "report.json").stat().st_mtime_ns == seed0
     for name in ("report.json", "seed0/report.json", "seed1/report.json", "seed1/metrics.jsonl"):
         assert (run / name).read_text() == (ref / name).read_text(), name
+
+
+def test_policies_of_a_run_from_before_normalization_still_load(reference_run, tmp_path):
+    """A config.yaml written before `policy.normalize` existed defaults to normalize=True; its
+    saved (unnormalized) policies still load and act as saved."""
+    import shutil
+
+    from tensordict import TensorDict
+
+    from torchrl_veronica.pipeline import build_policy, load_policies
+
+    old = tmp_path / "old"
+    shutil.copytree(reference_run, old)
+    cfg_text = (old / "config.yaml").read_text()
+    from torchrl_veronica.config import load_config
+
+    cfg = load_config(old / "config.yaml", ["policy.normalize=false"])
+    from torchrl_veronica.pipeline import _make_task
+
+    task = _make_task(cfg)
+    plain = build_policy(cfg, task)
+    torch.save({"policy": plain.state_dict()}, old / "checkpoints" / "none" / "final.pt")
+    (old / "config.yaml").write_text(cfg_text.replace("  normalize: true\n", ""))
+    loaded = load_policies(old)["none"]
+    obs = torch.randn(5, task.obs_dim, dtype=task.dtype)
+    td = TensorDict(observation=obs, batch_size=[5])
+    torch.testing.assert_close(loaded(td.clone())["action"], plain(td.clone())["action"])

@@ -445,8 +445,14 @@ def load_policies(run_dir: str | os.PathLike, cfg: RecipeConfig | None = None, t
         path = run_dir / "checkpoints" / variant / "final.pt"
         if not path.is_file():
             raise FileNotFoundError(f"no trained policy for {variant!r}: {str(path)!r} is missing")
-        policy = build_policy(cfg, task)
-        policy.load_state_dict(_load(path)["policy"])
+        state = _load(path)["policy"]
+        built = cfg
+        if cfg.policy.normalize and not any(k.endswith(".scale") for k in state):
+            # a run from before `policy.normalize` existed (its config.yaml lacks the key)
+            built = copy.deepcopy(cfg)
+            object.__setattr__(built.policy, "normalize", False)
+        policy = build_policy(built, task)
+        policy.load_state_dict(state)
         policies[variant] = policy
     return policies
 
