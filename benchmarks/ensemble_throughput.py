@@ -34,13 +34,13 @@ import argparse
 import dataclasses
 import logging
 import statistics
+import sys
 import tempfile
 import time
 from pathlib import Path
 from types import SimpleNamespace
 
 import torch
-from tensordict import TensorDict
 
 from torchrl_veronica.config import load_config
 from torchrl_veronica.data import DemonstrationBuffer
@@ -53,62 +53,18 @@ from torchrl_veronica.pipeline import (
     observation_scale,
 )
 
-RECIPE = Path(__file__).resolve().parents[1] / "recipes" / "kuka3_reach.yaml"
-#: The paper's kuka3 settings (Appendix C.1), pinned whatever the recipe says (as in
-#: ``training_throughput.py``).
-PAPER = [
-    "policy.kind=mlp",
-    "policy.hidden=[64, 64]",
-    "policy.activation=tanh",
-    "policy.normalize=true",
-    "policy.bound_actions=false",
-    "loss.alpha=1.0",
-    "loss.epsilon=5.0e-3",
-    "loss.step_size=5.0e-3",
-    "loss.init_std=1.0e-3",
-    "loss.num_steps=1",
-    "loss.follower=sgd",
-]
-OBS_DIM, ACTION_DIM, GOAL_DIM, HORIZON = 9, 3, 3, 300
-LABELS = {
-    "none": "none (BC)",
-    "gaussian": "gaussian",
-    "adversarial": "AR K=1",
-    "stackelberg": "SAR K=1",
-    "jacobian": "jacobian",
-}
-
-
-def synthetic_demonstrations(m: int, seed: int = 0) -> TensorDict:
-    """``m`` kuka3-layout samples ``[m]`` (the data of ``training_throughput.py``), float32."""
-    g = torch.Generator().manual_seed(seed)
-    scale = torch.tensor([0.8, 0.8, 0.8, 2.0, 2.0, 2.0, 0.3, 0.3, 0.3])
-    obs = torch.randn(m, OBS_DIM, generator=g) * scale
-    mix = torch.randn(OBS_DIM, ACTION_DIM, generator=g)
-    action = 20.0 * torch.tanh(obs @ mix) + 0.1 * torch.randn(m, ACTION_DIM, generator=g)
-    steps = torch.arange(m)
-    return TensorDict(
-        observation=obs,
-        action=action,
-        goal=obs[:, OBS_DIM - GOAL_DIM :].clone(),
-        trajectory_id=steps // HORIZON,
-        time_index=steps % HORIZON,
-        cost=torch.zeros(m),
-        batch_size=[m],
-    )
-
-
-_VARIANTS = ("none", "gaussian", "adversarial", "stackelberg", "jacobian")
-
-
-class _EpochClock:
-    """A logger: notes the clock when the first metric of each epoch arrives."""
-
-    def __init__(self) -> None:
-        self.ends: dict[int, float] = {}
-
-    def log_scalar(self, name: str, value: float, step: int | None = None) -> None:
-        self.ends.setdefault(step, time.perf_counter())
+# The paper's kuka3 settings, synthetic data and epoch clock of the single-learner benchmark.
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from training_throughput import (
+    ACTION_DIM,
+    LABELS,
+    OBS_DIM,
+    PAPER,
+    RECIPE,
+    VARIANTS,
+    _EpochClock,
+    synthetic_demonstrations,
+)
 
 
 def _members(cfg, normalization, s: int) -> list:
@@ -186,8 +142,8 @@ def main() -> None:
     if args.quick:
         args.samples, args.repeats = 8192, 1
     variants = [v.strip() for v in args.variants.split(",")]
-    if unknown := set(variants) - set(_VARIANTS):
-        parser.error(f"unknown variants {sorted(unknown)}; valid: {list(_VARIANTS)}")
+    if unknown := set(variants) - set(VARIANTS):
+        parser.error(f"unknown variants {sorted(unknown)}; valid: {list(VARIANTS)}")
     torch.set_num_threads(args.threads)
     logging.getLogger("torchrl").setLevel(logging.WARNING)
 
