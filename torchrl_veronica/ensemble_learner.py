@@ -36,7 +36,7 @@ from torch.func import functional_call, stack_module_state, vmap
 
 from ._utils import check_choice
 from .keys import ACTION, OBSERVATION
-from .learner import derive_seed
+from .learner import DIAGNOSTICS, check_training_settings, derive_seed
 from .objectives._smoothness_base import _check_scale
 from .objectives.functional import (
     discrepancy,
@@ -50,8 +50,6 @@ from .objectives.veronica import REGULARIZERS, VeronicaLoss
 
 __all__ = ["EnsembleLearner"]
 
-#: Per-epoch diagnostics recorded next to the ``loss_*`` terms (as in ``PolicyLearner``).
-_DIAGNOSTICS = ("r_adv", "delta_norm", "lipschitz")
 #: Variants whose loss draws δ⁰ (one ``[b, d_x]`` normal draw per minibatch).
 _DRAWS = ("gaussian", "adversarial", "stackelberg")
 
@@ -155,23 +153,12 @@ class EnsembleLearner:
             raise ValueError(f"need one seed per member: {len(self.policies)} policies, {seeds}")
         self.seeds = seeds
         self.logger = logger
-        if int(epochs) < 1:
-            raise ValueError(f"epochs must be >= 1, got {epochs!r}")
-        if not lr > 0:
-            raise ValueError(f"lr must be > 0, got {lr!r}")
-        if weight_decay < 0:
-            raise ValueError(f"weight_decay must be >= 0, got {weight_decay!r}")
-        if grad_clip is not None and not grad_clip > 0:
-            raise ValueError(f"grad_clip must be None or > 0, got {grad_clip!r}")
-        if not 0.0 <= averaging_fraction <= 1.0:
-            raise ValueError(f"averaging_fraction must be in [0, 1], got {averaging_fraction!r}")
-        self.epochs = int(epochs)
+        self.epochs, self.num_averaged_epochs = check_training_settings(
+            epochs, lr, weight_decay, grad_clip, averaging_fraction
+        )
         self.lr = float(lr)
         self.weight_decay = float(weight_decay)
         self.grad_clip = None if grad_clip is None else float(grad_clip)
-        self.num_averaged_epochs = (
-            max(1, round(self.epochs * averaging_fraction)) if averaging_fraction > 0 else 0
-        )
 
         # Validate and complete the hyper-parameters exactly as VeronicaLoss does (same
         # defaults, same "variant does not take X" errors); each scale row as it checks one.
@@ -358,7 +345,7 @@ class EnsembleLearner:
                 grad_norm = self._clip([p.grad for p in leaves], num_members)
                 optimizer.step()
                 keys = [k for k in out if k.startswith("loss_")]
-                keys += [k for k in _DIAGNOSTICS if k in out]
+                keys += [k for k in DIAGNOSTICS if k in out]
                 values = torch.stack([*(out[k].detach() for k in keys), loss.detach(), grad_norm])
                 for k, row in enumerate(values.T.tolist()):
                     for name, v in zip([*keys, "loss", "grad_norm"], row, strict=True):

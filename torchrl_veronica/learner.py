@@ -25,7 +25,13 @@ from tqdm.auto import tqdm
 
 from ._utils import atomic_torch_save, check_finite
 
-__all__ = ["KILL_AFTER_BATCHES_ENV", "PolicyLearner", "derive_seed"]
+__all__ = [
+    "DIAGNOSTICS",
+    "KILL_AFTER_BATCHES_ENV",
+    "PolicyLearner",
+    "check_training_settings",
+    "derive_seed",
+]
 
 #: Testing hook: when set to ``k``, the process SIGKILLs itself after ``k`` optimisation steps.
 KILL_AFTER_BATCHES_ENV = "VERONICA_KILL_AFTER_BATCHES"
@@ -33,13 +39,32 @@ KILL_AFTER_BATCHES_ENV = "VERONICA_KILL_AFTER_BATCHES"
 _BATCHES_THIS_PROCESS = 0
 
 #: Detached loss diagnostics averaged per epoch next to the ``loss_*`` terms (r_adv, ‖δᴷ‖).
-_DIAGNOSTICS = ("r_adv", "delta_norm", "lipschitz")
+DIAGNOSTICS = ("r_adv", "delta_norm", "lipschitz")
 
 
 def derive_seed(seed: int, *parts: Any) -> int:
     """A stable 63-bit seed from ``seed`` and any printable ``parts`` (crc32 based)."""
     text = "/".join(str(p) for p in (seed, *parts))
     return (int(seed) * 1_000_003 + zlib.crc32(text.encode())) % (2**63 - 1)
+
+
+def check_training_settings(
+    epochs, lr, weight_decay, grad_clip, averaging_fraction
+) -> tuple[int, int]:
+    """Validate the AdamW / averaging settings of a policy update; return ``(epochs, number of
+    averaged final epochs)`` (``averaging_fraction`` of the epochs, at least one unless 0)."""
+    if int(epochs) < 1:
+        raise ValueError(f"epochs must be >= 1, got {epochs!r}")
+    if not lr > 0:
+        raise ValueError(f"lr must be > 0, got {lr!r}")
+    if weight_decay < 0:
+        raise ValueError(f"weight_decay must be >= 0, got {weight_decay!r}")
+    if grad_clip is not None and not grad_clip > 0:
+        raise ValueError(f"grad_clip must be None or > 0, got {grad_clip!r}")
+    if not 0.0 <= averaging_fraction <= 1.0:
+        raise ValueError(f"averaging_fraction must be in [0, 1], got {averaging_fraction!r}")
+    epochs = int(epochs)
+    return epochs, (max(1, round(epochs * averaging_fraction)) if averaging_fraction > 0 else 0)
 
 
 def _maybe_kill() -> None:
@@ -87,25 +112,14 @@ class PolicyLearner:
         progress: bool = False,
         seed: int = 0,
     ) -> None:
-        if int(epochs) < 1:
-            raise ValueError(f"epochs must be >= 1, got {epochs!r}")
-        if not lr > 0:
-            raise ValueError(f"lr must be > 0, got {lr!r}")
-        if weight_decay < 0:
-            raise ValueError(f"weight_decay must be >= 0, got {weight_decay!r}")
-        if grad_clip is not None and not grad_clip > 0:
-            raise ValueError(f"grad_clip must be None or > 0, got {grad_clip!r}")
-        if not 0.0 <= averaging_fraction <= 1.0:
-            raise ValueError(f"averaging_fraction must be in [0, 1], got {averaging_fraction!r}")
+        self.epochs, self.num_averaged_epochs = check_training_settings(
+            epochs, lr, weight_decay, grad_clip, averaging_fraction
+        )
         self.policy = policy
         self.loss_module = loss_module
-        self.epochs = int(epochs)
         self.lr = float(lr)
         self.weight_decay = float(weight_decay)
         self.grad_clip = grad_clip
-        self.num_averaged_epochs = (
-            max(1, round(self.epochs * averaging_fraction)) if averaging_fraction > 0 else 0
-        )
         self.logger = logger
         self.checkpoint_path = Path(checkpoint_path) if checkpoint_path is not None else None
         self.progress = progress
@@ -232,7 +246,7 @@ class PolicyLearner:
                     [p.grad for p in self._params if p.grad is not None]
                 )
             optimizer.step()
-            for k in (*keys, *(d for d in _DIAGNOSTICS if d in out.keys())):
+            for k in (*keys, *(d for d in DIAGNOSTICS if d in out.keys())):
                 sums[k] = sums.get(k, 0.0) + float(out[k].detach())
             sums["loss"] = sums.get("loss", 0.0) + float(loss.detach())
             sums["grad_norm"] = sums.get("grad_norm", 0.0) + float(gn)
