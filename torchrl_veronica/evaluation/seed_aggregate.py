@@ -23,6 +23,7 @@ from collections.abc import Mapping
 from pathlib import Path
 
 from .report import _label, format_number, write_report
+from .report import _table as _variant_table
 
 __all__ = [
     "COMPARED_STATS",
@@ -221,16 +222,7 @@ def _pct(x: float) -> str:
 
 
 def _table(aggregate: dict, stat: str, fmt=format_number) -> list[str]:
-    variants = aggregate["variants"]
-    lines = [
-        "| | " + " | ".join(_label(v) for v in variants) + " |",
-        "|---|" + "---|" * len(variants),
-    ]
-    for cond in aggregate["conditions"]:
-        row = aggregate["results"][cond]
-        cells = [_pm(row[v][stat], fmt) if stat in row.get(v, {}) else "—" for v in variants]
-        lines.append(f"| {cond} | " + " | ".join(cells) + " |")
-    return lines
+    return _variant_table(aggregate, lambda e: _pm(e[stat], fmt) if stat in e else "—")
 
 
 def _has(aggregate: dict, stat: str) -> bool:
