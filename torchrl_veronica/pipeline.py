@@ -39,7 +39,7 @@ from tensordict import TensorDict
 from ._utils import atomic_torch_save, atomic_write, seed_everything
 from .config import RecipeConfig, config_to_dict, dump_config, load_config
 from .keys import ACTION, OBSERVATION
-from .learner import PolicyLearner, derive_seed
+from .learner import DIAGNOSTICS, PolicyLearner, derive_seed
 
 __all__ = [
     "build_policy",
@@ -359,11 +359,13 @@ def _run_variant(cfg, task, run_dir: Path, variant: str, shared: dict, progress:
                 "train_loss": epochs[-1]["loss"],
                 "unconverged": dropped,
                 "demonstrations": int(train.batch_size[0]),
-                **{k: v for k, v in epochs[-1].items() if k in ("r_adv", "delta_norm")},
+                **{k: v for k, v in epochs[-1].items() if k in DIAGNOSTICS},
             }
             del buffer
             if cfg.admm.relabel_states and p < cfg.admm.max_iterations:
-                chain["relabeled"], stats = _relabel(cfg, task, teacher, policy, variant, p, extra)
+                chain["relabeled"], stats = _relabel(
+                    cfg, task, teacher, policy, variant, p, extra, demos.get("state")
+                )
                 chain["pending"].update({f"relabel_{k}": v for k, v in stats.items()})
             save("policy_done")
         if chain["stage"] == "policy_done":
@@ -408,8 +410,9 @@ def _run_variant(cfg, task, run_dir: Path, variant: str, shared: dict, progress:
             save("dual_done", iteration=p + 1)
 
 
-def _relabel(cfg, task, teacher, policy, variant: str, p: int, extra):
-    """DAgger stage: relabel policy-visited states with box-DDP; returns the grown extra set."""
+def _relabel(cfg, task, teacher, policy, variant: str, p: int, extra, demo_states):
+    """DAgger stage: relabel policy-visited states with box-DDP; returns the grown extra set
+    (``demo_states [N, T, nx]``: the ADMM demonstrations' states, for the covariate shift)."""
     from .collectors import make_solver
     from .dagger import DaggerRelabeler
 
@@ -422,9 +425,12 @@ def _relabel(cfg, task, teacher, policy, variant: str, p: int, extra):
     gen = torch.Generator().manual_seed(derive_seed(cfg.seed, variant, p, "relabel"))
     torch.manual_seed(derive_seed(cfg.seed, variant, p, "relabel_solve"))
     first_id = teacher.num_trajectories + (0 if extra is None else int(extra.batch_size[0]))
-    states = teacher.demonstrations().get("state").reshape(-1, task.state_dim)
     new, stats = relabeler.relabel(
-        policy, teacher.initial, demo_states=states, generator=gen, first_trajectory_id=first_id
+        policy,
+        teacher.initial,
+        demo_states=demo_states.reshape(-1, task.state_dim),
+        generator=gen,
+        first_trajectory_id=first_id,
     )
     _log(
         f"{variant}: DAgger relabeled {int(stats['relabeled'])} visited states "
@@ -545,7 +551,8 @@ def report_settings(cfg: RecipeConfig) -> dict:
     return {
         "task": f"{cfg.task.name} {cfg.task.options or ''}".strip(),
         "training": (
-            f"seed {cfg.seed}, N = {cfg.task.num_initial_conditions} trajectories, "
+            (f"seeds {list(cfg.seeds)}" if cfg.seeds else f"seed {cfg.seed}")
+            + f", N = {cfg.task.num_initial_conditions} trajectories, "
             f"{cfg.learner.epochs} epochs x at most {cfg.admm.max_iterations} ADMM iterations, "
             f"batch {cfg.learner.batch_size}"
             + (
@@ -603,11 +610,7 @@ def _write_seed_report(cfg: RecipeConfig, out_dir: Path, seed_dirs: dict) -> dic
 
     reports = {s: json.loads((d / "report.json").read_text()) for s, d in seed_dirs.items()}
     aggregate = aggregate_seed_reports(reports)
-    settings = report_settings(cfg)
-    settings["training"] = settings["training"].replace(
-        f"seed {cfg.seed},", f"seeds {list(cfg.seeds)},"
-    )
-    aggregate["settings"] = settings
+    aggregate["settings"] = report_settings(cfg)
     write_seed_report(aggregate, out_dir)
     return aggregate
 
