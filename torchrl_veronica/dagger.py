@@ -19,6 +19,7 @@ from tensordict import TensorDict
 from . import keys
 from .collectors import rollout
 from .envs import TorchTaskEnv
+from .modules import standardization_stats
 from .teacher.demonstrations import trajectory_demonstrations
 
 __all__ = ["DaggerRelabeler", "covariate_shift"]
@@ -114,9 +115,9 @@ class DaggerRelabeler:
         goal = initial.get(keys.GOAL).unsqueeze(1).expand(n, k, -1).reshape(n * k, -1)
         stats: dict[str, float] = {}
         if demo_states is not None:
-            scale = demo_states.std(0).clamp_min(1e-3)
+            _, scale = standardization_stats(demo_states)  # the policy's own input units
             visited = states[:, 1:].reshape(-1, states.shape[-1])
-            shift = covariate_shift(visited.double(), demo_states.double(), scale.double())
+            shift = covariate_shift(visited.double(), demo_states.double(), scale)
             stats["shift_median"] = float(shift.median())
             stats["shift_p90"] = float(torch.quantile(shift, 0.9))
         finite = torch.isfinite(x0).all(-1)
