@@ -1,4 +1,4 @@
-# Quick demo (README's first command, 2-3 min on a 2-core CPU): KUKA iiwa 3-DOF reaching, the
+# Quick demo (README's first command, 1-2 min on a 2-core CPU): KUKA iiwa 3-DOF reaching, the
 # paper's four variants, 128 demonstrations, evaluated in PyBullet on 100 held-out starts.
 #   veronica train recipes/quick.yaml [--run-dir DIR] [key=value ...]
 #
