@@ -302,3 +302,24 @@ def test_policies_of_a_run_from_before_normalization_still_load(reference_run, t
     obs = torch.randn(5, task.obs_dim, dtype=task.dtype)
     td = TensorDict(observation=obs, batch_size=[5])
     torch.testing.assert_close(loaded(td.clone())["action"], plain(td.clone())["action"])
+
+
+def test_stage_timings_cover_every_stage_within_the_run_time(reference_run):
+    from torchrl_veronica.pipeline import stage_timings
+
+    t = stage_timings(reference_run)
+    raw = json.loads((reference_run / "timings.json").read_text())
+    for v in VARIANTS:
+        # iteration 1 starts from the shared first solve; iteration 2 re-solves the TO
+        assert raw[v]["1"].keys() == {"policy", "primal_pl", "dual"}
+        assert raw[v]["2"].keys() == {"primal_to", "policy", "primal_pl", "dual"}
+        assert t[v]["iterations"] == 2
+        assert t[v]["policy"] == pytest.approx(raw[v]["1"]["policy"] + raw[v]["2"]["policy"])
+    stages = [t["first_solve"], t["baseline_solve"], t["evaluation"]]
+    stages += [t[v][s] for v in VARIANTS for s in ("primal_to", "policy", "primal_pl", "dual")]
+    assert all(s > 0 for s in stages)
+    # the stages ran one after the other between config.yaml (written first) and report.json
+    elapsed = (reference_run / "report.json").stat().st_mtime - (
+        reference_run / "config.yaml"
+    ).stat().st_mtime
+    assert sum(stages) <= elapsed

@@ -14,7 +14,8 @@
 
 Run folder: ``config.yaml`` (resolved recipe), ``checkpoints/`` (one atomic file per finished
 stage plus the learner's per-epoch checkpoint), ``demonstrations/``, ``metrics.jsonl`` (one line per
-ADMM iteration and variant: Q_BC, residuals), ``logs/`` (TorchRL CSV logs), ``evaluation.pt``,
+ADMM iteration and variant: Q_BC, residuals), ``timings.json`` (wall seconds per stage,
+:func:`stage_timings`), ``logs/`` (TorchRL CSV logs), ``evaluation.pt``,
 ``report.md``, ``report.json``, ``plots/``.
 
 Resuming: every stage re-seeds torch's RNG from ``(seed, variant, iteration, stage)`` and every
@@ -53,6 +54,7 @@ __all__ = [
     "report_run",
     "report_settings",
     "run_recipe",
+    "stage_timings",
 ]
 
 
@@ -266,7 +268,9 @@ def _initial_stage(cfg: RecipeConfig, task, run_dir: Path) -> dict:
     torch.manual_seed(derive_seed(cfg.seed, "teacher", 0))
     teacher = _make_teacher(cfg, task)
     teacher.reset(initial)
+    started = time.perf_counter()
     solution = teacher.primal_to_update()
+    _record_time(run_dir, started, "first_solve")
     demos, dropped = converged_demonstrations(cfg, teacher)
     state = {
         "initial": initial,
@@ -336,7 +340,9 @@ def _run_variant(cfg, task, run_dir: Path, variant: str, shared: dict, progress:
         seed=derive_seed(cfg.seed, variant),
     )
 
-    def save(stage: str, **extra) -> None:
+    def save(stage: str, started: float | None = None, **extra) -> None:
+        if started is not None:  # wall seconds of the stage just finished
+            _record_time(run_dir, started, variant, str(chain["iteration"]), _STAGE_NAMES[stage])
         chain.update(stage=stage, **extra)
         chain["policy"] = policy.state_dict()
         chain["teacher"] = teacher.state_dict()
@@ -344,10 +350,12 @@ def _run_variant(cfg, task, run_dir: Path, variant: str, shared: dict, progress:
 
     while True:
         p = chain["iteration"]
+        started = time.perf_counter()
         if chain["stage"] == "dual_done":
             torch.manual_seed(derive_seed(cfg.seed, variant, p, "primal_to"))
             teacher.primal_to_update()
-            save("to_done")
+            save("to_done", started)
+            started = time.perf_counter()
         if chain["stage"] == "to_done":
             demos, dropped = converged_demonstrations(cfg, teacher)
             extra = chain.get("relabeled")
@@ -367,12 +375,14 @@ def _run_variant(cfg, task, run_dir: Path, variant: str, shared: dict, progress:
                     cfg, task, teacher, policy, variant, p, extra, demos.get("state")
                 )
                 chain["pending"].update({f"relabel_{k}": v for k, v in stats.items()})
-            save("policy_done")
+            save("policy_done", started)
+            started = time.perf_counter()
         if chain["stage"] == "policy_done":
             torch.manual_seed(derive_seed(cfg.seed, variant, p, "primal_pl"))
             pl = teacher.primal_pl_update(policy)
             chain["pending"]["q_bc_pl"] = float(pl["q_bc"]) if isinstance(pl, dict) else None
-            save("pl_done")
+            save("pl_done", started)
+            started = time.perf_counter()
         if chain["stage"] == "pl_done":
             teacher.dual_update()
             res = teacher.residuals()
@@ -398,6 +408,7 @@ def _run_variant(cfg, task, run_dir: Path, variant: str, shared: dict, progress:
                 f"primal={record.get('residual_primal', float('nan')):.3e} "
                 f"dual={record.get('residual_dual', float('nan')):.3e}"
             )
+            _record_time(run_dir, started, variant, str(p), "dual")
             stop = chain["since_best"] >= cfg.admm.patience or p >= cfg.admm.max_iterations
             if stop:
                 final = {
@@ -408,6 +419,55 @@ def _run_variant(cfg, task, run_dir: Path, variant: str, shared: dict, progress:
                 atomic_torch_save(final, final_path)
                 return final
             save("dual_done", iteration=p + 1)
+
+
+#: Names of the ADMM stages in ``timings.json``, by the chain stage that marks them finished.
+_STAGE_NAMES = {
+    "to_done": "primal_to",
+    "policy_done": "policy",
+    "pl_done": "primal_pl",
+}
+
+
+def _record_time(run_dir: Path, started: float, *path: str) -> None:
+    """Store ``perf_counter() - started`` at ``path`` in ``RUN/timings.json`` (atomic).
+
+    Kept apart from ``metrics.jsonl`` so that a resumed run's metrics stay identical to an
+    uninterrupted run's; a stage resumed after a kill records only its last attempt.
+    """
+    seconds = time.perf_counter() - started
+    file = run_dir / "timings.json"
+    timings = json.loads(file.read_text()) if file.is_file() else {}
+    node = timings
+    for key in path[:-1]:
+        node = node.setdefault(key, {})
+    node[path[-1]] = seconds
+    text = json.dumps(timings, indent=1) + "\n"
+    atomic_write(file, lambda q: q.write_text(text))
+
+
+def stage_timings(run_dir: str | os.PathLike) -> dict:
+    """Wall seconds per stage of a run, from ``RUN/timings.json`` (paper Algorithm 1's stages).
+
+    Returns ``first_solve`` (the shared first primal TO update), per variant the sums over its
+    ADMM iterations of ``primal_to``, ``policy`` (the learner's epochs, and DAgger when on),
+    ``primal_pl`` and ``dual`` with ``iterations`` (how many), then ``baseline_solve`` and
+    ``evaluation`` (every variant under every condition in PyBullet, with the baseline's
+    replay), as far as they were recorded.
+    """
+    file = Path(run_dir) / "timings.json"
+    timings = json.loads(file.read_text()) if file.is_file() else {}
+    out: dict = {}
+    for key, value in timings.items():
+        if not isinstance(value, dict):
+            out[key] = value
+            continue
+        per = {"iterations": len(value)}
+        for stages in value.values():
+            for stage, seconds in stages.items():
+                per[stage] = per.get(stage, 0.0) + seconds
+        out[key] = per
+    return out
 
 
 def _relabel(cfg, task, teacher, policy, variant: str, p: int, extra, demo_states):
@@ -531,10 +591,15 @@ def evaluate_run(
     else:
         _log(f"evaluation: TO baseline on {ev.num_initial_conditions} held-out problems")
         torch.manual_seed(derive_seed(ev.seed, "baseline_solve"))
+        started = time.perf_counter()
         baseline = solve_baseline(task, initial, cfg.teacher)
         atomic_torch_save(baseline, base_path)
+        _record_time(base_path.parents[1], started, "baseline_solve")
     _log(f"evaluation: {len(policies)} variants x {len(ev.conditions)} conditions in PyBullet")
+    started = time.perf_counter()
     results = evaluate_policies(task, policies, initial, ev, baseline=baseline, progress=progress)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    _record_time(out_dir, started, "evaluation")
     if overrides:
         dump_config(cfg, out_dir / "config.yaml")
         atomic_torch_save(results, out_dir / "evaluation.pt")
