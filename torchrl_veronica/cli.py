@@ -5,7 +5,9 @@
 evaluation of a trained run and rewrites its report (``veronica evaluate RUN_DIR
 evaluation.sensor_noise_zeta=0.05`` evaluates under other settings into
 ``RUN_DIR/evaluations/sensor_noise_zeta=0.05/``); ``veronica report RUN_DIR`` rewrites
-``report.md``, ``report.json`` and ``plots/`` from the saved evaluation.
+``report.md``, ``report.json`` and ``plots/`` from the saved evaluation; ``veronica report --compare
+RUN [RUN ...] [--out compare.md]`` tabulates the median task error of several finished runs by
+task (paper Table 2, :mod:`torchrl_veronica.evaluation.compare`).
 
 Examples:
     >>> main(["train", "no_such_recipe.yaml"])
@@ -50,8 +52,20 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("run_dir")
     ev.add_argument("overrides", nargs="*", metavar="evaluation.key=value")
     ev.add_argument("--no-progress", action="store_true", help="hide progress output")
-    rep = sub.add_parser("report", help="rewrite report.md/report.json/plots of a run")
-    rep.add_argument("run_dir")
+    rep = sub.add_parser(
+        "report",
+        help="rewrite report.md/report.json/plots of a run; with --compare RUN [RUN ...], the "
+        "median task error of several finished runs in one table (paper Table 2)",
+    )
+    rep.add_argument("run_dir", nargs="?", default=None)
+    rep.add_argument(
+        "--compare", nargs="+", metavar="RUN", default=None, help="finished runs to tabulate"
+    )
+    rep.add_argument(
+        "--out",
+        default="compare.md",
+        help="with --compare: the Markdown file (the JSON goes beside it; default compare.md)",
+    )
     return parser
 
 
@@ -85,7 +99,21 @@ def main(argv: Sequence[str] | None = None) -> int:
             )
             if not args.overrides:
                 pipeline.report_run(args.run_dir)
+        elif args.compare is not None:
+            if args.run_dir is not None:
+                raise ValueError(
+                    f"give either RUN_DIR or --compare RUN [RUN ...], not both "
+                    f"(got RUN_DIR {args.run_dir!r})"
+                )
+            from .evaluation.compare import compare_runs, render_compare_markdown, write_compare
+
+            comparison = compare_runs(args.compare)
+            md, js = write_compare(comparison, args.out)
+            print(render_compare_markdown(comparison), end="")
+            print(f"written: {md}, {js}", file=sys.stderr)
         else:
+            if args.run_dir is None:
+                raise ValueError("veronica report needs RUN_DIR (or --compare RUN [RUN ...])")
             pipeline.report_run(args.run_dir)
     except (FileNotFoundError, FileExistsError, ValueError, KeyError) as err:
         msg = err.args[0] if isinstance(err, KeyError) and err.args else err
