@@ -8,7 +8,7 @@ import pytest
 import torch
 from torch.func import jacrev
 
-from torchrl_veronica.systems import KukaIiwa, RigidBodyModel
+from torchrl_veronica.systems import KukaIiwa, RigidBodyModel, rnea_derivatives
 
 DATA = pybullet_data.getDataPath()
 KUKA = os.path.join(DATA, "kuka_iiwa", "model.urdf")
@@ -413,5 +413,8 @@ def test_branching_tree_matches_pybullet_and_finite_differences(tmp_path, bullet
     torch.testing.assert_close(d_q, ref_q, rtol=1e-7, atol=1e-7)
     torch.testing.assert_close(d_qd, ref_v, rtol=1e-7, atol=1e-7)
     # the world-frame mass matrix of linearize equals the CRBA one
-    t = model._world_terms(qt.T.contiguous(), qdt.T.contiguous(), model._params(qt))
-    torch.testing.assert_close(model._world_mass_matrix(t).permute(2, 0, 1), model.mass_matrix(qt))
+    t = rnea_derivatives.world_terms(
+        model, qt.T.contiguous(), qdt.T.contiguous(), model._params(qt)
+    )
+    h_world = rnea_derivatives.world_mass_matrix(model, t)
+    torch.testing.assert_close(h_world.permute(2, 0, 1), model.mass_matrix(qt))

@@ -11,8 +11,11 @@ from collections.abc import Sequence
 
 import torch
 
+from .cholesky import _spd_solve
+from .crba import forward_dynamics
 from .dynamics import Dynamics
-from .rigid_body_model import RigidBodyModel, _spd_solve
+from .rigid_body_model import RigidBodyModel
+from .rnea_derivatives import forward_dynamics_derivatives
 
 
 class RigidBodyDynamics(Dynamics):
@@ -121,7 +124,7 @@ class RigidBodyDynamics(Dynamics):
             tau = uc
         else:  # B u, [nq, N]
             tau = torch.matmul(self._actuation_for(xc), uc)
-        qdd = model._forward_dynamics(xc[:nq], xc[nq:], tau, prm)  # [N, nq]
+        qdd = forward_dynamics(model, xc[:nq], xc[nq:], tau, prm)  # [N, nq]
         qd_next = torch.add(xf[:, nq:], qdd, alpha=self.dt)
         q_next = torch.add(xf[:, :nq], qd_next, alpha=self.dt)
         return torch.cat([q_next, qd_next], -1).reshape(*batch, self.state_dim)
@@ -178,7 +181,7 @@ class RigidBodyDynamics(Dynamics):
         tau = self.joint_torques(u).transpose(0, 1)
         prm = model._params(q)
         # one world-frame pass: H, b, q̈ and the RNEA partials at q̈ ([nq, nq, N] each)
-        _, factor, d_q, d_qd = model._forward_dynamics_derivatives(q, qd, tau, prm)
+        _, factor, d_q, d_qd = forward_dynamics_derivatives(model, q, qd, tau, prm)
         damping = prm["damping"].squeeze(-1)
         d_damp = torch.cat(
             [torch.zeros(nq, nq, dtype=x.dtype, device=x.device), torch.diag(damping)]

@@ -18,7 +18,8 @@ import xml.etree.ElementTree as ET
 import numpy as np
 
 from .._utils import check_nonnegative, check_positive
-from .rigid_body_model import RigidBodyModel, _axis_angle_matrix, _rpy_matrix
+from .rigid_body_model import RigidBodyModel
+from .urdf_parser import _axis_angle_matrix, _rpy_matrix
 
 PAYLOAD_LINK_NAME = "veronica_payload"
 
