@@ -16,8 +16,8 @@ from tensordict import TensorDict
 
 from .. import keys
 from .._utils import check_choice, check_nonnegative, check_positive
-from ..systems.dynamics import Dynamics
 from .box_qp import box_qp
+from .dynamics_contract import check_dynamics, linearize
 from .quadratic_cost import QuadraticCost
 
 __all__ = ["BoxDDP"]
@@ -30,8 +30,12 @@ class BoxDDP:
     """Control-limited iterative LQR/DDP over a batch of problems.
 
     Args:
-        dynamics: batched differentiable :class:`~torchrl_veronica.systems.Dynamics`; its dtype
-            and device are used for all computations.
+        dynamics: any batched differentiable dynamics: ``step(x [N, nx], u [N, nu])``,
+            ``state_dim``, ``control_dim`` and control limits (attributes ``control_low``/
+            ``control_high`` or the arguments below); ``linearize(x, u)`` is used if present,
+            else autograd through ``step`` (see :mod:`.dynamics_contract`). A
+            :class:`~torchrl_veronica.systems.Dynamics` is one. The dtype and device of its
+            ``control_low`` (else of the given limits) are used for all computations.
         cost: :class:`QuadraticCost`.
         horizon: number of control steps ``T``.
         control_low, control_high: ``[nu]`` bounds (default: the dynamics' limits; may be inf).
@@ -67,11 +71,9 @@ class BoxDDP:
             DDP iterations, which then optimize the cost as usual.
 
     Examples:
-        >>> class Int(Dynamics):
-        ...     def __init__(self):
-        ...         super().__init__(state_dim=1, control_dim=1, dt=1.0,
-        ...                          control_low=torch.tensor([-1.0]),
-        ...                          control_high=torch.tensor([1.0]))
+        >>> class Int:  # any object with step, state_dim, control_dim and limits
+        ...     state_dim, control_dim = 1, 1
+        ...     control_low, control_high = torch.tensor([-1.0]), torch.tensor([1.0])
         ...     def step(self, x, u):
         ...         return x + u
         >>> ddp = BoxDDP(Int(), QuadraticCost([1.0], [0.1], [1.0]), 5)
@@ -82,7 +84,7 @@ class BoxDDP:
 
     def __init__(
         self,
-        dynamics: Dynamics,
+        dynamics,
         cost: QuadraticCost,
         horizon: int,
         *,
@@ -104,8 +106,7 @@ class BoxDDP:
         box_gains: str = "after_full_step",
         warm_start: Callable[[torch.Tensor, torch.Tensor | None], torch.Tensor] | None = None,
     ) -> None:
-        if not isinstance(dynamics, Dynamics):
-            raise ValueError(f"dynamics must be a Dynamics, got {type(dynamics).__name__}")
+        low, high, self._ref = check_dynamics(dynamics, control_low, control_high)
         if not isinstance(cost, QuadraticCost):
             raise ValueError(f"cost must be a QuadraticCost, got {type(cost).__name__}")
         if cost.state_dim != dynamics.state_dim or cost.control_dim != dynamics.control_dim:
@@ -148,34 +149,27 @@ class BoxDDP:
                 f"warm_start must be callable or None, got {type(warm_start).__name__}"
             )
         self.warm_start = warm_start
-        ref = dynamics.control_low
-        low = dynamics.control_low if control_low is None else torch.as_tensor(control_low)
-        high = dynamics.control_high if control_high is None else torch.as_tensor(control_high)
-        low = low.to(ref).reshape(-1)
-        high = high.to(ref).reshape(-1)
-        if low.shape != (dynamics.control_dim,) or high.shape != (dynamics.control_dim,):
-            raise ValueError(
-                f"control_low/high must have shape ({dynamics.control_dim},), "
-                f"got {tuple(low.shape)} and {tuple(high.shape)}"
-            )
-        if bool((low > high).any()):
-            raise ValueError("control_low must be <= control_high")
         self.control_low = low
         self.control_high = high
 
     # ------------------------------------------------------------------ helpers
     @property
+    def _reference(self) -> torch.Tensor:
+        # the dynamics' own limits when it has them (followed through .double() / .to(device))
+        own = getattr(self.dynamics, "control_low", None)
+        return own if isinstance(own, torch.Tensor) and own.is_floating_point() else self._ref
+
+    @property
     def dtype(self) -> torch.dtype:
-        return self.dynamics.control_low.dtype
+        return self._reference.dtype
 
     @property
     def device(self) -> torch.device:
-        return self.dynamics.control_low.device
+        return self._reference.device
 
     def _bounds(self):
-        return self.control_low.to(self.dynamics.control_low), self.control_high.to(
-            self.dynamics.control_low
-        )
+        ref = self._reference
+        return self.control_low.to(ref), self.control_high.to(ref)
 
     def _clamp(self, u):
         low, high = self._bounds()
@@ -381,7 +375,7 @@ class BoxDDP:
             iterations[idx] += 1
             Xa, Ua, Ja, mua = X[idx], U[idx], J[idx], mu[idx]
             with torch.enable_grad():
-                fx, fu = dyn.linearize(Xa[:, :-1], Ua)
+                fx, fu = linearize(dyn, Xa[:, :-1], Ua)
             fx, fu = fx.detach(), fu.detach()
             ga, xra, ura = sub(goal, idx), sub(x_ref, idx), sub(u_ref, idx)
             boxa = boxed[idx]
