@@ -1,3 +1,6 @@
+import tempfile
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -159,3 +162,41 @@ def test_baseline_tracks_ddp_solution_in_pybullet():
     assert (res["baseline"]["task_error"] < 5e-3).all(), res["baseline"]["task_error"]
     open_loop = evaluate_policies(task, {}, init, cfg, baseline=sol.select("action", "cost"))
     assert (open_loop["baseline"]["task_error"] > 1e-2).any()
+
+
+def test_grasp_traces_set_the_flag_and_match_the_switched_model():
+    """Same start without and with the 5 kg object: the policy sees the flag, PyBullet carries
+    the payload where it is set, and both runs follow the torch grasp-switched model."""
+    from torchrl_veronica.collectors import grasp_traces
+    from torchrl_veronica.evaluation import plot_grasp_torques
+
+    task = make_task("kuka_pick_place", horizon=20)
+    start = task.sample(1, generator=torch.Generator().manual_seed(3))
+    flag = task.bullet.flag_index
+    obs_flag = task.obs_dim - 1  # policy input [q, q̇, q_goal, flag]
+    lin = torch.nn.Linear(task.obs_dim, task.control_dim).to(task.dtype)
+    with torch.no_grad():  # u = 2·flag + 1 N m on every joint (the arm sags under gravity)
+        lin.weight.zero_()
+        lin.weight[:, obs_flag] = 2.0
+        lin.bias.fill_(1.0)
+    pol = TensorDictModule(lin, ["observation"], ["action"])
+    out = grasp_traces(task, {"none": pol}, start, EvaluationConfig(seed=1))
+    free, loaded = out["none"]["free"], out["none"]["loaded"]
+    assert torch.all(free["action"] == 1.0) and torch.all(loaded["action"] == 3.0)
+    for name, tr, value in (("free", free, 0.0), ("loaded", loaded, 1.0)):
+        x = start["state"].clone()
+        x[:, flag] = value
+        want = [x]
+        for t in range(task.horizon):
+            x = task.dynamics.step(x, tr["action"][t : t + 1].to(x))
+            want.append(x)
+        want = torch.cat(want, 0)
+        assert torch.all(tr["state"][:, flag] == value), name
+        err = (tr["state"].double() - want.double()).abs().max().item()
+        assert err < 1e-5, (name, err)
+    # the payload changes the motion
+    assert (free["state"][-1, :3] - loaded["state"][-1, :3]).abs().max() > 1e-2
+    path = plot_grasp_torques(out, Path(tempfile.mkdtemp()) / "grasp.png")
+    assert path.stat().st_size > 0
+    with pytest.raises(ValueError, match="TensorDict\\[1\\]"):
+        grasp_traces(task, {"none": pol}, task.sample(2), EvaluationConfig())

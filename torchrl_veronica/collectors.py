@@ -32,6 +32,7 @@ __all__ = [
     "OpenLoopPolicy",
     "TrackingPolicy",
     "evaluate_policies",
+    "grasp_traces",
     "make_condition_env",
     "make_solver",
     "rollout",
@@ -207,7 +208,8 @@ def evaluate_policies(
     Returns:
         ``{"baseline": metrics, "rollouts": {condition: {variant: metrics}},
         "traces": {name: {"state", "action"}}}`` with per-rollout metrics ``[B]``; traces are
-        the undisturbed rollouts of initial condition ``cfg.plot_index``.
+        the undisturbed rollouts of initial condition ``cfg.plot_index``. Tasks with a grasp
+        flag (pick-and-place) add ``"grasp_traces"`` (:func:`grasp_traces`).
     """
     num = initial.batch_size[0]
     steps = task.horizon
@@ -253,4 +255,47 @@ def evaluate_policies(
                 }
         finally:
             env.close()
+    if getattr(task.bullet, "flag_index", None) is not None:
+        results["grasp_traces"] = grasp_traces(task, policies, initial[idx : idx + 1], cfg)
     return results
+
+
+def grasp_traces(task, policies: Mapping[str, torch.nn.Module], start: TensorDict, cfg):
+    """Each policy from one start, without and with the object (paper Fig. pick_and_place).
+
+    The start's grasp flag is set to 0 and to 1 and both are rolled out together (undisturbed
+    PyBullet, the 5 kg payload attached where the flag is 1).
+
+    Args:
+        task: a task whose state carries a grasp flag at ``task.bullet.flag_index``.
+        policies: ``{variant: TensorDictModule}``.
+        start: TensorDict[1] with ``"state"``, ``"goal"``.
+        cfg: evaluation settings (its seed).
+
+    Returns:
+        ``{variant: {"free": {"state", "action"}, "loaded": {"state", "action"}}}`` with
+        ``state [T+1, nx]`` and ``action [T, nu]``.
+    """
+    flag = task.bullet.flag_index
+    if flag is None:
+        raise ValueError(f"task {task.name!r} has no grasp flag (task.bullet.flag_index is None)")
+    if start.batch_size != torch.Size([1]):
+        raise ValueError(f"start must be a TensorDict[1], got batch size {start.batch_size}")
+    pair = torch.cat([start, start], 0).select(STATE, GOAL).clone()
+    state = pair.get(STATE).clone()
+    state[:, flag] = torch.tensor([0.0, 1.0], dtype=state.dtype)
+    pair.set(STATE, state)
+    out = {}
+    env = make_condition_env(task, 2, "undisturbed", cfg)
+    try:
+        for variant, policy in policies.items():
+            torch.manual_seed(derive_seed(cfg.seed, "grasp"))
+            policy.eval()
+            m = rollout_metrics(task, rollout(env, policy, pair, task.horizon))
+            out[variant] = {
+                name: {"state": m["states"][k], "action": m["actions"][k]}
+                for k, name in enumerate(("free", "loaded"))
+            }
+    finally:
+        env.close()
+    return out

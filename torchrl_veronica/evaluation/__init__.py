@@ -9,7 +9,13 @@ from .metrics import (
     total_variation,
     unstable_mask,
 )
-from .plots import make_plots, plot_controls, plot_cost_percentiles, plot_qbc
+from .plots import (
+    make_plots,
+    plot_controls,
+    plot_cost_percentiles,
+    plot_grasp_torques,
+    plot_qbc,
+)
 from .report import build_report, format_number, render_markdown, write_report
 from .seed_aggregate import (
     COMPARED_STATS,
@@ -32,6 +38,7 @@ __all__ = [
     "percentile_curve",
     "plot_controls",
     "plot_cost_percentiles",
+    "plot_grasp_torques",
     "plot_qbc",
     "render_markdown",
     "render_seed_markdown",

@@ -17,7 +17,13 @@ import torch
 
 from .metrics import percentile_curve
 
-__all__ = ["make_plots", "plot_controls", "plot_cost_percentiles", "plot_qbc"]
+__all__ = [
+    "make_plots",
+    "plot_controls",
+    "plot_cost_percentiles",
+    "plot_grasp_torques",
+    "plot_qbc",
+]
 
 
 def _label(variant: str) -> str:
@@ -81,6 +87,27 @@ def plot_controls(traces: dict, path: str | os.PathLike, *, joint_index: int = 0
     return _save(fig, path)
 
 
+def plot_grasp_torques(grasp_traces: dict, path: str | os.PathLike) -> Path:
+    """Each policy's torques vs time from one start, without and with the grasped object
+    (solid: free arm, dashed: holding it), one row per joint (paper Fig. pick_and_place)."""
+    first = next(iter(grasp_traces.values()))
+    nu = torch.as_tensor(first["free"]["action"]).shape[-1]
+    fig, axes = plt.subplots(nu, 1, figsize=(6, 2.6 * nu), squeeze=False, sharex=True)
+    for k, (variant, tr) in enumerate(grasp_traces.items()):
+        color = f"C{k}"
+        for name, style in (("free", "-"), ("loaded", "--")):
+            u = torch.as_tensor(tr[name]["action"]).double()
+            for j in range(nu):
+                lab = f"{_label(variant)}, {'no object' if name == 'free' else 'object'}"
+                axes[j][0].plot(u[:, j], style, color=color, label=lab)
+    for j in range(nu):
+        axes[j][0].set_ylabel(f"torque u[{j}] (N m)")
+    axes[-1][0].set_xlabel("time step")
+    axes[0][0].legend(fontsize=6, ncol=2)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
 def plot_qbc(admm_history: dict, path: str | os.PathLike) -> Path:
     """Q_BC vs ADMM iteration, one line per variant (paper Appendix D)."""
     fig, ax = plt.subplots(figsize=(5, 3.5))
@@ -117,4 +144,6 @@ def make_plots(
         )
     if admm_history:
         paths.append(plot_qbc(admm_history, plot_dir / "q_bc.png"))
+    if results.get("grasp_traces"):
+        paths.append(plot_grasp_torques(results["grasp_traces"], plot_dir / "grasp_torques.png"))
     return paths
