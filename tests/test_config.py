@@ -1,5 +1,7 @@
 import pytest
+import torch
 import yaml
+from tensordict import TensorDict
 
 from torchrl_veronica.config import (
     RecipeConfig,
@@ -86,3 +88,53 @@ def test_shipped_recipes_load(name):
     path = Path(__file__).resolve().parents[1] / "recipes" / name
     cfg = load_config(path)
     assert cfg.evaluation.num_initial_conditions == 100
+
+
+# The paper's settings (Appendix C), written out by hand: the recipes must carry them.
+PAPER_SETTINGS = {
+    "kuka5_reach.yaml": dict(
+        task="kuka5_reach", n=5000, obs=15, kind="mlp", hidden=[64, 64, 64], epochs=300,
+        step_size=5e-3, grad_clip=None, unstable=2.0,
+    ),
+    "kuka7_reach.yaml": dict(
+        task="kuka7_reach", n=25000, obs=21, kind="residual_mlp", hidden=[256, 256, 256],
+        epochs=100, step_size=1e-4, grad_clip=1.0, unstable=3.0, horizon=200,
+    ),
+    "kuka_pick_place.yaml": dict(
+        task="kuka_pick_place", n=5000, obs=10, kind="mlp", hidden=[64, 64], epochs=300,
+        step_size=5e-3, grad_clip=None, unstable=2.0, payload=5.0,
+    ),
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("name", sorted(PAPER_SETTINGS))
+def test_paper_recipes_and_their_cpu_companions(name):
+    from pathlib import Path
+
+    from torchrl_veronica.pipeline import build_policy
+    from torchrl_veronica.tasks import make_task
+
+    want = PAPER_SETTINGS[name]
+    root = Path(__file__).resolve().parents[1] / "recipes"
+    full = load_config(root / name)
+    small = load_config(root / name.replace(".yaml", "_cpu.yaml"))
+    for cfg in (full, small):
+        assert cfg.task.name == want["task"]
+        assert (cfg.policy.kind, list(cfg.policy.hidden)) == (want["kind"], want["hidden"])
+        assert (cfg.loss.epsilon, cfg.loss.num_steps, cfg.loss.step_size) == (
+            5e-3, 1, want["step_size"],
+        )  # fmt: skip
+        assert cfg.learner.grad_clip == want["grad_clip"]
+        assert cfg.learner.averaging_fraction == 0.25
+        assert cfg.evaluation.unstable_factor == want["unstable"]
+        assert cfg.evaluation.mass_offset == -0.25
+        task = make_task(cfg.task.name, **cfg.task.options)
+        assert task.obs_dim == want["obs"]
+        assert task.horizon == want.get("horizon", 300)
+        if "payload" in want:
+            assert task.bullet.payload_mass == want["payload"]
+        policy = build_policy(cfg, task)
+        out = policy(TensorDict(observation=torch.zeros(2, task.obs_dim), batch_size=[2]))
+        assert out["action"].shape == (2, task.control_dim)
+    assert (full.task.num_initial_conditions, full.learner.epochs) == (want["n"], want["epochs"])
+    assert small.task.num_initial_conditions < full.task.num_initial_conditions

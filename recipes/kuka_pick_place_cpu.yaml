@@ -1,0 +1,51 @@
+# CPU companion of recipes/kuka_pick_place.yaml (under an hour on a 2-core CPU): the same task,
+# network, losses and evaluation; scaled down: N = 256 trajectories (paper-scale: 5000),
+# 40 epochs averaged over the last 10 (300 / 75), at most 3 ADMM iterations (15), minibatch
+# 512 (256). Measured times: docs/reproduction.md.
+#   veronica train recipes/kuka_pick_place_cpu.yaml --run-dir runs/pick_place_cpu
+seed: 0
+task:
+  name: kuka_pick_place
+  num_initial_conditions: 256
+  options:
+    position_weight: 100.0
+    payload_mass: 5.0
+    grasp_probability: 0.5
+teacher:
+  max_iterations: 100
+  tolerance: 1.0e-6
+  warm_start: true
+admm:
+  rho_x: 10.0
+  rho_u: 1.0
+  max_iterations: 3
+  patience: 1
+policy:
+  kind: mlp
+  hidden: [64, 64]
+  activation: tanh
+  normalize: true
+loss:
+  variants: [none, gaussian, adversarial, stackelberg]
+  alpha: 1.0
+  epsilon: 5.0e-3
+  num_steps: 1
+  step_size: 5.0e-3
+  init_std: 1.0e-3
+  follower: sgd
+learner:
+  epochs: 40
+  batch_size: 512
+  lr: 1.0e-3
+  weight_decay: 1.0e-2
+  grad_clip: null
+  averaging_fraction: 0.25
+  progress: false
+evaluation:
+  num_initial_conditions: 100
+  seed: 10000
+  conditions: [undisturbed, sensor_noise, transition_noise, model_mismatch]
+  sensor_noise_zeta: 0.01
+  transition_noise_zeta: 0.01
+  mass_offset: -0.25
+  plot_joint: 0
