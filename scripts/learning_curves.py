@@ -147,7 +147,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _solve(cfg, task, n: int, seed: int, name: str) -> tuple[TensorDict, int]:
     """Sample ``n`` initial conditions, solve them in one batched box-DDP; drop unconverged."""
-    from torchrl_veronica.collectors import make_solver
+    from torchrl_veronica.teacher import make_solver
 
     gen = torch.Generator().manual_seed(seed)
     initial = task.sample(n, generator=gen)

@@ -4,10 +4,10 @@ import numpy as np
 import torch
 from tensordict.nn import TensorDictModule
 
-from torchrl_veronica.collectors import make_solver
 from torchrl_veronica.config import TeacherConfig
 from torchrl_veronica.dagger import DaggerRelabeler, covariate_shift
 from torchrl_veronica.tasks import make_task
+from torchrl_veronica.teacher import make_solver
 
 
 class _Zero(torch.nn.Module):

@@ -27,6 +27,7 @@ from .config import CONDITIONS, EvaluationConfig, TeacherConfig
 from .evaluation.metrics import cumulative_cost, local_lipschitz, total_variation
 from .keys import ACTION, FEEDBACK_GAIN, GOAL, OBSERVATION, REWARD, STATE
 from .learner import derive_seed
+from .teacher import make_solver
 
 __all__ = [
     "OpenLoopPolicy",
@@ -34,7 +35,6 @@ __all__ = [
     "evaluate_policies",
     "grasp_traces",
     "make_condition_env",
-    "make_solver",
     "rollout",
     "rollout_metrics",
     "solve_baseline",
@@ -157,27 +157,6 @@ def rollout_metrics(task, traj: TensorDict) -> dict[str, torch.Tensor]:
         "states": states,
         "actions": actions,
     }
-
-
-def make_solver(task, cfg: TeacherConfig):
-    """The recipe's :class:`~torchrl_veronica.teacher.BoxDDP` for ``task``: one factory for the
-    ADMM teacher and the open-loop TO baseline, so both solve with the same options."""
-    from .teacher import BoxDDP, QuadraticCost
-
-    warm = getattr(task, "initial_actions", None) if cfg.warm_start else None
-    return BoxDDP(
-        task.dynamics,
-        QuadraticCost(task.Q, task.R, task.Qf),
-        task.horizon,
-        control_low=task.control_low,
-        control_high=task.control_high,
-        max_iterations=cfg.max_iterations,
-        tolerance=cfg.tolerance,
-        mu_init=cfg.mu_init,
-        regularization=cfg.regularization,
-        box_gains=cfg.box_gains,
-        warm_start=warm,
-    )
 
 
 def solve_baseline(task, initial: TensorDict, cfg: TeacherConfig) -> TensorDict:

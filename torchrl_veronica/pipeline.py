@@ -186,8 +186,7 @@ def _make_logger(cfg: RecipeConfig, run_dir: Path, variant: str):
 
 
 def _make_teacher(cfg: RecipeConfig, task):
-    from .collectors import make_solver  # the TO baseline uses the same factory
-    from .teacher import ADMMTeacher
+    from .teacher import ADMMTeacher, make_solver  # the TO baseline uses the same factory
 
     solver = make_solver(task, cfg.teacher)
     return ADMMTeacher(
@@ -473,8 +472,8 @@ def stage_timings(run_dir: str | os.PathLike) -> dict:
 def _relabel(cfg, task, teacher, policy, variant: str, p: int, extra, demo_states):
     """DAgger stage: relabel policy-visited states with box-DDP; returns the grown extra set
     (``demo_states [N, T, nx]``: the ADMM demonstrations' states, for the covariate shift)."""
-    from .collectors import make_solver
     from .dagger import DaggerRelabeler
+    from .teacher import make_solver
 
     relabeler = DaggerRelabeler(
         task,

@@ -1,16 +1,20 @@
-"""Trajectory-optimization teachers: quadratic cost, batched box-DDP and the ADMM teacher."""
+"""Trajectory-optimization teachers: quadratic cost, batched box-DDP, the ADMM teacher and the
+solver factory."""
 
 from .admm_teacher import ADMMTeacher
 from .box_ddp import BoxDDP
 from .box_qp import BoxQPResult, box_qp
 from .demonstrations import trajectory_demonstrations
 from .quadratic_cost import QuadraticCost
+from .solver_factory import SolverSettings, make_solver
 
 __all__ = [
     "ADMMTeacher",
     "BoxDDP",
     "BoxQPResult",
     "QuadraticCost",
+    "SolverSettings",
     "box_qp",
+    "make_solver",
     "trajectory_demonstrations",
 ]

@@ -1,0 +1,60 @@
+"""The solver factory: one :class:`BoxDDP` per task from a recipe's teacher settings.
+
+The ADMM teacher's primal TO update (paper eq. admm_to), the open-loop TO baseline and the DAgger
+relabeller all build their solver here, so they solve with the same options.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+from .box_ddp import BoxDDP
+from .quadratic_cost import QuadraticCost
+
+__all__ = ["SolverSettings", "make_solver"]
+
+
+class SolverSettings(Protocol):
+    """The settings :func:`make_solver` reads (``config.TeacherConfig`` has them all)."""
+
+    max_iterations: int
+    tolerance: float
+    mu_init: float
+    regularization: str
+    box_gains: str
+    warm_start: bool
+
+
+def make_solver(task, settings: SolverSettings) -> BoxDDP:
+    """The box-DDP for ``task`` (its dynamics, ``Q, R, Qf``, horizon and control limits).
+
+    Args:
+        task: a ``Task`` (``tasks.make_task``).
+        settings: ``max_iterations``, ``tolerance``, ``mu_init``, ``regularization``,
+            ``box_gains`` (passed to :class:`BoxDDP`) and ``warm_start``: seed solves without
+            ``u_init`` with the task's ``initial_actions`` heuristic when it has one.
+
+    Examples:
+        >>> from types import SimpleNamespace
+        >>> from torchrl_veronica.tasks import make_task
+        >>> settings = SimpleNamespace(max_iterations=20, tolerance=1e-6, mu_init=1e-9,
+        ...                            regularization="both", box_gains="after_full_step",
+        ...                            warm_start=True)
+        >>> ddp = make_solver(make_task("kuka3_reach", horizon=10), settings)
+        >>> ddp.max_iterations, ddp.warm_start is not None
+        (20, True)
+    """
+    warm = getattr(task, "initial_actions", None) if settings.warm_start else None
+    return BoxDDP(
+        task.dynamics,
+        QuadraticCost(task.Q, task.R, task.Qf),
+        task.horizon,
+        control_low=task.control_low,
+        control_high=task.control_high,
+        max_iterations=settings.max_iterations,
+        tolerance=settings.tolerance,
+        mu_init=settings.mu_init,
+        regularization=settings.regularization,
+        box_gains=settings.box_gains,
+        warm_start=warm,
+    )
