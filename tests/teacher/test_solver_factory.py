@@ -65,5 +65,7 @@ def test_teacher_imports_no_lower_layer():
         f.name: sorted(m for m in _imported_modules(f) if m.split(".")[1] in lower) for f in files
     }
     assert not any(bad.values()), bad
-    # the parser sees relative imports: box_ddp.py imports systems.dynamics
-    assert "torchrl_veronica.systems.dynamics" in _imported_modules(ROOT / "teacher" / "box_ddp.py")
+    # the parser resolves relative imports (``from .box_ddp import BoxDDP``)
+    assert "torchrl_veronica.teacher.box_ddp.BoxDDP" in _imported_modules(
+        ROOT / "teacher" / "solver_factory.py"
+    )
