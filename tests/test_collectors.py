@@ -95,11 +95,6 @@ def test_constant_policy_has_zero_variation_and_mismatch_changes_outcome(task, i
 
 
 def test_noise_conditions_same_draws_for_every_variant(task, initial):
-    pytest.importorskip("torchrl_veronica.envs", reason="envs")
-    from torchrl_veronica import envs
-
-    if not hasattr(envs, "SensorNoise"):
-        pytest.skip("SensorNoise not available yet")
     cfg = EvaluationConfig(
         num_initial_conditions=B,
         conditions=("sensor_noise", "transition_noise"),

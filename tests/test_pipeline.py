@@ -33,17 +33,12 @@ TINY = [
 ]
 
 
-def _conditions():
-    from torchrl_veronica import envs
-
-    if hasattr(envs, "SensorNoise") and hasattr(envs, "TransitionNoise"):
-        return "evaluation.conditions=[undisturbed, sensor_noise, transition_noise, model_mismatch]"
-    return "evaluation.conditions=[undisturbed, model_mismatch]"
+CONDITIONS = "evaluation.conditions=[undisturbed, sensor_noise, transition_noise, model_mismatch]"
 
 
 def _train(run_dir, *extra, env=None):
     cmd = [sys.executable, "-m", "torchrl_veronica.cli", "train", str(RECIPE)]
-    cmd += ["--run-dir", str(run_dir), *TINY, _conditions(), *extra]
+    cmd += ["--run-dir", str(run_dir), *TINY, CONDITIONS, *extra]
     full_env = {**os.environ, "OMP_NUM_THREADS": "1", **(env or {})}
     full_env.pop(KILL_AFTER_BATCHES_ENV, None) if not env else None
     return subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=full_env, cwd=ROOT)
@@ -74,6 +69,8 @@ def test_smoke_run_writes_the_run_folder(reference_run):
     # report.json holds the aggregates of the saved per-rollout metrics (recomputed here)
     report = json.loads((d / "report.json").read_text())
     ev = torch.load(d / "evaluation.pt", weights_only=False)
+    every = ["undisturbed", "sensor_noise", "transition_noise", "model_mismatch"]
+    assert list(report["conditions"]) == every and list(ev["rollouts"]) == every
     base_max = ev["baseline"]["cost"].max().item()
     for cond, per in ev["rollouts"].items():
         for v in VARIANTS:
@@ -128,13 +125,13 @@ def test_kill_mid_epoch_then_resume_equals_uninterrupted(reference_run, tmp_path
 
 def test_run_folder_errors(reference_run, tmp_path):
     with pytest.raises(FileExistsError, match="--resume"):
-        run_recipe(RECIPE, run_dir=reference_run, overrides=[*TINY, _conditions()])
+        run_recipe(RECIPE, run_dir=reference_run, overrides=[*TINY, CONDITIONS])
     with pytest.raises(ValueError, match=r"learner\.epochs"):
         run_recipe(
             RECIPE,
             run_dir=reference_run,
             resume=True,
-            overrides=[*TINY, _conditions(), "learner.epochs=5"],
+            overrides=[*TINY, CONDITIONS, "learner.epochs=5"],
         )
     with pytest.raises(FileNotFoundError, match="cannot resume"):
         run_recipe(RECIPE, run_dir=tmp_path / "fresh", resume=True, overrides=TINY)
@@ -323,3 +320,83 @@ def test_stage_timings_cover_every_stage_within_the_run_time(reference_run):
         reference_run / "config.yaml"
     ).stat().st_mtime
     assert sum(stages) <= elapsed
+
+
+def _same(a, b, where=""):
+    """Nested dicts / lists / TensorDicts of tensors and numbers, bit for bit."""
+    if isinstance(a, torch.Tensor):
+        assert isinstance(b, torch.Tensor) and torch.equal(a, b), where
+    elif hasattr(a, "keys"):
+        assert set(a.keys()) == set(b.keys()), where
+        for k in a.keys():
+            _same(a[k], b[k], f"{where}/{k}")
+    elif isinstance(a, (list, tuple)):
+        assert len(a) == len(b), where
+        for i, (x, y) in enumerate(zip(a, b, strict=True)):
+            _same(x, y, f"{where}[{i}]")
+    else:
+        assert a == b, where
+
+
+def test_kills_in_every_stage_then_resume_equal_uninterrupted(reference_run, tmp_path):
+    """SIGKILLed inside the first TO solve, the demonstrations' dump, the PL update, the dual
+    update, a warm-started TO update, right after a policy update, the TO baseline solve and the
+    evaluation (one kill per process, resumed each time): every resume redoes exactly the
+    stage it lost (no optimisation step, solve or rollout of a saved stage again) and the run
+    ends with the uninterrupted run's checkpoints, metrics, evaluation and report, bit for bit."""
+    run_dir = tmp_path / "killed"
+    log_path = tmp_path / "kills.json"
+    kills = [
+        # (stage:n-th call in that process, what the folder holds after the kill)
+        ("to:1", {"initial": False, "chains": {}}),  # first TO solve, shared by the variants
+        ("dumps:1", {"initial": False, "chains": {}}),  # demonstrations dumped, initial.pt not
+        ("pl:1", {"chains": {"none": "1:policy_done"}}),
+        ("dual:1", {"chains": {"none": "1:pl_done"}}),
+        ("to:1", {"chains": {"none": "2:dual_done"}}),  # warm-started TO of iteration 2
+        ("q_bc:1", {"chains": {"none": "2:to_done"}}),  # policy trained, its stage not saved
+        ("pl:2", {"chains": {"none": "final", "stackelberg": "1:policy_done"}}),
+        ("baseline:1", {"baseline": False, "chains": {"none": "final", "stackelberg": "final"}}),
+        ("rollout:5", {"baseline": True, "evaluation": False, "report": False}),
+    ]
+    cmd = [sys.executable, str(ROOT / "tests" / "kill_resume_driver.py"), str(log_path)]
+    cmd += [spec for spec, _ in kills]
+    cmd += ["--", "train", str(RECIPE), "--run-dir", str(run_dir), *TINY, CONDITIONS]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    env.pop(KILL_AFTER_BATCHES_ENV, None)
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env, cwd=ROOT)
+    assert out.returncode == 0, out.stderr[-3000:]
+    log = json.loads(log_path.read_text())
+    assert [e["spec"] for e in log] == [spec for spec, _ in kills] + [None], out.stderr[-3000:]
+    for entry, (spec, want) in zip(log, kills, strict=False):
+        assert entry["killed"], (spec, out.stderr[-3000:])
+        got = {k: entry["after"][k] for k in want}
+        if "chains" in want:
+            got["chains"] = {v: s for v, s in got["chains"].items() if v in want["chains"]}
+        assert got == want, spec
+    assert log[-1]["exit"] == 0 and log[-1]["after"]["report"], out.stderr[-3000:]
+
+    # Calls over all processes = an uninterrupted run's + the lost call of each kill (the
+    # dump's kill also loses the first TO solve; an evaluation restarts from its first rollout).
+    V, P, C, steps = len(VARIANTS), 2, 4, 4 * 4  # variants, ADMM iterations, conditions, steps
+    want = {"to": 1 + V * (P - 1), "pl": V * P, "dual": V * P, "q_bc": V * P, "dumps": 1}
+    want.update(baseline=1, rollout=1 + V * C, optimisation_steps=V * P * steps)
+    for spec, _ in kills:
+        stage, n = spec.split(":")
+        want[stage] += int(n) if stage == "rollout" else 1
+    want["to"] += 1  # the kill in the dump
+    total = {k: sum(e["calls"][k] for e in log) for k in want}
+    assert total == want
+
+    for name in ("initial.pt", "baseline.pt", *(f"{v}/final.pt" for v in VARIANTS)):
+        _same(
+            torch.load(reference_run / "checkpoints" / name, weights_only=False),
+            torch.load(run_dir / "checkpoints" / name, weights_only=False),
+            name,
+        )
+    _same(
+        torch.load(reference_run / "evaluation.pt", weights_only=False),
+        torch.load(run_dir / "evaluation.pt", weights_only=False),
+        "evaluation.pt",
+    )
+    for name in ("metrics.jsonl", "report.json", "report.md"):
+        assert (run_dir / name).read_text() == (reference_run / name).read_text(), name
