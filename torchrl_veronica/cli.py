@@ -7,7 +7,9 @@ evaluation.sensor_noise_zeta=0.05`` evaluates under other settings into
 ``RUN_DIR/evaluations/sensor_noise_zeta=0.05/``); ``veronica report RUN_DIR`` rewrites
 ``report.md``, ``report.json`` and ``plots/`` from the saved evaluation; ``veronica report --compare
 RUN [RUN ...] [--out compare.md]`` tabulates the median task error of several finished runs by
-task (paper Table 2, :mod:`torchrl_veronica.evaluation.compare`).
+task (paper Table 2, :mod:`torchrl_veronica.evaluation.compare`); ``veronica sweep RECIPE
+loss.epsilon=0,0.005,0.01 [--run-dir DIR] [--resume] [key=value ...]`` trains one run per value
+and compares them (:mod:`torchrl_veronica.sweep`).
 
 Examples:
     >>> main(["train", "no_such_recipe.yaml"])
@@ -52,6 +54,27 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("run_dir")
     ev.add_argument("overrides", nargs="*", metavar="evaluation.key=value")
     ev.add_argument("--no-progress", action="store_true", help="hide progress output")
+    sw = sub.add_parser(
+        "sweep",
+        help="one training per value of one recipe key (key=v1,v2,...), then a table and a "
+        "cost-percentile plot across the values (e.g. loss.epsilon=0,0.005,0.01,0.025,0.05)",
+    )
+    sw.add_argument("recipe", help="recipe YAML file")
+    sw.add_argument(
+        "overrides",
+        nargs="*",
+        metavar="key=value",
+        help="recipe overrides; exactly one of them key=v1,v2,... (the swept key)",
+    )
+    sw.add_argument(
+        "--run-dir",
+        default=None,
+        help="sweep folder (default runs/sweep-<recipe>-<key>-<time>; with --resume, the latest)",
+    )
+    sw.add_argument(
+        "--resume", action="store_true", help="skip finished values, resume the interrupted one"
+    )
+    sw.add_argument("--no-progress", action="store_true", help="hide progress bars")
     rep = sub.add_parser(
         "report",
         help="rewrite report.md/report.json/plots of a run; with --compare RUN [RUN ...], the "
@@ -74,9 +97,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args, extra = parser.parse_known_args(argv)
     flags = [x for x in extra if x.startswith("-")]
-    if flags or (extra and args.command not in ("train", "evaluate")):
+    if flags or (extra and args.command not in ("train", "evaluate", "sweep")):
         parser.error(f"unrecognized arguments: {' '.join(flags or extra)}")
-    if args.command in ("train", "evaluate"):
+    if args.command in ("train", "evaluate", "sweep"):
         args.overrides = [*args.overrides, *extra]  # key=value given after the flags
     logging.getLogger("torchrl").setLevel(logging.WARNING)  # storage-allocation chatter
     from . import pipeline
@@ -93,13 +116,23 @@ def main(argv: Sequence[str] | None = None) -> int:
                 overrides=args.overrides,
                 progress=False if args.no_progress else None,
             )
+        elif args.command == "sweep":
+            from .sweep import run_sweep
+
+            run_sweep(
+                args.recipe,
+                args.overrides,
+                run_dir=args.run_dir,
+                resume=args.resume,
+                progress=False if args.no_progress else None,
+            )
         elif args.command == "evaluate":
             pipeline.evaluate_run(
                 args.run_dir, overrides=args.overrides, progress=not args.no_progress
             )
             if not args.overrides:
                 pipeline.report_run(args.run_dir)
-        elif args.compare is not None:
+        elif args.command == "report" and args.compare is not None:
             if args.run_dir is not None:
                 raise ValueError(
                     f"give either RUN_DIR or --compare RUN [RUN ...], not both "

@@ -43,6 +43,8 @@ from .keys import ACTION, OBSERVATION
 from .learner import DIAGNOSTICS, PolicyLearner, derive_seed
 
 __all__ = [
+    "LOSS_KEYS",
+    "adopt_stages",
     "build_policy",
     "converged_demonstrations",
     "evaluate_run",
@@ -128,27 +130,22 @@ def observation_scale(policy) -> torch.Tensor | None:
     return None
 
 
+_ADVERSARIAL_KEYS = ("alpha", "epsilon", "num_steps", "step_size", "init_std", "follower")
+#: The ``loss.*`` keys each variant's loss takes (the others do not change its training).
+LOSS_KEYS = {
+    "none": (),
+    "gaussian": ("alpha", "init_std"),
+    "jacobian": ("alpha",),
+    "adversarial": _ADVERSARIAL_KEYS,
+    "stackelberg": _ADVERSARIAL_KEYS,
+}
+
+
 def make_loss(cfg: RecipeConfig, policy, variant: str):
     """``VeronicaLoss`` for one variant, with only the hyper-parameters that variant takes."""
     from .objectives import VeronicaLoss
 
-    lo = cfg.loss
-    every = {
-        "alpha": lo.alpha,
-        "epsilon": lo.epsilon,
-        "num_steps": lo.num_steps,
-        "step_size": lo.step_size,
-        "init_std": lo.init_std,
-        "follower": lo.follower,
-    }
-    takes = {
-        "none": (),
-        "gaussian": ("alpha", "init_std"),
-        "jacobian": ("alpha",),
-        "adversarial": tuple(every),
-        "stackelberg": tuple(every),
-    }[variant]
-    kwargs = {k: every[k] for k in takes}
+    kwargs = {k: getattr(cfg.loss, k) for k in LOSS_KEYS[variant]}
     scale = observation_scale(policy)
     if variant != "none" and scale is not None:
         kwargs["observation_scale"] = scale  # ε, σ in the policy's standardized input units
@@ -285,6 +282,107 @@ def _initial_stage(cfg: RecipeConfig, task, run_dir: Path) -> dict:
     buffer.dumps(str(run_dir / "demonstrations" / "initial"))
     atomic_torch_save(state, path)
     return state
+
+
+def stage_settings(cfg: RecipeConfig) -> dict[str, dict | None]:
+    """The recipe settings each shareable stage's result depends on (``run_recipe(share_from=)``).
+
+    ``first_solve`` (training starts + the first primal TO update: ``checkpoints/initial.pt``,
+    ``demonstrations/initial``) depends on the seed, the task, the teacher and ρx, ρu;
+    ``baseline`` (the TO baseline's solve, ``checkpoints/baseline.pt``) on the task's settings,
+    the solver's and the evaluation starts' seed and count; ``variant/<v>`` (its finished ADMM
+    chain, ``checkpoints/<v>/final.pt``) on everything training reads, of ``loss.*`` only the
+    keys :data:`LOSS_KEYS` gives ``v`` (``None``: a variant not known here is never shared).
+    Each stage re-seeds torch from these settings alone, so equal settings give equal results.
+    """
+    d = config_to_dict(cfg)
+    teacher = d["teacher"]
+    learner = {k: v for k, v in d["learner"].items() if k not in ("progress", "logger")}
+    out: dict[str, dict | None] = {
+        "first_solve": {
+            "seed": d["seed"],
+            "task": d["task"],
+            "teacher": teacher,
+            "admm": {k: d["admm"][k] for k in ("rho_x", "rho_u")},
+        },
+        "baseline": {
+            "task": {k: d["task"][k] for k in ("name", "options")},
+            "teacher": {k: v for k, v in teacher.items() if k != "drop_unconverged"},
+            "evaluation": {k: d["evaluation"][k] for k in ("seed", "num_initial_conditions")},
+        },
+    }
+    training = {k: d[k] for k in ("seed", "task", "teacher", "admm", "policy")}
+    for v in cfg.loss.variants:
+        takes = LOSS_KEYS.get(v)
+        out[f"variant/{v}"] = (
+            None
+            if takes is None
+            else {**training, "learner": learner, "loss": {k: d["loss"][k] for k in takes}}
+        )
+    return out
+
+
+def _stage_files(stage: str) -> tuple[str, ...]:
+    if stage == "first_solve":
+        return ("checkpoints/initial.pt", "demonstrations/initial")
+    if stage == "baseline":
+        return ("checkpoints/baseline.pt",)
+    return (f"checkpoints/{stage.split('/', 1)[1]}/final.pt",)
+
+
+def _link_or_copy(src: Path, dst: Path) -> None:
+    """Hard-link (else copy) ``src`` (a file or a folder) to ``dst``, appearing atomically."""
+    import shutil
+    import tempfile
+
+    def one(a, b):
+        try:
+            os.link(a, b)
+        except OSError:
+            shutil.copy2(a, b)
+
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{dst.name}.", dir=dst.parent))
+    try:
+        if src.is_dir():
+            shutil.copytree(src, tmp / "x", copy_function=one)
+        else:
+            one(src, tmp / "x")
+        os.replace(tmp / "x", dst)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def adopt_stages(
+    cfg: RecipeConfig, run_dir: str | os.PathLike, donors: Iterable[str | os.PathLike]
+) -> dict[str, str]:
+    """Link into ``run_dir`` every finished shareable stage (:func:`stage_settings`) that it
+    lacks and a donor run computed under the same settings; return ``{stage: donor}``.
+
+    Checkpoints are replaced atomically, never written into, so the links stay independent.
+    """
+    run_dir = Path(run_dir)
+    mine = stage_settings(cfg)
+    adopted: dict[str, str] = {}
+    for donor in (Path(d) for d in donors):
+        if not (donor / "config.yaml").is_file() or donor.resolve() == run_dir.resolve():
+            continue
+        theirs = stage_settings(load_config(donor / "config.yaml"))
+        for stage, settings in mine.items():
+            files = _stage_files(stage)
+            if settings is None or stage in adopted or theirs.get(stage) != settings:
+                continue
+            if all((run_dir / f).exists() for f in files):
+                continue
+            if not all((donor / f).exists() for f in files):
+                continue
+            for f in files:
+                if not (run_dir / f).exists():
+                    _link_or_copy(donor / f, run_dir / f)
+            adopted[stage] = str(donor)
+    if adopted:
+        _log(f"reused from earlier runs: {adopted}")
+    return adopted
 
 
 def converged_demonstrations(cfg: RecipeConfig, teacher) -> tuple[TensorDict, int]:
@@ -712,8 +810,11 @@ def _seed_dir(run_dir: Path, seed: int) -> Path:
     return run_dir / f"seed{seed}"
 
 
-def _run_seeds(cfg: RecipeConfig, run_dir: Path, resume: bool, progress: bool) -> dict:
+def _run_seeds(
+    cfg: RecipeConfig, run_dir: Path, resume: bool, progress: bool, share_from=()
+) -> dict:
     """One full run per seed in ``RUN/seed<k>/``, then the report across seeds."""
+    share_from = [Path(d) for d in share_from]
     for seed in cfg.seeds:
         sub = _seed_dir(run_dir, seed)
         if resume and (sub / "report.json").is_file():  # written last: this seed is finished
@@ -721,7 +822,13 @@ def _run_seeds(cfg: RecipeConfig, run_dir: Path, resume: bool, progress: bool) -
             continue
         _log(f"seed {seed}: {sub}")
         again = resume and (sub / "config.yaml").is_file()
-        run_recipe(_seed_config(cfg, seed), run_dir=sub, resume=again, progress=progress)
+        run_recipe(
+            _seed_config(cfg, seed),
+            run_dir=sub,
+            resume=again,
+            progress=progress,
+            share_from=[_seed_dir(d, seed) for d in share_from],
+        )
     report = report_run(run_dir, rebuild_seeds=False)
     _log(f"done: {run_dir / 'report.md'}")
     return report
@@ -734,6 +841,7 @@ def run_recipe(
     resume: bool = False,
     overrides: Iterable[str] = (),
     progress: bool | None = None,
+    share_from: Iterable[str | os.PathLike] = (),
 ) -> dict:
     """Train every variant of a recipe, evaluate them and write the report (Algorithm 1).
 
@@ -744,6 +852,9 @@ def run_recipe(
         resume: continue the interrupted run in ``run_dir`` (its ``config.yaml`` must match).
         overrides: ``section.key=value`` strings applied to the recipe.
         progress: progress bars (default: ``learner.progress``).
+        share_from: earlier run folders (of the same seeds' layout) whose finished first
+            teacher solve, TO baseline and variant chains this run reuses where they were
+            computed under the same settings (:func:`adopt_stages`; ``veronica sweep``).
 
     Returns:
         The report dict (also written to ``report.json``).
@@ -769,7 +880,8 @@ def run_recipe(
     cfg = _prepare_run_dir(cfg, run_dir, resume)
     progress = cfg.learner.progress if progress is None else progress
     if cfg.seeds:
-        return _run_seeds(cfg, run_dir, resume, progress)
+        return _run_seeds(cfg, run_dir, resume, progress, share_from)
+    adopt_stages(cfg, run_dir, share_from)
     seed_everything(cfg.seed)
     shared = _initial_stage(cfg, task, run_dir)
     histories = {}
