@@ -61,3 +61,22 @@ def test_console_entry_point_runs():
         timeout=60,
     )
     assert out.returncode == 0 and "train" in out.stdout
+
+
+def test_malformed_recipe_is_one_error_line_with_exit_code_2(tmp_path, capsys):
+    recipe = tmp_path / "broken.yaml"
+    recipe.write_text("task:\n  name: kuka3_reach\nloss:\n  epsilon: [1, 2\nlearner: {}\n")
+    assert main(["train", str(recipe), "--run-dir", str(tmp_path / "r")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err
+    assert err.startswith(f"veronica train: error: recipe {str(recipe)!r}, line 5, column 8: ")
+    assert not (tmp_path / "r").exists()
+
+
+def test_out_of_range_value_fails_before_the_teacher_solve(tmp_path, capsys):
+    recipe = ROOT / "recipes" / "quick.yaml"
+    run = tmp_path / "r"
+    assert main(["train", str(recipe), "loss.epsilon=-1", "--run-dir", str(run)]) == 2
+    err = capsys.readouterr().err
+    assert err == "veronica train: error: loss.epsilon must be a finite number >= 0, got -1.0\n"
+    assert not run.exists()  # nothing was solved or written

@@ -59,7 +59,7 @@ def test_wrong_types_name_the_key():
 def test_bad_values_and_variants():
     with pytest.raises(ValueError, match=r"loss\.variants.*'none'.*got 'sar'"):
         load_config(None, ["loss.variants=[none, sar]"])
-    with pytest.raises(ValueError, match=r"learner\.lr must be > 0"):
+    with pytest.raises(ValueError, match=r"learner\.lr must be a finite number > 0, got 0.0"):
         load_config(None, ["learner.lr=0"])
     with pytest.raises(ValueError, match=r"evaluation\.conditions"):
         load_config(None, ["evaluation.conditions=[windy]"])
@@ -138,3 +138,205 @@ def test_paper_recipes_and_their_cpu_companions(name):
         assert out["action"].shape == (2, task.control_dim)
     assert (full.task.num_initial_conditions, full.learner.epochs) == (want["n"], want["epochs"])
     assert small.task.num_initial_conditions < full.task.num_initial_conditions
+
+
+# ---------------------------------------------------------------- malformed YAML (issue 13)
+# (file text, line, column, problem): positions counted by hand, 1-based as editors show them.
+MALFORMED = [
+    # the flow list opened on line 2 meets "learner:" (col 8 is the colon)
+    ("loss:\n  epsilon: [1, 2\nlearner:\n  epochs: 3\n", 3, 8, "expected ',' or ']'"),
+    # "learner" indented by one space under the "task" mapping
+    ("task:\n  name: kuka3_reach\n learner: 3\n", 3, 2, "expected <block end>"),
+    # a tab cannot indent YAML
+    ("task:\n  name: kuka3_reach\n\tx: 1\n", 3, 1, "found character '\\t'"),
+    # a key given twice (PyYAML would silently keep the last one)
+    ("task:\n  name: kuka3_reach\n  name: cartpole_swingup\n", 3, 3, "key 'name' is given twice"),
+    # an unterminated quoted string runs to the end of the file
+    ("task:\n  name: 'kuka3_reach\n", 3, 1, "found unexpected end of stream"),
+]
+
+
+@pytest.mark.parametrize("text, line, column, problem", MALFORMED)
+def test_malformed_yaml_is_one_line_naming_file_line_and_column(
+    tmp_path, text, line, column, problem
+):
+    path = tmp_path / "bad.yaml"
+    path.write_text(text)
+    with pytest.raises(ValueError) as info:
+        load_config(path)
+    msg = str(info.value)
+    assert "\n" not in msg
+    assert msg.startswith(f"recipe {str(path)!r}, line {line}, column {column}: invalid YAML: ")
+    assert problem in msg
+
+
+def test_recipe_that_is_not_a_mapping(tmp_path):
+    path = tmp_path / "list.yaml"
+    path.write_text("- a\n- b\n")
+    with pytest.raises(ValueError, match=r"list\.yaml' must be a YAML mapping.*got a list"):
+        load_config(path)
+
+
+def test_malformed_override_value_names_the_override():
+    with pytest.raises(ValueError, match=r"^override 'policy\.hidden=\[8,': invalid YAML value"):
+        load_config(None, ["policy.hidden=[8,"])
+
+
+# ------------------------------------------- value ranges, every section (issue 13)
+# (override, the whole expected message): the key as section.key, what is allowed, the value.
+BAD_VALUES = [
+    ("seed=-1", "seed must be an integer in [0, 2**63), got -1"),
+    ("seeds=[0, -3]", "seeds[1] must be an integer in [0, 2**63), got -3"),
+    ("seeds=[1, 2, 1]", "seeds lists [1] more than once, got (1, 2, 1)"),
+    ("task.num_initial_conditions=0", "task.num_initial_conditions must be >= 1, got 0"),
+    (
+        "task.name=moon_lander",
+        "task.name must be one of ['cartpole_swingup', 'kuka3_reach', 'kuka5_reach', "
+        "'kuka7_reach', 'kuka_pick_place'], got 'moon_lander'",
+    ),
+    (
+        "task.options={horizon: -5}",
+        "task.options {'horizon': -5} for task 'kuka3_reach': horizon must be a positive "
+        "integer, got -5",
+    ),
+    ("teacher.max_iterations=0", "teacher.max_iterations must be >= 1, got 0"),
+    ("teacher.tolerance=-1e-6", "teacher.tolerance must be a finite number >= 0, got -1e-06"),
+    ("teacher.mu_init=.nan", "teacher.mu_init must be a finite number >= 0, got nan"),
+    (
+        "teacher.regularization=states",
+        "teacher.regularization must be 'both', 'state' or 'control', got 'states'",
+    ),
+    (
+        "teacher.box_gains=never",
+        "teacher.box_gains must be 'after_full_step' or 'always', got 'never'",
+    ),
+    ("admm.rho_x=0", "admm.rho_x must be a finite number > 0, got 0.0"),
+    ("admm.rho_u=.inf", "admm.rho_u must be a finite number > 0, got inf"),
+    ("admm.pl_lr=-0.01", "admm.pl_lr must be a finite number > 0, got -0.01"),
+    ("admm.pl_tolerance=0", "admm.pl_tolerance must be a finite number > 0, got 0.0"),
+    ("admm.max_iterations=0", "admm.max_iterations must be >= 1, got 0"),
+    ("admm.patience=0", "admm.patience must be >= 1, got 0"),
+    ("admm.pl_max_iterations=-1", "admm.pl_max_iterations must be >= 0, got -1"),
+    ("admm.relabel_states=-2", "admm.relabel_states must be >= 0, got -2"),
+    ("policy.kind=transformer", "policy.kind must be 'mlp' or 'residual_mlp', got 'transformer'"),
+    ("policy.hidden=[8, 0]", "policy.hidden[1] must be a layer size >= 1, got 0"),
+    (
+        "policy.activation=sigmoid",
+        "policy.activation must be 'elu', 'gelu', 'relu', 'silu', 'softplus' or 'tanh', "
+        "got 'sigmoid'",
+    ),
+    (
+        "policy={kind: residual_mlp, hidden: [64, 32]}",
+        "policy.hidden must list >= 2 sizes with hidden[0] == hidden[-1] for policy.kind "
+        "'residual_mlp' (the skip connection), got [64, 32]",
+    ),
+    ("loss.epsilon=-1", "loss.epsilon must be a finite number >= 0, got -1.0"),
+    ("loss.alpha=-0.5", "loss.alpha must be a finite number >= 0, got -0.5"),
+    ("loss.step_size=-5e-3", "loss.step_size must be a finite number >= 0, got -0.005"),
+    ("loss.init_std=.inf", "loss.init_std must be a finite number >= 0, got inf"),
+    ("loss.num_steps=0", "loss.num_steps must be >= 1, got 0"),
+    ("loss.follower=rmsprop", "loss.follower must be 'sgd' or 'adam', got 'rmsprop'"),
+    (
+        "loss.variants=[]",
+        "loss.variants must list at least one of "
+        "['none', 'gaussian', 'adversarial', 'stackelberg', 'jacobian'], got ()",
+    ),
+    (
+        "loss.variants=[none, sar]",
+        "loss.variants[1] must be one of "
+        "['none', 'gaussian', 'adversarial', 'stackelberg', 'jacobian'], got 'sar'",
+    ),
+    (
+        "loss.variants=[none, gaussian, none]",
+        "loss.variants lists ['none'] more than once, got ('none', 'gaussian', 'none')",
+    ),
+    ("learner.epochs=0", "learner.epochs must be >= 1, got 0"),
+    ("learner.batch_size=0", "learner.batch_size must be >= 1, got 0"),
+    ("learner.lr=.nan", "learner.lr must be a finite number > 0, got nan"),
+    ("learner.weight_decay=-0.01", "learner.weight_decay must be a finite number >= 0, got -0.01"),
+    ("learner.grad_clip=0", "learner.grad_clip must be a finite number > 0, got 0.0"),
+    (
+        "learner.averaging_fraction=1.5",
+        "learner.averaging_fraction must be a finite number in [0, 1], got 1.5",
+    ),
+    (
+        "learner.logger=wandb",
+        "learner.logger must be 'csv', 'tensorboard' or 'none', got 'wandb'",
+    ),
+    ("learner.storage=gpu", "learner.storage must be 'memory' or 'disk', got 'gpu'"),
+    (
+        "evaluation.num_initial_conditions=0",
+        "evaluation.num_initial_conditions must be >= 1, got 0",
+    ),
+    ("evaluation.seed=-10", "evaluation.seed must be an integer in [0, 2**63), got -10"),
+    (
+        "evaluation.conditions=[]",
+        "evaluation.conditions must list at least one of "
+        "['undisturbed', 'sensor_noise', 'transition_noise', 'model_mismatch'], got ()",
+    ),
+    (
+        "evaluation.conditions=[windy]",
+        "evaluation.conditions[0] must be one of "
+        "['undisturbed', 'sensor_noise', 'transition_noise', 'model_mismatch'], got 'windy'",
+    ),
+    (
+        "evaluation.conditions=[sensor_noise, sensor_noise]",
+        "evaluation.conditions lists ['sensor_noise'] more than once, "
+        "got ('sensor_noise', 'sensor_noise')",
+    ),
+    (
+        "evaluation.sensor_noise_zeta=-0.01",
+        "evaluation.sensor_noise_zeta must be a finite number >= 0, got -0.01",
+    ),
+    (
+        "evaluation.transition_noise_zeta=.nan",
+        "evaluation.transition_noise_zeta must be a finite number >= 0, got nan",
+    ),
+    ("evaluation.mass_offset=-.inf", "evaluation.mass_offset must be a finite number, got -inf"),
+    (
+        "evaluation.unstable_factor=0",
+        "evaluation.unstable_factor must be a finite number > 0, got 0.0",
+    ),
+    (
+        "evaluation.plot_index=100",
+        "evaluation.plot_index must be in [0, evaluation.num_initial_conditions = 100), got 100",
+    ),
+    ("evaluation.plot_joint=-1", "evaluation.plot_joint must be a state index >= 0, got -1"),
+    # kuka3_reach's state is 3 joint angles + 3 velocities
+    (
+        "evaluation.plot_joint=6",
+        "evaluation.plot_joint must be a state index in [0, 6) for task 'kuka3_reach', got 6",
+    ),
+]
+
+
+@pytest.mark.parametrize("override, message", BAD_VALUES, ids=[b[0] for b in BAD_VALUES])
+def test_out_of_range_values_name_section_key_value_and_range(override, message):
+    import re
+
+    with pytest.raises(ValueError, match=f"^{re.escape(message)}$"):
+        load_config({"task": {"name": "kuka3_reach"}}, [override])
+
+
+@pytest.mark.parametrize(
+    "override",
+    [
+        "loss.epsilon=0",
+        "loss.alpha=0",
+        "loss.init_std=0",
+        "teacher.tolerance=0",
+        "learner.averaging_fraction=1",
+        "learner.weight_decay=0",
+        "evaluation.sensor_noise_zeta=0",
+        "evaluation.mass_offset=-5",
+        "evaluation.plot_joint=5",
+        "evaluation.plot_index=99",
+        "admm.relabel_states=0",
+        "policy={kind: residual_mlp, hidden: [16, 8, 16]}",
+        "policy.activation=relu",
+        "policy.hidden=[]",
+        "seeds=[0, 1, 2]",
+    ],
+)
+def test_boundary_values_are_accepted(override):
+    load_config({"task": {"name": "kuka3_reach"}}, [override])

@@ -3,7 +3,11 @@
 A recipe is a YAML file with the sections ``task``, ``teacher``, ``admm``, ``policy``, ``loss``,
 ``learner``, ``evaluation`` and a top-level ``seed``. Every section is a dataclass; loading
 checks every key and type and fails with a message naming the offending key and listing the valid
-ones. ``key=value`` overrides (dotted keys, YAML-typed values) are applied on top.
+ones, then every value's range or choice (``loss.epsilon must be a finite number >= 0, got -1.0``),
+including those that need the task (its options, ``evaluation.plot_joint`` < its state size), so
+that a bad recipe fails before any teacher solve. A malformed YAML file is one error line naming
+the file, line and column. ``key=value`` overrides (dotted keys, YAML-typed values) are applied on
+top.
 
 Examples:
     >>> cfg = load_config({"task": {"name": "cartpole_swingup"}}, overrides=["learner.epochs=3"])
@@ -76,9 +80,34 @@ _Loader.add_implicit_resolver(
 )
 
 
+def _construct_mapping(loader: _Loader, node: yaml.MappingNode, deep: bool = False) -> dict:
+    """A mapping that refuses a key given twice (PyYAML silently keeps the last one)."""
+    seen: dict = {}
+    for key_node, _ in node.value:
+        key = loader.construct_object(key_node, deep=deep)
+        if key in seen:
+            raise yaml.constructor.ConstructorError(
+                None, None, f"key {key!r} is given twice (first at line {seen[key] + 1})",
+                key_node.start_mark,
+            )  # fmt: skip
+        seen[key] = key_node.start_mark.line
+    return yaml.SafeLoader.construct_mapping(loader, node, deep=deep)
+
+
+_Loader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _construct_mapping)
+
+
 def parse_yaml_value(text: str) -> Any:
-    """Parse one override value as YAML (``3`` → int, ``1e-3`` → float, ``[8, 8]`` → list)."""
-    return yaml.load(text, Loader=_Loader)
+    """Parse one override value as YAML (``3`` → int, ``1e-3`` → float, ``[8, 8]`` → list).
+
+    Raises:
+        ValueError: ``text`` is not valid YAML (the message names the column).
+    """
+    try:
+        return yaml.load(text, Loader=_Loader)
+    except yaml.MarkedYAMLError as err:
+        col = f" at column {err.problem_mark.column + 1}" if err.problem_mark else ""
+        raise ValueError(f"invalid YAML value {text!r}{col}: {err.problem}") from None
 
 
 @dataclass
@@ -348,69 +377,158 @@ def _check(cond: bool, key: str, msg: str, value: Any) -> None:
         raise ValueError(f"{key} {msg}, got {value!r}")
 
 
+#: Seeds go to ``random``, numpy (mod 2**32) and torch generators (int64).
+_SEED_RANGE = "an integer in [0, 2**63)"
+_TEACHER_REGULARIZATION = ("both", "state", "control")
+_BOX_GAINS = ("after_full_step", "always")
+_POLICY_KINDS = ("mlp", "residual_mlp")
+_FOLLOWERS = ("sgd", "adam")
+_LOGGERS = ("csv", "tensorboard", "none")
+_STORAGES = ("memory", "disk")
+
+
+def _choices(names: typing.Iterable[str]) -> str:
+    names = [repr(n) for n in names]
+    return ", ".join(names[:-1]) + f" or {names[-1]}" if len(names) > 1 else names[0]
+
+
+def _number(section: Any, prefix: str, name: str, *, low=None, strict=False, high=None) -> None:
+    """``section.name`` must be a finite number, ``> low`` (``strict``) or ``>= low`` when
+    ``low`` is given, and ``<= high`` when ``high`` is given."""
+    value = getattr(section, name)
+    ok = value == value and abs(value) != float("inf")  # not NaN, not ±inf
+    if low is not None:
+        ok = ok and (value > low if strict else value >= low)
+    ok = ok and (high is None or value <= high)
+    if high is not None:
+        allowed = f" in {'(' if strict else '['}{low}, {high}]"
+    elif low is not None:
+        allowed = f" {'>' if strict else '>='} {low}"
+    else:
+        allowed = ""
+    _check(ok, f"{prefix}.{name}", f"must be a finite number{allowed}", value)
+
+
+def _count(section: Any, prefix: str, name: str, low: int = 1) -> None:
+    _check(
+        getattr(section, name) >= low,
+        f"{prefix}.{name}",
+        f"must be >= {low}",
+        getattr(section, name),
+    )
+
+
+def _choice(section: Any, prefix: str, name: str, allowed: typing.Iterable[str]) -> None:
+    value = getattr(section, name)
+    _check(value in allowed, f"{prefix}.{name}", f"must be {_choices(allowed)}", value)
+
+
+def _entries(key: str, values: tuple, allowed: typing.Iterable[str]) -> None:
+    _check(len(values) >= 1, key, f"must list at least one of {list(allowed)}", values)
+    for i, v in enumerate(values):
+        _check(v in allowed, f"{key}[{i}]", f"must be one of {list(allowed)}", v)
+    dup = sorted({v for v in values if values.count(v) > 1})
+    _check(not dup, key, f"lists {dup} more than once", values)
+
+
+def _seed(key: str, value: int) -> None:
+    _check(0 <= value < 2**63, key, f"must be {_SEED_RANGE}", value)
+
+
 def _validate(cfg: RecipeConfig) -> None:
-    """Value checks that types alone do not catch."""
-    t, a, p, lo, le, ev = cfg.task, cfg.admm, cfg.policy, cfg.loss, cfg.learner, cfg.evaluation
-    _check(t.num_initial_conditions >= 1, "task.num_initial_conditions", "must be >= 1", t)
-    _check(cfg.teacher.max_iterations >= 1, "teacher.max_iterations", "must be >= 1", cfg.teacher)
-    _check(cfg.teacher.mu_init >= 0, "teacher.mu_init", "must be >= 0", cfg.teacher.mu_init)
-    _check(
-        cfg.teacher.regularization in ("both", "state", "control"),
-        "teacher.regularization",
-        "must be 'both', 'state' or 'control'",
-        cfg.teacher.regularization,
-    )
-    _check(
-        cfg.teacher.box_gains in ("after_full_step", "always"),
-        "teacher.box_gains",
-        "must be 'after_full_step' or 'always'",
-        cfg.teacher.box_gains,
-    )
-    for k in ("rho_x", "rho_u"):
-        _check(getattr(a, k) > 0, f"admm.{k}", "must be > 0", getattr(a, k))
-    _check(a.max_iterations >= 1, "admm.max_iterations", "must be >= 1", a.max_iterations)
-    _check(a.patience >= 1, "admm.patience", "must be >= 1", a.patience)
-    _check(a.pl_steps >= 0, "admm.pl_steps", "must be >= 0", a.pl_steps)
-    _check(a.pl_tolerance > 0, "admm.pl_tolerance", "must be > 0", a.pl_tolerance)
-    _check(a.pl_max_iterations >= 0, "admm.pl_max_iterations", "must be >= 0", a.pl_max_iterations)
-    _check(a.relabel_states >= 0, "admm.relabel_states", "must be >= 0", a.relabel_states)
-    _check(len(set(cfg.seeds)) == len(cfg.seeds), "seeds", "has duplicates", cfg.seeds)
-    _check(p.kind in ("mlp", "residual_mlp"), "policy.kind", "must be 'mlp' or 'residual_mlp'", p)
-    _check(all(h >= 1 for h in p.hidden), "policy.hidden", "must hold sizes >= 1", p.hidden)
-    _check(len(lo.variants) >= 1, "loss.variants", "must name at least one variant", lo.variants)
-    for v in lo.variants:
-        _check(v in VARIANTS, "loss.variants", f"entries must be among {list(VARIANTS)}", v)
-    _check(
-        len(set(lo.variants)) == len(lo.variants), "loss.variants", "has duplicates", lo.variants
-    )
-    _check(lo.follower in ("sgd", "adam"), "loss.follower", "must be 'sgd' or 'adam'", lo.follower)
-    _check(lo.num_steps >= 1, "loss.num_steps", "must be >= 1", lo.num_steps)
-    _check(le.epochs >= 1, "learner.epochs", "must be >= 1", le.epochs)
-    _check(le.batch_size >= 1, "learner.batch_size", "must be >= 1", le.batch_size)
-    _check(le.lr > 0, "learner.lr", "must be > 0", le.lr)
-    _check(le.grad_clip is None or le.grad_clip > 0, "learner.grad_clip", "must be > 0", le)
-    _check(
-        0 <= le.averaging_fraction <= 1,
-        "learner.averaging_fraction",
-        "must be in [0, 1]",
-        le.averaging_fraction,
-    )
-    _check(
-        le.logger in ("csv", "tensorboard", "none"),
-        "learner.logger",
-        "must be 'csv', 'tensorboard' or 'none'",
-        le.logger,
-    )
-    _check(le.storage in ("memory", "disk"), "learner.storage", "must be 'memory' or 'disk'", le)
-    _check(ev.num_initial_conditions >= 1, "evaluation.num_initial_conditions", "must be >= 1", ev)
-    for c in ev.conditions:
-        _check(c in CONDITIONS, "evaluation.conditions", f"entries must be among {CONDITIONS}", c)
-    _check(ev.unstable_factor > 0, "evaluation.unstable_factor", "must be > 0", ev.unstable_factor)
+    """Value checks that types alone do not catch, section by section; every error names the
+    key (``section.key``), the value and what is allowed."""
+    _seed("seed", cfg.seed)
+    for i, s in enumerate(cfg.seeds):
+        _seed(f"seeds[{i}]", s)
+    dup = sorted({s for s in cfg.seeds if cfg.seeds.count(s) > 1})
+    _check(not dup, "seeds", f"lists {dup} more than once", cfg.seeds)
+
+    _count(cfg.task, "task", "num_initial_conditions")
+
+    te = cfg.teacher
+    _count(te, "teacher", "max_iterations")
+    _number(te, "teacher", "tolerance", low=0, strict=False)
+    _number(te, "teacher", "mu_init", low=0, strict=False)
+    _choice(te, "teacher", "regularization", _TEACHER_REGULARIZATION)
+    _choice(te, "teacher", "box_gains", _BOX_GAINS)
+
+    a = cfg.admm
+    for name in ("rho_x", "rho_u", "pl_lr", "pl_tolerance"):
+        _number(a, "admm", name, low=0, strict=True)
+    _count(a, "admm", "max_iterations")
+    _count(a, "admm", "patience")
+    for name in ("pl_steps", "pl_max_iterations", "relabel_states"):
+        _count(a, "admm", name, low=0)
+
+    p = cfg.policy
+    _choice(p, "policy", "kind", _POLICY_KINDS)
+    for i, h in enumerate(p.hidden):
+        _check(h >= 1, f"policy.hidden[{i}]", "must be a layer size >= 1", h)
+    if p.kind == "residual_mlp":
+        _check(
+            len(p.hidden) >= 2 and p.hidden[0] == p.hidden[-1],
+            "policy.hidden",
+            "must list >= 2 sizes with hidden[0] == hidden[-1] for policy.kind 'residual_mlp' "
+            "(the skip connection)",
+            list(p.hidden),
+        )
+    from .modules.activations import ACTIVATIONS
+
+    _choice(p, "policy", "activation", sorted(ACTIVATIONS))
+
+    lo = cfg.loss
+    _entries("loss.variants", lo.variants, VARIANTS)
+    for name in ("alpha", "epsilon", "step_size", "init_std"):
+        _number(lo, "loss", name, low=0, strict=False)
+    _count(lo, "loss", "num_steps")
+    _choice(lo, "loss", "follower", _FOLLOWERS)
+
+    le = cfg.learner
+    _count(le, "learner", "epochs")
+    _count(le, "learner", "batch_size")
+    _number(le, "learner", "lr", low=0, strict=True)
+    _number(le, "learner", "weight_decay", low=0, strict=False)
+    if le.grad_clip is not None:
+        _number(le, "learner", "grad_clip", low=0, strict=True)
+    _number(le, "learner", "averaging_fraction", low=0, strict=False, high=1)
+    _choice(le, "learner", "logger", _LOGGERS)
+    _choice(le, "learner", "storage", _STORAGES)
+
+    ev = cfg.evaluation
+    _count(ev, "evaluation", "num_initial_conditions")
+    _seed("evaluation.seed", ev.seed)
+    _entries("evaluation.conditions", ev.conditions, CONDITIONS)
+    for name in ("sensor_noise_zeta", "transition_noise_zeta"):
+        _number(ev, "evaluation", name, low=0, strict=False)
+    _number(ev, "evaluation", "mass_offset")
+    _number(ev, "evaluation", "unstable_factor", low=0, strict=True)
     _check(
         0 <= ev.plot_index < ev.num_initial_conditions,
         "evaluation.plot_index",
-        "must be in [0, num_initial_conditions)",
+        f"must be in [0, evaluation.num_initial_conditions = {ev.num_initial_conditions})",
         ev.plot_index,
+    )
+    _check(ev.plot_joint >= 0, "evaluation.plot_joint", "must be a state index >= 0", ev.plot_joint)
+
+
+def _validate_task(cfg: RecipeConfig) -> None:
+    """The checks that need the task itself (its name, options and state size): the task is
+    built (``make_task``, milliseconds) and thrown away."""
+    from .tasks import TASKS, make_task
+
+    name = cfg.task.name
+    _check(name in TASKS, "task.name", f"must be one of {list(TASKS)}", name)
+    try:
+        task = make_task(name, **cfg.task.options)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"task.options {cfg.task.options!r} for task {name!r}: {err}") from None
+    nx = task.state_dim
+    _check(
+        cfg.evaluation.plot_joint < nx,
+        "evaluation.plot_joint",
+        f"must be a state index in [0, {nx}) for task {name!r}",
+        cfg.evaluation.plot_joint,
     )
 
 
@@ -464,7 +582,11 @@ def apply_overrides(data: dict, overrides: typing.Iterable[str]) -> dict:
         key = key.strip()
         if not key:
             raise ValueError(f"override {item!r} has an empty key")
-        _set_dotted(data, key, parse_yaml_value(text))
+        try:
+            value = parse_yaml_value(text)
+        except ValueError as err:
+            raise ValueError(f"override {item!r}: {err}") from None
+        _set_dotted(data, key, value)
     return data
 
 
@@ -489,14 +611,46 @@ def load_config(
         path = Path(source)
         if not path.is_file():
             raise FileNotFoundError(f"recipe file not found: {str(path)!r}")
-        with open(path) as f:
-            data = yaml.load(f, Loader=_Loader) or {}
-        if not isinstance(data, dict):
-            raise ValueError(f"recipe {str(path)!r} must be a YAML mapping, got {type(data)}")
+        data = _read_yaml(path)
     data = apply_overrides(data, overrides)
     cfg = _build(RecipeConfig, data, "")
     _validate(cfg)
+    _validate_task(cfg)
     return cfg
+
+
+def _yaml_problem(err: yaml.MarkedYAMLError) -> str:
+    """``line L, column C: invalid YAML: <problem> (<context> at line l, column c)``."""
+
+    def at(mark) -> str:
+        return f"line {mark.line + 1}, column {mark.column + 1}"
+
+    mark = err.problem_mark or err.context_mark
+    text = (f"{at(mark)}: " if mark else "") + f"invalid YAML: {err.problem or err.context}"
+    if err.problem and err.context:
+        where = f" at {at(err.context_mark)}" if err.context_mark else ""
+        text += f" ({err.context}{where})"
+    return text
+
+
+def _read_yaml(path: Path) -> dict:
+    """The mapping in a recipe file; a malformed file is one ``ValueError`` line naming the
+    file, line and column (1-based, as editors count) instead of PyYAML's traceback."""
+    try:
+        with open(path) as f:
+            data = yaml.load(f, Loader=_Loader)
+    except yaml.MarkedYAMLError as err:
+        raise ValueError(f"recipe {str(path)!r}, {_yaml_problem(err)}") from None
+    except yaml.YAMLError as err:
+        raise ValueError(f"recipe {str(path)!r}: invalid YAML: {err}") from None
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise ValueError(
+            f"recipe {str(path)!r} must be a YAML mapping of sections, got a "
+            f"{type(data).__name__}: {data!r}"
+        )
+    return data
 
 
 def dump_config(cfg: RecipeConfig, path: str | os.PathLike) -> Path:

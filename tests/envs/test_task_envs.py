@@ -210,8 +210,43 @@ def test_actions_are_clipped_to_the_control_box(cartpole):
     torch.testing.assert_close(env.step(big)["next", "state"], env.step(lim)["next", "state"])
 
 
+@pytest.mark.parametrize("env_cls", [TorchTaskEnv, BulletTaskEnv])
+@pytest.mark.parametrize("size", [3, [3], (3,), torch.Size([3]), torch.tensor(3)])
+def test_batch_size_as_int_list_or_torch_size(cartpole, env_cls, size):
+    env = env_cls(cartpole, size, seed=0)
+    try:
+        assert env.batch_size == torch.Size([3])
+        td = env.rollout(2)
+        assert td["next", "state"].shape == (3, 2, 4)
+    finally:
+        env.close()
+    if env_cls is TorchTaskEnv:  # TorchRL's keyword spelling
+        assert TorchTaskEnv(cartpole, batch_size=torch.Size([3])).batch_size == (3,)
+
+
+@pytest.mark.parametrize("env_cls", [TorchTaskEnv, BulletTaskEnv])
+@pytest.mark.parametrize(
+    "size, shown",
+    [
+        (0, "got 0"),
+        (-2, "got -2"),
+        (2.5, "got 2.5"),
+        (True, "got True"),
+        ("4", "got '4'"),
+        ([], r"got \[\]"),
+        ([2, 3], r"one dimension, got \[2, 3\]"),
+        (torch.Size([2, 3]), r"one dimension, got torch.Size\(\[2, 3\]\)"),
+        ([0], r"got \[0\]"),
+    ],
+)
+def test_bad_batch_size_names_the_value(cartpole, env_cls, size, shown):
+    name = "batch_size" if env_cls is TorchTaskEnv else "num_envs"
+    with pytest.raises(ValueError, match=rf"{name} must be .*positive integer.*{shown}"):
+        env_cls(cartpole, size)
+
+
 def test_bad_input_raises(cartpole):
-    with pytest.raises(ValueError, match="batch size"):
+    with pytest.raises(ValueError, match="batch_size"):
         TorchTaskEnv(cartpole, 0)
     with pytest.raises(ValueError, match="Task"):
         TorchTaskEnv("cartpole_swingup", 2)

@@ -33,7 +33,7 @@ import torch
 
 from ..systems import PAYLOAD_LINK_NAME, write_simulator_urdf
 from ..tasks import Task
-from .task_env_base import TaskEnvBase
+from .task_env_base import TaskEnvBase, batch_size_arg
 
 MIN_LINK_MASS = 1e-3
 """Smallest link mass (kg) ``mass_offset`` may leave in the simulator."""
@@ -46,7 +46,8 @@ class BulletTaskEnv(TaskEnvBase):
 
     Args:
         task: the task; ``task.bullet`` says which URDF, joints, locks and payload to use.
-        num_envs: number ``B`` of robots simulated side by side.
+        num_envs: number ``B`` of robots simulated side by side (an int, ``[B]`` or
+            ``torch.Size([B])``).
         mass_offset: kg added to every robot link mass in the simulator only (paper: -0.25).
         dtype: floating dtype of the env's tensors (default: the dynamics' dtype); PyBullet
             itself computes in float64.
@@ -64,7 +65,7 @@ class BulletTaskEnv(TaskEnvBase):
     def __init__(
         self,
         task: Task,
-        num_envs: int,
+        num_envs: int | list[int] | torch.Size,
         *,
         mass_offset: float = 0.0,
         dtype: torch.dtype | None = None,
@@ -78,6 +79,7 @@ class BulletTaskEnv(TaskEnvBase):
         if not np.isfinite(mass_offset):
             raise ValueError(f"mass_offset must be finite, got {mass_offset!r}")
         self._client = None
+        num_envs = batch_size_arg(num_envs, "num_envs")
         super().__init__(task, num_envs, dtype=dtype, device="cpu", seed=seed)
         info = task.bullet
         self.mass_offset = mass_offset

@@ -30,6 +30,35 @@ from ..tasks import Task
 _RESET = "_reset"
 
 
+def batch_size_arg(value, name: str = "batch_size") -> int:
+    """The number ``B`` of envs from an int, a one-entry list/tuple or a ``torch.Size([B])``
+    (what TorchRL envs take as ``batch_size``); a ``ValueError`` naming ``value`` otherwise.
+
+    Examples:
+        >>> batch_size_arg(4), batch_size_arg([4]), batch_size_arg(torch.Size([4]))
+        (4, 4, 4)
+    """
+    given = value
+    if isinstance(value, (list, tuple)):  # torch.Size is a tuple
+        if len(value) != 1:
+            raise ValueError(
+                f"{name} must be one positive integer B (an int, [B] or torch.Size([B])): "
+                f"these envs are batched along one dimension, got {given!r}"
+            )
+        value = value[0]
+    if isinstance(value, torch.Tensor) and value.numel() == 1 and not value.is_floating_point():
+        value = value.item()
+    try:
+        ok = not isinstance(value, bool) and int(value) == value and int(value) >= 1
+    except (TypeError, ValueError):
+        ok = False
+    if not ok:
+        raise ValueError(
+            f"{name} must be a positive integer B (an int, [B] or torch.Size([B])), got {given!r}"
+        )
+    return int(value)
+
+
 class TaskEnvBase(EnvBase):
     """Batched env over a task: ``reward = -stage_cost(x_t, u_t)``, truncated at the horizon.
 
@@ -46,7 +75,7 @@ class TaskEnvBase(EnvBase):
     def __init__(
         self,
         task: Task,
-        batch_size: int,
+        batch_size: int | list[int] | torch.Size,
         *,
         dtype: torch.dtype | None = None,
         device: torch.device | str | None = None,
@@ -54,9 +83,7 @@ class TaskEnvBase(EnvBase):
     ) -> None:
         if not isinstance(task, Task):
             raise ValueError(f"task must be a torchrl_veronica.tasks.Task, got {type(task)}")
-        if isinstance(batch_size, bool) or int(batch_size) != batch_size or batch_size < 1:
-            raise ValueError(f"batch size must be a positive integer, got {batch_size!r}")
-        batch_size = int(batch_size)
+        batch_size = batch_size_arg(batch_size, "batch_size")
         super().__init__(batch_size=torch.Size([batch_size]), device=device)
         self.task = task
         self.dtype = task.dtype if dtype is None else dtype

@@ -18,7 +18,8 @@ class TorchTaskEnv(TaskEnvBase):
 
     Args:
         task: the task (its dynamics, cost, sampler and observation).
-        batch_size: number ``B`` of envs stepped together.
+        batch_size: number ``B`` of envs stepped together: an int, ``[B]`` or
+            ``torch.Size([B])``, as TorchRL envs take it.
         dtype: floating dtype of every tensor (default: the dynamics' dtype).
         device: device of the env (default: the dynamics' device).
         seed: seed of the env's sampler of initial conditions (default: from torch's RNG).
@@ -34,7 +35,7 @@ class TorchTaskEnv(TaskEnvBase):
     def __init__(
         self,
         task: Task,
-        batch_size: int,
+        batch_size: int | list[int] | torch.Size,
         *,
         dtype: torch.dtype | None = None,
         device: torch.device | str | None = None,
