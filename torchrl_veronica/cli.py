@@ -9,7 +9,9 @@ evaluation.sensor_noise_zeta=0.05`` evaluates under other settings into
 RUN [RUN ...] [--out compare.md]`` tabulates the median task error of several finished runs by
 task (paper Table 2, :mod:`torchrl_veronica.evaluation.compare`); ``veronica sweep RECIPE
 loss.epsilon=0,0.005,0.01 [--run-dir DIR] [--resume] [key=value ...]`` trains one run per value
-and compares them (:mod:`torchrl_veronica.sweep`).
+and compares them (:mod:`torchrl_veronica.sweep`); ``veronica render RUN_DIR [--variant V]
+[--condition C] [--start I] [--out F]`` writes a GIF of the TO baseline beside a policy
+(:mod:`torchrl_veronica.evaluation.render`).
 
 Examples:
     >>> main(["train", "no_such_recipe.yaml"])
@@ -75,6 +77,23 @@ def build_parser() -> argparse.ArgumentParser:
         "--resume", action="store_true", help="skip finished values, resume the interrupted one"
     )
     sw.add_argument("--no-progress", action="store_true", help="hide progress bars")
+    ren = sub.add_parser(
+        "render",
+        help="animated GIF of a PyBullet rollout of a trained run: the TO baseline beside a "
+        "policy (RUN/videos/, linked from report.md)",
+    )
+    ren.add_argument("run_dir")
+    ren.add_argument("--variant", default=None, help="default: stackelberg if trained")
+    ren.add_argument("--condition", default="undisturbed", help="evaluation condition")
+    ren.add_argument("--start", type=int, default=0, help="index of the held-out start")
+    ren.add_argument(
+        "--out",
+        default=None,
+        help="GIF path (default RUN/videos/<variant>_<condition>_start<I>.gif)",
+    )
+    ren.add_argument("--stride", type=int, default=5, help="render every stride-th time step")
+    ren.add_argument("--width", type=int, default=240, help="width of each panel (pixels)")
+    ren.add_argument("--height", type=int, default=180, help="height of each panel (pixels)")
     rep = sub.add_parser(
         "report",
         help="rewrite report.md/report.json/plots of a run; with --compare RUN [RUN ...], the "
@@ -126,6 +145,21 @@ def main(argv: Sequence[str] | None = None) -> int:
                 resume=args.resume,
                 progress=False if args.no_progress else None,
             )
+        elif args.command == "render":
+            from .evaluation.render import render_rollout
+
+            made = render_rollout(
+                args.run_dir,
+                variant=args.variant,
+                condition=args.condition,
+                start=args.start,
+                out=args.out,
+                stride=args.stride,
+                width=args.width,
+                height=args.height,
+            )
+            errors = ", ".join(f"{k} {v:.3g} m" for k, v in made["task_error"].items())
+            print(f"{made['path']}: {made['frames']} frames; final task error {errors}")
         elif args.command == "evaluate":
             pipeline.evaluate_run(
                 args.run_dir, overrides=args.overrides, progress=not args.no_progress

@@ -748,6 +748,7 @@ def _admm_history(run_dir: Path, cfg: RecipeConfig) -> dict:
 def _write_run_report(cfg: RecipeConfig, results: dict, hist: dict, out_dir: Path) -> dict:
     """``report.md``, ``report.json`` and ``plots/`` of one run's evaluation results."""
     from .evaluation import build_report, make_plots, write_report
+    from .evaluation.render import link_videos
 
     report = build_report(
         results,
@@ -756,6 +757,7 @@ def _write_run_report(cfg: RecipeConfig, results: dict, hist: dict, out_dir: Pat
         settings=report_settings(cfg),
     )
     write_report(report, out_dir)
+    link_videos(out_dir)  # keep the links to `veronica render` GIFs
     make_plots(
         results,
         out_dir / "plots",
@@ -769,11 +771,13 @@ def _write_run_report(cfg: RecipeConfig, results: dict, hist: dict, out_dir: Pat
 def _write_seed_report(cfg: RecipeConfig, out_dir: Path, seed_dirs: dict) -> dict:
     """The report across seeds from each seed's ``report.json`` (``{seed: folder}``)."""
     from .evaluation import aggregate_seed_reports, write_seed_report
+    from .evaluation.render import link_videos
 
     reports = {s: json.loads((d / "report.json").read_text()) for s, d in seed_dirs.items()}
     aggregate = aggregate_seed_reports(reports)
     aggregate["settings"] = report_settings(cfg)
     write_seed_report(aggregate, out_dir)
+    link_videos(out_dir)
     return aggregate
 
 

@@ -1,0 +1,93 @@
+"""`veronica render`: a GIF of the evaluation's own rollouts, linked from report.md."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from PIL import Image
+
+from torchrl_veronica.cli import main
+from torchrl_veronica.pipeline import run_recipe
+
+ROOT = Path(__file__).resolve().parents[2]
+TINY = [
+    "task.options={horizon: 12}",
+    "task.num_initial_conditions=4",
+    "teacher.max_iterations=3",
+    "teacher.drop_unconverged=false",
+    "loss.variants=[none]",
+    "learner.epochs=2",
+    "learner.batch_size=16",
+    "learner.progress=false",
+    "learner.logger=none",
+    "admm.max_iterations=1",
+    "evaluation.num_initial_conditions=3",
+    "evaluation.conditions=[undisturbed, sensor_noise]",
+    "evaluation.sensor_noise_zeta=0.2",
+]
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    run_dir = tmp_path_factory.mktemp("render") / "run"
+    run_recipe(ROOT / "recipes" / "quick.yaml", run_dir=run_dir, overrides=TINY, progress=False)
+    return run_dir
+
+
+def test_render_writes_the_gif_of_the_evaluated_rollout(run, capsys):
+    argv = ["render", str(run), "--variant", "none", "--condition", "sensor_noise"]
+    assert main([*argv, "--start", "2", "--stride", "5", "--width", "96", "--height", "72"]) == 0
+    gif = run / "videos" / "none_sensor_noise_start2.gif"
+    printed = capsys.readouterr().out
+    assert str(gif) in printed and "4 frames" in printed  # t = 0, 5, 10 and the last, 12
+    im = Image.open(gif)
+    assert (im.n_frames, im.size) == (4, (2 * 96 + 2, 72))
+    assert im.info["duration"] == 50  # 5 steps x 0.01 s, real time
+    # the rendered rollouts are the evaluation's (same starts, seeds and noise draws)
+    ev = torch.load(run / "evaluation.pt", weights_only=False)
+    from torchrl_veronica.evaluation.render import render_rollout
+
+    made = render_rollout(run, variant="none", condition="sensor_noise", start=2, stride=12)
+    assert made["task_error"]["none"] == pytest.approx(
+        float(ev["rollouts"]["sensor_noise"]["none"]["task_error"][2]), rel=1e-9
+    )
+    assert made["task_error"]["baseline"] == pytest.approx(
+        float(ev["baseline"]["task_error"][2]), rel=1e-9
+    )
+    assert made["task_error"]["none"] != pytest.approx(
+        float(ev["rollouts"]["undisturbed"]["none"]["task_error"][2]), rel=1e-6
+    )
+    # linked from report.md, and still after the report is rebuilt
+    link = "[none_sensor_noise_start2](videos/none_sensor_noise_start2.gif)"
+    assert link in (run / "report.md").read_text()
+    assert main(["report", str(run)]) == 0
+    text = (run / "report.md").read_text()
+    assert link in text and text.count("## Rollout videos") == 1
+
+
+def test_frames_show_the_given_poses(run):
+    from torchrl_veronica.config import load_config
+    from torchrl_veronica.evaluation.render import render_frames
+    from torchrl_veronica.pipeline import _make_task
+
+    task = _make_task(load_config(run / "config.yaml"))
+    init = task.sample(2, generator=torch.Generator().manual_seed(0))["state"]
+    a = init[0].expand(3, -1)
+    b = init[1].expand(3, -1)
+    same = np.asarray(render_frames(task, [("x", a), ("x", a)], width=64, height=48)[0])
+    assert np.array_equal(same[:, :64], same[:, 66:])  # one pose, two identical panels
+    diff = np.asarray(render_frames(task, [("x", a), ("x", b)], width=64, height=48)[0])
+    assert (diff[:, 66:] != diff[:, :64]).any(axis=-1).mean() > 0.01  # another pose
+    assert (same[:, :64] != 255).any(axis=-1).mean() > 0.02  # the arm is in the picture
+
+
+def test_render_errors(run, tmp_path, capsys):
+    assert main(["render", str(tmp_path)]) == 2
+    assert "not a run folder" in capsys.readouterr().err
+    assert main(["render", str(run), "--variant", "stackelberg"]) == 2
+    assert "['none']" in capsys.readouterr().err
+    assert main(["render", str(run), "--start", "3"]) == 2
+    assert "[0, 3)" in capsys.readouterr().err
+    assert main(["render", str(run), "--condition", "windy"]) == 2
+    assert "windy" in capsys.readouterr().err
