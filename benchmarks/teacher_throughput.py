@@ -1,35 +1,43 @@
-"""Teacher throughput: batched BoxDDP vs Crocoddyl SolverBoxFDDP on kuka7_reach.
+"""Teacher throughput at equal cores: batched BoxDDP vs Crocoddyl SolverBoxFDDP on kuka7_reach.
 
-Trajectories solved per second at several batch sizes B, against Crocoddyl solving the same
-problems one after another with the same tolerance (``th_stop``), printed side by side with the
-final costs. To keep the run short, Crocoddyl solves only the first ``--croc-solves`` problems
-and its throughput is extrapolated from the mean time per trajectory (said in the output).
+Trajectories solved per second, ours at several batch sizes B against Crocoddyl on the same
+problems, measured fairly:
+
+* equal cores: torch runs ``--threads N`` threads; Crocoddyl runs N worker processes (one
+  thread each) solving disjoint contiguous shares of its ``--croc-problems`` problems
+  (≥ 64) at the same time, its throughput being problems / wall time from a common start
+  (a barrier) to the last worker's end;
+* interleaved repeats: every repeat times Crocoddyl, then each B in turn, so load changes on a
+  shared machine hit both; per-repeat ratios are printed and summarized (median, range);
+* first calls excluded: ours solves a small batch once before timing, every Crocoddyl worker
+  one problem; both first-call times are reported apart;
+* B = 1 is latency: ``--b1-solves`` problems solved one at a time, throughput 1 / mean time;
+* same final costs: per problem both solved, the relative difference of the final costs
+  (median, max, and how many are within ``1e-6``).
 
 The problem is kuka7_reach with zero joint damping (Crocoddyl's free forward dynamics has no
 joint damping; everything else is identical: URDF through Pinocchio, quadratic cost, T, dt,
 semi-implicit Euler, torque limits). Stopping rules differ: ours stops when the expected
 reduction (or the accepted decrease) is below ``tolerance·(1 + |J|)``, Crocoddyl when its
-stopping criterion is below ``th_stop``. Both start from the same controls (a zero-torque
-start lets the undamped arm fall and diverge over T = 100 steps): ``--warm-start gravity``
-holds ``q0`` against gravity (the arm then drifts with its initial velocity: a hard start,
-some problems take 50-100 iterations in both solvers), ``--warm-start task`` is the task's
-computed-torque PD guess ``KukaReachTask.initial_actions`` (what the teacher uses).
-Crocoddyl runs in its default ``is_feasible=False`` mode: from a rollout the gaps are zero, so
-its FDDP steps are DDP steps, but until a full step is accepted its backward pass uses
-unconstrained gains (controls clamped in the forward pass). ``BoxDDP``'s default
-``box_gains="after_full_step"`` follows the same rule, and its default Levenberg-Marquardt
-schedule is Crocoddyl's (μ on Q_uu and V_xx, from 1e-9): both take about the same number of
-iterations here and reach the same costs.
+stopping criterion is below ``th_stop``. Both start from the same controls: ``--warm-start
+task`` (default) is the task's computed-torque PD guess ``KukaReachTask.initial_actions`` (what
+the teacher uses), ``--warm-start gravity`` holds ``q0`` against gravity (a hard start: the arm
+drifts with its initial velocity, some problems take 50-100 iterations in both solvers).
+Crocoddyl runs in its default ``is_feasible=False`` mode from the rollout (zero gaps: its FDDP
+steps are DDP steps); ``BoxDDP``'s defaults follow its rules (unconstrained gains until the
+first full step, μ on Q_uu and V_xx from 1e-9).
 
 Usage:
-    python benchmarks/teacher_throughput.py [--batch-sizes 1 64 1024] [--horizon 100]
-        [--max-iterations 100] [--tolerance 1e-6] [--croc-solves 8] [--dtype float64]
-        [--device cpu] [--warm-start gravity|task]
+    python benchmarks/teacher_throughput.py [--batch-sizes 1 64 1024] [--threads 1]
+        [--repeats 3] [--croc-problems 64] [--b1-solves 8] [--horizon 100]
+        [--dtype float64] [--device cpu] [--warm-start task|gravity]
 """
 
 from __future__ import annotations
 
 import argparse
+import multiprocessing as mp
+import statistics
 import time
 
 import numpy as np
@@ -79,118 +87,215 @@ def gravity_warm_start(task, x0: torch.Tensor) -> torch.Tensor:
     return g.unsqueeze(1).expand(-1, task.horizon, -1).contiguous()
 
 
-def solve_crocoddyl(task, x0, x_goal, u_init, tolerance, max_iterations, threads=1):
-    """Solve each problem in turn; return (seconds per trajectory, costs, iterations)."""
+def _croc_worker(conn, barrier, horizon, x0, x_goal, u_init, tolerance, max_iterations):
+    """One Crocoddyl process: build its share of problems, solve the first once (first-call
+    time), then on every ``"solve"`` wait at the barrier and solve the whole share."""
     import crocoddyl
 
-    costs, iters, elapsed = [], [], 0.0
-    for i in range(x0.shape[0]):
-        problem = crocoddyl_problem(task, x0[i], x_goal[i])
-        problem.nthreads = threads  # its OpenMP default spins badly on a shared CPU
-        solver = crocoddyl.SolverBoxFDDP(problem)
+    task = make_task("kuka7_reach", joint_damping=0.0, horizon=horizon)
+    problems = [crocoddyl_problem(task, x0[i], x_goal[i]) for i in range(x0.shape[0])]
+
+    def solve_one(i):
+        problems[i].nthreads = 1  # its OpenMP default spins badly on a shared CPU
+        solver = crocoddyl.SolverBoxFDDP(problems[i])
         solver.th_stop = tolerance
         us = list(u_init[i])
-        xs = problem.rollout(us)
-        t = time.perf_counter()
-        converged = solver.solve(xs, us, max_iterations, False)
-        elapsed += time.perf_counter() - t
-        costs.append(solver.cost)
+        converged = solver.solve(problems[i].rollout(us), us, max_iterations, False)
         # solver.iter is the 0-based index of the iteration it stopped in: count backward
         # passes like ours (iterations[i] of BoxDDP)
-        iters.append(solver.iter + 1 if converged else solver.iter)
-    return elapsed / x0.shape[0], np.array(costs), np.array(iters)
+        return solver.cost, solver.iter + 1 if converged else solver.iter
+
+    t = time.perf_counter()
+    solve_one(0)
+    conn.send(time.perf_counter() - t)
+    while conn.recv() == "solve":
+        barrier.wait()
+        t0 = time.perf_counter()  # CLOCK_MONOTONIC: comparable across processes
+        res = [solve_one(i) for i in range(x0.shape[0])]
+        conn.send((t0, time.perf_counter(), [c for c, _ in res], [n for _, n in res]))
+
+
+class CrocoddylPool:
+    """``n`` Crocoddyl processes, each solving a disjoint contiguous share of the problems."""
+
+    def __init__(self, n, horizon, x0, x_goal, u_init, tolerance, max_iterations):
+        ctx = mp.get_context("spawn")
+        self.barrier = ctx.Barrier(n)
+        shares = np.array_split(np.arange(x0.shape[0]), n)
+        self.conns, self.procs = [], []
+        for share in shares:
+            a, b = ctx.Pipe()
+            args = (b, self.barrier, horizon, x0[share], x_goal[share], u_init[share])
+            p = ctx.Process(target=_croc_worker, args=(*args, tolerance, max_iterations))
+            p.start()
+            self.conns.append(a)
+            self.procs.append(p)
+        self.first_call = [c.recv() for c in self.conns]
+
+    def solve(self):
+        """``(problems per second, costs, iterations)`` of one timed solve of all problems."""
+        for c in self.conns:
+            c.send("solve")
+        out = [c.recv() for c in self.conns]
+        wall = max(o[1] for o in out) - min(o[0] for o in out)
+        costs = np.concatenate([o[2] for o in out])
+        iters = np.concatenate([o[3] for o in out])
+        return costs.size / wall, costs, iters
+
+    def close(self):
+        for c in self.conns:
+            c.send("stop")
+        for p in self.procs:
+            p.join()
+
+
+def solve_ours(ddp, x0, u_init, x_goal, B, b1_solves, sync):
+    """``(trajectories per second, costs, iterations)``; B = 1 solves ``b1_solves`` problems
+    one at a time (latency), otherwise one batch of B."""
+    if B == 1:
+        costs, iters, elapsed = [], [], 0.0
+        for i in range(b1_solves):
+            sync()
+            t = time.perf_counter()
+            out = ddp.solve(x0[i : i + 1], u_init=u_init[i : i + 1], x_goal=x_goal[i : i + 1])
+            sync()
+            elapsed += time.perf_counter() - t
+            costs.append(out["cost"])
+            iters.append(out["iterations"])
+        return b1_solves / elapsed, torch.cat(costs), torch.cat(iters)
+    sync()
+    t = time.perf_counter()
+    out = ddp.solve(x0[:B], u_init=u_init[:B], x_goal=x_goal[:B])
+    sync()
+    return B / (time.perf_counter() - t), out["cost"], out["iterations"]
+
+
+def _summary(values):
+    return f"{statistics.median(values):.3g} [{min(values):.3g}, {max(values):.3g}]"
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument("--batch-sizes", type=int, nargs="+", default=[1, 64, 1024])
+    p.add_argument("--threads", type=int, default=1, help="torch threads = Crocoddyl processes")
+    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--croc-problems", type=int, default=64)
+    p.add_argument("--b1-solves", type=int, default=8)
     p.add_argument("--horizon", type=int, default=100)
     p.add_argument("--max-iterations", type=int, default=100)
     p.add_argument("--tolerance", type=float, default=1e-6)
-    p.add_argument("--croc-solves", type=int, default=8)
     p.add_argument("--dtype", choices=["float32", "float64"], default="float64")
     p.add_argument("--device", default="cpu")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--croc-threads", type=int, default=1)
-    p.add_argument("--warm-start", choices=["gravity", "task"], default="gravity")
+    p.add_argument("--warm-start", choices=["gravity", "task"], default="task")
     args = p.parse_args()
+    if args.croc_problems < 64:
+        p.error(
+            f"--croc-problems must be >= 64 (a fair sample of problems), got {args.croc_problems}"
+        )
+    torch.set_num_threads(args.threads)
+    cuda = args.device.startswith("cuda")
+
+    def sync():
+        if cuda:
+            torch.cuda.synchronize()
 
     dtype = getattr(torch, args.dtype)
     task = make_task("kuka7_reach", joint_damping=0.0, horizon=args.horizon)
     dyn = task.dynamics.to(dtype=dtype, device=args.device)
-    init = task.sample(max(args.batch_sizes), generator=torch.Generator().manual_seed(args.seed))
-    x0_all = init["state"].to(dtype=dtype, device=args.device)
-    xg_all = task.goal_state(init["goal"]).to(dtype=dtype, device=args.device)
+    n_all = max(max(args.batch_sizes), args.croc_problems, args.b1_solves)
+    init = task.sample(n_all, generator=torch.Generator().manual_seed(args.seed))
+    x0_all = init["state"].to(dtype=torch.float64)
+    xg_all = task.goal_state(init["goal"]).to(dtype=torch.float64)
     if args.warm_start == "gravity":
         u_init_all = gravity_warm_start(task, x0_all)
     else:
-        u_init_all = task.initial_actions(x0_all, xg_all).to(dtype=dtype, device=args.device)
+        u_init_all = task.initial_actions(x0_all, xg_all).double()
     cost = QuadraticCost(task.Q, task.R, task.Qf)
     ddp = BoxDDP(
         dyn, cost, args.horizon, max_iterations=args.max_iterations, tolerance=args.tolerance
     )
+    x0, xg, u0 = (t.to(dtype=dtype, device=args.device) for t in (x0_all, xg_all, u_init_all))
+    sync()
+    t = time.perf_counter()
+    ddp.solve(x0[:2], u_init=u0[:2], x_goal=xg[:2])
+    sync()
+    ours_first = time.perf_counter() - t
+
     try:
-        import crocoddyl  # noqa: F401
-
-        have_croc = True
+        import crocoddyl
     except ImportError:
-        have_croc = False
-
+        crocoddyl = None
     print(
-        f"kuka7_reach (zero damping), T={args.horizon}, dt={task.dt}, {args.dtype} on "
-        f"{args.device}, torch threads={torch.get_num_threads()}, tolerance={args.tolerance}, "
-        f"warm start: {args.warm_start}"
+        f"kuka7_reach (zero damping), T={args.horizon}, dt={task.dt}, ours in {args.dtype} on "
+        f"{args.device} with {torch.get_num_threads()} torch thread(s); Crocoddyl SolverBoxFDDP "
+        f"(float64) in {args.threads} process(es) of 1 thread on {args.croc_problems} problems; "
+        f"tolerance {args.tolerance}, warm start: {args.warm_start}, {args.repeats} interleaved "
+        f"repeats; load average at start {' '.join(f'{v:.1f}' for v in _loadavg())}"
     )
-    n_croc = min(args.croc_solves, max(args.batch_sizes))
-    croc = None
-    if have_croc:
-        x0n = x0_all[:n_croc].double().cpu().numpy()
-        xgn = xg_all[:n_croc].double().cpu().numpy()
-        u0n = u_init_all[:n_croc].double().cpu().numpy()
-        sec, c_costs, c_iters = solve_crocoddyl(
-            task, x0n, xgn, u0n, args.tolerance, args.max_iterations, args.croc_threads
-        )
-        croc = (sec, c_costs, c_iters)
+    print(f"first calls (excluded): ours {ours_first:.2f} s (B=2)", end="")
+    pool = None
+    if crocoddyl is not None:
+        n = args.croc_problems
+        pool = CrocoddylPool(
+            args.threads, args.horizon, x0_all[:n].numpy(), xg_all[:n].numpy(),
+            u_init_all[:n].numpy(), args.tolerance, args.max_iterations,
+        )  # fmt: skip
+        print(f", Crocoddyl {_summary(pool.first_call)} s per worker (one problem)")
+    else:
+        print("; Crocoddyl not installed: ours only")
+    rates = {B: [] for B in args.batch_sizes}
+    ratios = {B: [] for B in args.batch_sizes}
+    croc_rates, results = [], {}
+    try:
+        for rep in range(args.repeats):
+            if pool is not None:
+                c_rate, c_costs, c_iters = pool.solve()
+                croc_rates.append(c_rate)
+            for B in args.batch_sizes:
+                rate, costs, iters = solve_ours(ddp, x0, u0, xg, B, args.b1_solves, sync)
+                rates[B].append(rate)
+                if pool is not None:
+                    ratios[B].append(rate / c_rate)
+                results[B] = (costs.double().cpu().numpy(), iters.cpu().numpy())
+            line = " ".join(f"B={B}: {rates[B][-1]:.1f}" for B in args.batch_sizes)
+            croc_line = f"Crocoddyl {croc_rates[-1]:.1f}, " if pool is not None else ""
+            print(f"repeat {rep + 1}: {croc_line}ours {line} trajectories/s")
+    finally:
+        if pool is not None:
+            pool.close()
+    print(f"load average at end {' '.join(f'{v:.1f}' for v in _loadavg())}")
+    if pool is not None:
         print(
-            f"Crocoddyl BoxFDDP: {n_croc} problems solved one after another, "
-            f"{args.croc_threads} thread(s), {sec * 1e3:.1f} ms/trajectory "
-            f"(mean {c_iters.mean():.1f} iterations); "
-            f"throughput extrapolated as 1/(time per trajectory)."
+            f"Crocoddyl: {_summary(croc_rates)} trajectories/s (median [min, max] over repeats), "
+            f"mean {c_iters.mean():.2f} iterations (max {c_iters.max()})"
         )
-    header = (
-        f"{'B':>6} {'ours traj/s':>12} {'croc traj/s':>12} {'ratio':>8} "
-        f"{'ours iters':>10} {'ms/iter':>9} {'ours cost*':>12} {'croc cost*':>12} "
-        f"{'cost ratio':>10}"
-    )
+    header = f"{'B':>6} {'ours traj/s':>22} {'ratio to Crocoddyl':>24} {'iters mean/max':>15}"
+    header += f" {'|ΔJ|/J median':>14} {'max':>9} {'≤1e-6':>9}" if pool is not None else ""
     print(header)
     for B in args.batch_sizes:
-        if args.device.startswith("cuda"):
-            torch.cuda.synchronize()
-        t = time.perf_counter()
-        out = ddp.solve(x0_all[:B], u_init=u_init_all[:B], x_goal=xg_all[:B])
-        if args.device.startswith("cuda"):
-            torch.cuda.synchronize()
-        el = time.perf_counter() - t
-        ours_rate = B / el
-        m = min(B, n_croc)
-        ours_cost = float(out["cost"][:m].double().mean())
-        iters = float(out["iterations"].double().mean())
-        per_iter = 1e3 * el / max(int(out["iterations"].max()), 1)
-        if croc is not None:
-            croc_rate = 1.0 / croc[0]
-            croc_cost = float(croc[1][:m].mean())
-            print(
-                f"{B:>6} {ours_rate:>12.2f} {croc_rate:>12.2f} {ours_rate / croc_rate:>8.3f} "
-                f"{iters:>10.1f} {per_iter:>9.1f} {ours_cost:>12.4f} {croc_cost:>12.4f} "
-                f"{ours_cost / croc_cost:>10.5f}"
-            )
-        else:
-            print(
-                f"{B:>6} {ours_rate:>12.2f} {'n/a':>12} {'n/a':>8} {iters:>10.1f} {per_iter:>9.1f} "
-                f"{ours_cost:>12.4f}"
-            )
-    print(f"* mean final cost over the first min(B, {n_croc}) problems (the ones both solved).")
-    print("ms/iter: wall time of our batched solve divided by its largest iteration count.")
+        costs, iters = results[B]
+        row = f"{B:>6} {_summary(rates[B]):>22} "
+        row += f"{_summary(ratios[B]) if ratios[B] else 'n/a':>24} "
+        row += f"{f'{iters.mean():.2f}/{iters.max()}':>15}"
+        if pool is not None:
+            m = min(costs.size, c_costs.size)
+            rel = np.abs(costs[:m] - c_costs[:m]) / np.abs(c_costs[:m])
+            row += f" {np.median(rel):>14.2e} {rel.max():>9.2e} {f'{(rel <= 1e-6).sum()}/{m}':>9}"
+        print(row)
+    print(
+        "ratio: ours / Crocoddyl within each repeat; costs: the problems both solved (the first "
+        "min(B, croc problems); B=1: the b1 solves)."
+    )
+
+
+def _loadavg():
+    try:
+        import os
+
+        return os.getloadavg()
+    except OSError:
+        return (float("nan"),) * 3
 
 
 if __name__ == "__main__":

@@ -155,7 +155,7 @@ class Pendulum(Dynamics):
         return torch.cat([x[..., :1] + self.dt * w, w], -1)
 
 
-def test_batched_equals_one_by_one_nonlinear():
+def test_batched_with_compaction_equals_one_by_one_nonlinear():
     dyn = Pendulum()
     cost = QuadraticCost(torch.diag(torch.tensor([1.0, 0.1])) * 0.01, [0.01], [100.0, 10.0])
     ddp = BoxDDP(dyn, cost, 60, max_iterations=80, tolerance=1e-10)
@@ -165,8 +165,16 @@ def test_batched_equals_one_by_one_nonlinear():
     goal[3, 0] = -np.pi
     u_init = torch.zeros(4, 60, 1, dtype=torch.float64)
     u_init[1] = 0.5
+    # Count the problems linearized per iteration: converged problems leave the active batch,
+    # so the batch costs the sum of its problems' iterations, not B × the slowest.
+    linearized = []
+    dyn.linearize = lambda x, u: (linearized.append(x.shape[0]), Dynamics.linearize(dyn, x, u))[1]
     together = ddp.solve(x0, u_init=u_init, x_goal=goal)
+    del dyn.linearize
     assert together["iterations"].max() > 3  # really nonlinear / iterative
+    assert together["iterations"].unique().numel() > 1  # problems stop at different iterations
+    assert sum(linearized) == int(together["iterations"].sum())
+    assert len(linearized) == int(together["iterations"].max())
     assert (together["action"].abs() <= 6.0 + 1e-12).all()
     for i in range(4):
         alone = ddp.solve(x0[i : i + 1], u_init=u_init[i : i + 1], x_goal=goal[i : i + 1])

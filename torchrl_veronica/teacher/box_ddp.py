@@ -401,7 +401,8 @@ class BoxDDP:
             step = torch.zeros_like(Ja)
             Xn, Un, Jn = Xa.clone(), Ua.clone(), Ja.clone()
             pending = ok & ~conv_now
-            # Backtracking in groups of step sizes: each group is one batched rollout of about
+            # Backtracking in groups of step sizes: the largest α alone first (usually
+            # accepted), then groups that are each one batched rollout of about
             # _ONE_SHOT_ROLLOUTS trajectories (one α at a time for large batches, where compute
             # dominates; all the remaining ones at once for small batches, where per-call
             # overhead dominates).
@@ -410,7 +411,8 @@ class BoxDDP:
                 p = pending.nonzero().squeeze(-1)
                 if p.numel() == 0:
                     break
-                size = max(1, _ONE_SHOT_ROLLOUTS // p.numel())
+                first_try = len(remaining) == len(self.line_search)
+                size = 1 if first_try else max(1, _ONE_SHOT_ROLLOUTS // p.numel())
                 group, remaining = remaining[:size], remaining[size:]
                 alphas = torch.tensor(group, dtype=self.dtype, device=self.device)
                 Xt, Ut = self._closed_loop(x0[idx[p]], Xa[p], Ua[p], ka[p], Ka[p], alphas)
