@@ -188,3 +188,43 @@ def test_jacobian_frobenius_matches_finite_differences():
         ref = _fd_jacobian(net, x).pow(2).sum(dim=(-1, -2))
     assert got.shape == (2, 7)
     torch.testing.assert_close(got.detach(), ref, rtol=1e-8, atol=1e-12)
+
+
+@pytest.mark.parametrize("follower", ["sgd", "adam"])
+@pytest.mark.parametrize("differentiable", [False, True])
+def test_autograd_engine_equals_func_engine_values_and_parameter_gradients(
+    follower, differentiable
+):
+    """``grad_engine="autograd"`` is the same δᴷ and, for SAR, the same gradient w.r.t. W."""
+    net = _net()
+    params = list(net.parameters())
+    x = torch.randn(32, 5, dtype=torch.float64)
+    delta0 = 0.03 * torch.randn(32, 5, dtype=torch.float64)
+    kw = dict(epsilon=0.1, num_steps=3, step_size=0.003 if follower == "adam" else 0.5)
+    got = {}
+    for engine in ("func", "autograd"):
+        clean = net(x)
+        dk = follower_ascent(
+            net, x, delta0, clean, follower=follower, differentiable=differentiable,
+            grad_engine=engine, **kw,
+        )  # fmt: skip
+        assert dk.requires_grad == differentiable
+        loss = discrepancy(net, x, dk, clean).mean()
+        grads = torch.autograd.grad(loss, params)
+        got[engine] = (dk.detach(), grads)
+    torch.testing.assert_close(got["autograd"][0], got["func"][0], rtol=1e-12, atol=1e-14)
+    for a, b in zip(got["autograd"][1], got["func"][1], strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-13)
+    with pytest.raises(ValueError, match="grad_engine"):
+        follower_ascent(net, x, delta0, net(x), grad_engine="jax", **kw)
+
+
+def test_autograd_engine_ar_leaves_no_graph_and_no_parameter_gradient():
+    net = _net()
+    x = torch.randn(8, 5, dtype=torch.float64)
+    dk = follower_ascent(
+        net, x, 0.01 * torch.randn_like(x), net(x), epsilon=0.1, num_steps=2, step_size=0.5,
+        grad_engine="autograd",
+    )  # fmt: skip
+    assert not dk.requires_grad and dk.grad_fn is None
+    assert all(p.grad is None for p in net.parameters())

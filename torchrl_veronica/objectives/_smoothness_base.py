@@ -10,6 +10,13 @@ Two rules every loss here follows:
   the expert ``"action"`` of a demonstration batch, and the input is never mutated.
 * Losses are scalars: per-sample terms are summed over the action dimension and averaged over
   every leading (batch) dimension.
+
+Sharing π(x) with another loss: every loss here has a ``clean_action`` key (``None`` by
+default). Set it (``loss.set_keys(clean_action="clean_action")``) and put π(x) at that key,
+computed by the same actor and still on the autograd graph, and the loss uses that tensor instead
+of evaluating the actor on the clean observation. Two losses given the same tensor then share
+one actor call, and summing their ``loss_*`` entries gives the gradients of the fused
+:class:`VeronicaLoss`. Where the key is set but absent from the input, π(x) is computed.
 """
 
 from __future__ import annotations
@@ -22,7 +29,7 @@ from typing import ClassVar
 
 import torch
 from tensordict import TensorDict, TensorDictBase, TensorDictParams
-from tensordict.nn import TensorDictModuleBase
+from tensordict.nn import TensorDictModule, TensorDictModuleBase
 from tensordict.utils import NestedKey
 from torch import Tensor
 from torchrl.objectives.common import LossModule
@@ -67,6 +74,27 @@ def _check_num_steps(value) -> int:
     return int(value)
 
 
+def _plain_module(actor, obs_key: NestedKey, out_key: NestedKey):
+    """The wrapped ``nn.Module`` of a plain ``TensorDictModule`` obs -> action, else ``None``.
+
+    Such an actor (e.g. ``make_policy``'s, or ``TensorDictModule(nn.Sequential(...))``) computes
+    exactly ``module(obs)``; calling the module directly skips building a TensorDict and the
+    module's key dispatch on every evaluation (several per step for AR / SAR). Subclasses,
+    hooks, keyword or method dispatch and other keys keep the TensorDict path.
+    """
+    if (
+        type(actor) is TensorDictModule
+        and actor._kwargs is None
+        and actor.method is None
+        and list(actor.in_keys) == [obs_key]
+        and list(actor.out_keys) == [out_key]
+        and not actor._forward_hooks
+        and not actor._forward_pre_hooks
+    ):
+        return actor.module
+    return None
+
+
 class _ActorLoss(LossModule):
     """Base of every loss here: stores the actor functionally and evaluates it safely."""
 
@@ -92,7 +120,7 @@ class _ActorLoss(LossModule):
         keys = list(self.actor_network.in_keys)
         for name in self.tensor_keys.__dataclass_fields__:
             key = getattr(self.tensor_keys, name)
-            if name != "policy_action" and key not in keys:
+            if name not in ("policy_action", "clean_action") and key not in keys:
                 keys.append(key)
         return keys
 
@@ -129,6 +157,32 @@ class _ActorLoss(LossModule):
     def _observation(self, tensordict: TensorDictBase) -> Tensor:
         return self._get_float(tensordict, self.tensor_keys.observation, "observation")
 
+    def _clean_action(self, tensordict: TensorDictBase, policy, obs: Tensor) -> Tensor:
+        """π(x): the input's ``clean_action`` entry where that key is set and present, else
+        ``policy(obs)`` (inside ``to_module``). A given entry must match the batch and, while
+        gradients are recorded, be on the autograd graph (a detached π(x) would silently drop
+        the ∂π(x)/∂W terms of Q_BC and r)."""
+        key = getattr(self.tensor_keys, "clean_action", None)
+        if key is None or tensordict.get(key, None) is None:
+            return policy(obs)
+        value = self._get_float(tensordict, key, "clean_action")
+        if value.shape[:-1] != obs.shape[:-1]:
+            raise ValueError(
+                f"clean_action {key!r} has shape {tuple(value.shape)}, but the observation has "
+                f"batch shape {tuple(obs.shape[:-1])}"
+            )
+        if (
+            torch.is_grad_enabled()
+            and not value.requires_grad
+            and any(p.requires_grad for p in self.actor_network_params.values(True, True))
+        ):
+            raise ValueError(
+                f"clean_action {key!r} does not require grad: it must be π(x) computed by the "
+                "actor with gradients recorded (not detached), or the loss's gradient w.r.t. "
+                "the policy would miss the ∂π(x)/∂W terms"
+            )
+        return value
+
     def _policy_fn(self, tensordict: TensorDictBase) -> Callable[[Tensor], Tensor]:
         """A batched function obs -> π(obs), evaluating the actor on a fresh TensorDict.
 
@@ -155,7 +209,13 @@ class _ActorLoss(LossModule):
                 f"(actor in_keys: {list(actor.in_keys)}); use set_keys(observation=...)"
             )
 
+        direct = _plain_module(actor, obs_key, out_key)
+
         def policy(obs: Tensor) -> Tensor:
+            if direct is not None:
+                action = direct(obs)
+                if isinstance(action, Tensor):
+                    return action
             td = TensorDict(batch_size=obs.shape[:-1], device=None)
             for key, value in extras.items():
                 td.set(key, value)
@@ -196,10 +256,15 @@ class SmoothnessRegularizer(_ActorLoss):
                 Defaults to ``"observation"``.
             policy_action: key at which the actor writes its prediction π(x).
                 Defaults to ``"action"``.
+            clean_action: optional input key holding π(x) already computed by the caller with
+                the same actor, on the autograd graph (e.g. shared with a BC loss): then the
+                actor is not evaluated on the clean observation. Defaults to ``None`` (always
+                evaluate it).
         """
 
         observation: NestedKey = "observation"
         policy_action: NestedKey = "action"
+        clean_action: NestedKey | None = None
 
     tensor_keys: _AcceptedKeys
     default_keys = _AcceptedKeys
@@ -245,6 +310,6 @@ class SmoothnessRegularizer(_ActorLoss):
         obs = self._observation(tensordict)
         with self.actor_network_params.to_module(self.actor_network):
             policy = self._policy_fn(tensordict)
-            clean = policy(obs) if self._uses_clean_action else None
+            clean = self._clean_action(tensordict, policy, obs) if self._uses_clean_action else None
             out = self.perturbation_terms(policy, obs, clean)
         return self._finish(out)

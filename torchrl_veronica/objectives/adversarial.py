@@ -45,6 +45,11 @@ class AdversarialSmoothness(SmoothnessRegularizer):
     Output keys: ``loss_smooth``; detached ``r_adv`` (mean r at δᴷ), ``delta_norm`` (mean ||δᴷ||),
     ``lipschitz`` (mean ||π(x) − π(x+δᴷ)|| / ||δᴷ||, a local-Lipschitz estimate C_x).
 
+    Keys (``set_keys``): ``observation``, ``policy_action`` and ``clean_action``: set the latter
+    and put π(x) there (computed by the caller with the same actor, not detached) to share one
+    clean actor call with another loss, e.g. a BC loss reading the same entry; the gradients are
+    those of the fused :class:`VeronicaLoss`.
+
     Examples:
         >>> import torch
         >>> from tensordict import TensorDict
@@ -102,6 +107,7 @@ class AdversarialSmoothness(SmoothnessRegularizer):
             step_size=self.step_size,
             follower=self.follower,
             differentiable=self._differentiable_follower,
+            grad_engine="autograd",
         )
 
     def terms(self, policy, obs: Tensor, clean_action: Tensor) -> dict[str, Tensor]:

@@ -58,11 +58,15 @@ class BehaviorCloningLoss(_ActorLoss):
             observation: input key of the observation. Defaults to ``"observation"``.
             action: input key of the expert action u. Defaults to ``"action"``.
             policy_action: key at which the actor writes π(x). Defaults to ``"action"``.
+            clean_action: optional input key holding π(x) already computed by the caller with
+                the same actor, on the autograd graph: then the actor is not evaluated on the
+                clean observation. Defaults to ``None`` (always evaluate it).
         """
 
         observation: NestedKey = "observation"
         action: NestedKey = "action"
         policy_action: NestedKey = "action"
+        clean_action: NestedKey | None = None
 
     tensor_keys: _AcceptedKeys
     default_keys = _AcceptedKeys
@@ -76,5 +80,5 @@ class BehaviorCloningLoss(_ActorLoss):
         obs = self._observation(tensordict)
         expert = self._get_float(tensordict, self.tensor_keys.action, "action")
         with self.actor_network_params.to_module(self.actor_network):
-            prediction = self._policy_fn(tensordict)(obs)
+            prediction = self._clean_action(tensordict, self._policy_fn(tensordict), obs)
         return self._finish({"loss_bc": _bc_term(prediction, expert, self.tensor_keys.action)})

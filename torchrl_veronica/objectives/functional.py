@@ -8,6 +8,9 @@ per-sample gradients ``∇_δᵢ rᵢ`` are then obtained in one batched call as
 ``Σᵢ rᵢ`` and the per-sample Jacobians as batched vector-Jacobian products.
 
 Nothing here depends on TorchRL; the LossModules in this package wrap these functions.
+``follower_ascent`` can take ``∇_δ r`` either with ``torch.func.grad`` (composes with
+``vmap``, used by the ensemble learner) or with ``torch.autograd.grad`` (the same gradient with
+less per-call overhead, used by the LossModules; not usable inside ``torch.func`` transforms).
 """
 
 from __future__ import annotations
@@ -21,9 +24,11 @@ from torch.func import grad, vjp, vmap
 PolicyFn = Callable[[Tensor], Tensor]
 
 FOLLOWERS = ("sgd", "adam")
+GRAD_ENGINES = ("func", "autograd")
 
 __all__ = [
     "FOLLOWERS",
+    "GRAD_ENGINES",
     "PolicyFn",
     "discrepancy",
     "follower_ascent",
@@ -117,6 +122,7 @@ def follower_ascent(
     differentiable: bool = False,
     betas: tuple[float, float] = (0.9, 0.999),
     adam_eps: float = 1e-8,
+    grad_engine: str = "func",
 ) -> Tensor:
     """K projected ascent steps of the follower, δᴷ = Uᴷ ∘ … ∘ U¹(δ⁰) (paper eq. salt_leader).
 
@@ -125,7 +131,8 @@ def follower_ascent(
       started at zero (Kingma & Ba), then projected.
 
     ``∇_δ r`` is the per-sample gradient (of rᵢ w.r.t. δᵢ, i.e. of Σᵢ rᵢ), computed with
-    ``torch.func.grad``. ``δ⁰`` is projected first, so every returned δ satisfies ||δ|| ≤ ε.
+    ``torch.func.grad`` or ``torch.autograd.grad`` (``grad_engine``). ``δ⁰`` is projected
+    first, so every returned δ satisfies ||δ|| ≤ ε.
 
     Args:
         policy: batched policy function obs -> action.
@@ -143,6 +150,9 @@ def follower_ascent(
             ∂r/∂δᴷ · dδᴷ/dW of eq. (stackelberg_grad).
         betas: Adam moment coefficients.
         adam_eps: Adam denominator constant.
+        grad_engine: ``"func"`` (``torch.func.grad``; composes with ``vmap``) or
+            ``"autograd"`` (``torch.autograd.grad``, with ``create_graph`` for SAR: the same
+            δᴷ and gradients with less per-call overhead; not inside ``torch.func`` transforms).
 
     Returns:
         δᴷ with the shape of ``obs``.
@@ -157,11 +167,24 @@ def follower_ascent(
     """
     if follower not in FOLLOWERS:
         raise ValueError(f"follower must be one of {list(FOLLOWERS)}, got {follower!r}")
+    if grad_engine not in GRAD_ENGINES:
+        raise ValueError(f"grad_engine must be one of {list(GRAD_ENGINES)}, got {grad_engine!r}")
 
     def total_r(d: Tensor, target: Tensor) -> Tensor:
         return discrepancy(policy, obs, d, target).sum()
 
-    grad_r = grad(total_r)
+    if grad_engine == "func":
+        grad_r = grad(total_r)
+    else:
+
+        def grad_r(d: Tensor, target: Tensor) -> Tensor:
+            # ∇_δ Σᵢ rᵢ by reverse mode w.r.t. δ only; a fresh leaf where δ is off the graph
+            # (δ⁰, or every step of AR), on the graph (create_graph) for SAR's later steps.
+            with torch.enable_grad():
+                if not d.requires_grad:
+                    d = d.detach().requires_grad_()
+                (g,) = torch.autograd.grad(total_r(d, target), d, create_graph=differentiable)
+            return g
 
     def run(delta: Tensor, target: Tensor) -> Tensor:
         delta = project_l2_ball(delta, epsilon)

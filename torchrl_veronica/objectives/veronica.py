@@ -88,11 +88,15 @@ class VeronicaLoss(_ActorLoss):
             observation: input key of the observation x. Defaults to ``"observation"``.
             action: input key of the expert action u. Defaults to ``"action"``.
             policy_action: key at which the actor writes π(x). Defaults to ``"action"``.
+            clean_action: optional input key holding π(x) already computed by the caller with
+                the same actor, on the autograd graph: then the actor is not evaluated on the
+                clean observation. Defaults to ``None`` (always evaluate it).
         """
 
         observation: NestedKey = "observation"
         action: NestedKey = "action"
         policy_action: NestedKey = "action"
+        clean_action: NestedKey | None = None
 
     tensor_keys: _AcceptedKeys
     default_keys = _AcceptedKeys
@@ -162,7 +166,7 @@ class VeronicaLoss(_ActorLoss):
         expert = self._get_float(tensordict, self.tensor_keys.action, "action")
         with self.actor_network_params.to_module(self.actor_network):
             policy = self._policy_fn(tensordict)
-            clean = policy(obs)
+            clean = self._clean_action(tensordict, policy, obs)
             out = {"loss_bc": _bc_term(clean, expert, self.tensor_keys.action)}
             if self.regularizer is not None:
                 out.update(self.regularizer.perturbation_terms(policy, obs, clean))
