@@ -145,3 +145,36 @@ def test_stage_settings_name_what_each_shared_stage_depends_on():
     assert changed("learner.epochs=3") == every_variant
     assert changed("learner.progress=false", "learner.logger=none") == []
     assert changed("seed=5") == ["first_solve", *every_variant]
+
+
+@pytest.mark.slow
+def test_multi_seed_sweep_shares_per_seed_and_reports_across_seeds(tmp_path):
+    import statistics
+
+    from torchrl_veronica.sweep import run_sweep
+
+    over = [o for o in TINY if not o.startswith(("loss.variants", "evaluation.conditions"))]
+    over += ["loss.variants=[gaussian]", "evaluation.conditions=[undisturbed]", "seeds=[0, 1]"]
+    run = tmp_path / "sweep"
+    report = run_sweep(RECIPE, [*over, "loss.init_std=0.001,0.1"], run_dir=run, progress=False)
+    a, b = run / "loss.init_std=0.001", run / "loss.init_std=0.1"
+    for s in (0, 1):
+        for f in ("checkpoints/initial.pt", "checkpoints/baseline.pt"):
+            assert (a / f"seed{s}" / f).stat().st_ino == (b / f"seed{s}" / f).stat().st_ino
+        assert (a / f"seed{s}/checkpoints/gaussian/final.pt").stat().st_ino != (
+            b / f"seed{s}/checkpoints/gaussian/final.pt"
+        ).stat().st_ino
+    seed_inits = [_load(b / f"seed{s}/checkpoints/initial.pt")["initial"]["state"] for s in (0, 1)]
+    assert not torch.equal(*seed_inits)  # each seed its own training starts
+    for value, point in (("0.001", a), ("0.1", b)):
+        per_seed = [
+            json.loads((point / f"seed{s}/report.json").read_text())["results"]["undisturbed"][
+                "gaussian"
+            ]["task_error"]["median"]
+            for s in (0, 1)
+        ]
+        cell = report["results"]["undisturbed"]["gaussian"][value]["task_error.median"]
+        assert cell["values"] == pytest.approx(per_seed)
+        assert cell["std"] == pytest.approx(statistics.stdev(per_seed))
+    assert report["points"][1]["seeds"] == [0, 1]
+    assert " ± " in (run / "sweep.md").read_text()

@@ -79,6 +79,9 @@ def test_compare_tabulates_medians_per_task(tmp_path, capsys):
     assert rows[0] == "| kuka3_reach (3 DOF) | 3.00e-03 | 3.00e-01 | 3.00e-02 |"
     assert rows[1] == "| kuka7_reach (7 DOF) | 3.00e-02 ± 1.41e-02 | — | 3.00e-01 ± 1.41e-01 |"
     assert "## model_mismatch" in md and len(rows) == 4
+    table2 = md.split("## Table 2 layout (undisturbed)")[1].split("##")[0].strip().splitlines()
+    assert table2[0] == "| | kuka3_reach (3 DOF) | kuka7_reach (7 DOF) |"
+    assert table2[4] == "| VERONICA-SAR | 3.00e-02 | 3.00e-01 ± 1.41e-01 |"
 
 
 def test_compare_errors(tmp_path, capsys):

@@ -142,7 +142,22 @@ def render_compare_markdown(comparison: dict) -> str:
     for r in comparison["runs"]:
         seeds = f"seeds {r['seeds']}" if r["seeds"] is not None else "one seed"
         out.append(f"* {r['label']}: `{r['run']}` ({seeds})")
-    for cond in comparison["conditions"]:
+    conds = comparison["conditions"]
+    if conds:  # the paper's layout: one column per run (M = 3, 5, 7), undisturbed
+        first = "undisturbed" if "undisturbed" in conds else conds[0]
+        runs = comparison["runs"]
+        out += [
+            "",
+            f"## Table 2 layout ({first})",
+            "",
+            "| | " + " | ".join(r["label"] for r in runs) + " |",
+            "|---|" + "---|" * len(runs),
+            "| TO baseline | " + " | ".join(_fmt(r["baseline"]) for r in runs) + " |",
+        ]
+        for v in variants:
+            cells = [_fmt(r["results"].get(first, {}).get(v)) for r in runs]
+            out.append(f"| {_label(v)} | " + " | ".join(cells) + " |")
+    for cond in conds:
         out += [
             "",
             f"## {cond}",
