@@ -3,19 +3,24 @@
 from .cartpole import CartPole
 from .dynamics import Dynamics
 from .grasp_switched import GraspSwitchedDynamics
+from .hopper import HOPPER_URDF, PlanarHopper
 from .kuka import KUKA_ACTIVE_JOINTS, KukaIiwa
 from .rigid_body_dynamics import RigidBodyDynamics
 from .rigid_body_model import RigidBodyModel
 from .simulator_urdf import PAYLOAD_LINK_NAME, write_simulator_urdf
+from .soft_contact import SoftContact
 
 __all__ = [
+    "HOPPER_URDF",
     "KUKA_ACTIVE_JOINTS",
     "PAYLOAD_LINK_NAME",
     "CartPole",
     "Dynamics",
     "GraspSwitchedDynamics",
     "KukaIiwa",
+    "PlanarHopper",
     "RigidBodyDynamics",
     "RigidBodyModel",
+    "SoftContact",
     "write_simulator_urdf",
 ]
