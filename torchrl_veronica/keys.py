@@ -1,4 +1,4 @@
-"""Tensordict key names shared by every layer (DESIGN.md: "Keys live in one place").
+"""Tensordict key names shared by every layer (docs/architecture.md: keys live in one place).
 
 Batch dims come first: ``[B]`` for a set of problems, ``[B, T]`` for trajectories.
 """

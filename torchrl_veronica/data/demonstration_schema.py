@@ -1,4 +1,4 @@
-"""Schema of demonstration samples (teacher → learner; DESIGN.md layer 6).
+"""Schema of demonstration samples (teacher → learner; docs/architecture.md, layer 6).
 
 A demonstration TensorDict has batch dims ``[N, T]`` (trajectories) or ``[M]`` (per-step samples)
 and the keys below; floating entries must be finite. Extra keys are allowed and kept.

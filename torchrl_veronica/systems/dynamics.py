@@ -1,4 +1,4 @@
-"""The ``Dynamics`` protocol every teacher, env and task relies on (DESIGN.md, layer 2).
+"""The ``Dynamics`` protocol every teacher, env and task relies on (docs/architecture.md, layer 2).
 
 A discrete-time system ``x_{t+1} = f(x_t, u_t)`` (paper eq. TO, Appendix A), batched over any
 leading shape, differentiable in plain torch.

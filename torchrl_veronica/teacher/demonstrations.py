@@ -1,4 +1,4 @@
-"""The demonstration layout the teacher hands to the learner (DESIGN.md: teacher → data).
+"""The demonstration layout the teacher hands to the learner (docs/architecture.md: teacher → data).
 
 One place builds ``TensorDict[N, T]`` demonstrations from trajectories, so that the ADMM teacher,
 the DAgger relabeler and the scripts produce the same keys, dtypes and device.
