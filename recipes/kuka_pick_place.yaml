@@ -1,4 +1,4 @@
-# KUKA iiwa pick-and-place at the paper's settings (Section 5 "Learning Multimodal Dynamics",
+# KUKA iiwa pick-and-place at the paper's settings (Section 4 "Learning Multimodal Dynamics",
 # Appendix C "3-DOF Kuka Experiments"): the 3-DOF planar arm with a grasp flag in its state and
 # in the policy input (10-d: 6-d state + 3-d goal + flag); where the flag is 1 a 5 kg object is
 # held at the flange (in the DDP model and in PyBullet), half of the trajectories carry it.

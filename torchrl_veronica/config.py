@@ -112,7 +112,7 @@ def parse_yaml_value(text: str) -> Any:
 
 @dataclass
 class TaskConfig:
-    """Which task and how many training initial conditions (Algorithm 1: N).
+    """Which task and how many training initial conditions (Algorithm 2: N).
 
     Attributes:
         name: a name from ``torchrl_veronica.tasks.TASKS``.
@@ -154,7 +154,7 @@ class TeacherConfig:
 
 @dataclass
 class AdmmConfig:
-    """ADMM outer loop (Algorithm 1, Appendix C).
+    """ADMM outer loop (Algorithm 2, Appendices B and C).
 
     Attributes:
         rho_x, rho_u: penalties ρx, ρu.

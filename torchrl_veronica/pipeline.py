@@ -1,4 +1,4 @@
-"""The ADMM outer loop that wires every layer (paper Algorithm 1) and the run folder.
+"""The ADMM outer loop that wires every layer (paper Algorithm 2) and the run folder.
 
 :func:`run_recipe` takes a recipe from nothing to trained, evaluated and compared policies:
 
@@ -400,7 +400,7 @@ def converged_demonstrations(cfg: RecipeConfig, teacher) -> tuple[TensorDict, in
 
 
 def _run_variant(cfg, task, run_dir: Path, variant: str, shared: dict, progress: bool) -> dict:
-    """One ADMM chain (Algorithm 1) for ``variant``; resumable stage by stage."""
+    """One ADMM chain (Algorithm 2) for ``variant``; resumable stage by stage."""
     vdir = run_dir / "checkpoints" / variant
     final_path = vdir / "final.pt"
     if final_path.is_file():
@@ -544,7 +544,7 @@ def _record_time(run_dir: Path, started: float, *path: str) -> None:
 
 
 def stage_timings(run_dir: str | os.PathLike) -> dict:
-    """Wall seconds per stage of a run, from ``RUN/timings.json`` (paper Algorithm 1's stages).
+    """Wall seconds per stage of a run, from ``RUN/timings.json`` (paper Algorithm 2's stages).
 
     Returns ``first_solve`` (the shared first primal TO update), per variant the sums over its
     ADMM iterations of ``primal_to``, ``policy`` (the learner's epochs, and DAgger when on),
@@ -847,7 +847,7 @@ def run_recipe(
     progress: bool | None = None,
     share_from: Iterable[str | os.PathLike] = (),
 ) -> dict:
-    """Train every variant of a recipe, evaluate them and write the report (Algorithm 1).
+    """Train every variant of a recipe, evaluate them and write the report (Algorithm 2).
 
     Args:
         recipe_or_path: YAML path, dict or :class:`RecipeConfig`.

@@ -13,7 +13,7 @@ from .uniform_noise import UniformBallNoise, task_env_of
 class SensorNoise(Transform):
     """Adds ``δ`` uniform in the ℓ∞ ball of radius ``ζ`` to the measured state entries of the
     observation (``task.measured_mask``: ``q``, ``q̇``; never the goal or task flags), at reset
-    and after every step (paper Sec. 5, sensor noise). The true ``"state"`` and the reward are
+    and after every step (paper Sec. 4, sensor noise). The true ``"state"`` and the reward are
     untouched, so only what the policy sees is disturbed.
 
     Args:

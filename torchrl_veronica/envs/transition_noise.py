@@ -10,7 +10,7 @@ from .uniform_noise import UniformBallNoise, task_env_of
 
 
 class TransitionNoise(Transform):
-    """Environmental uncertainty (paper Sec. 5): after every step the true state becomes
+    """Environmental uncertainty (paper Sec. 4): after every step the true state becomes
     ``x_{t+1} + δ`` with ``δ`` uniform in the ℓ∞ ball of radius ``ζ`` on the physical entries
     (``task.state_measured_mask``: ``q``, ``q̇``; task flags untouched).
 

@@ -1,4 +1,4 @@
-"""Noise uniform in the ℓ∞ ball of radius ζ (paper Sec. 5, "Robustness"), seeded per transform."""
+"""Noise uniform in the ℓ∞ ball of radius ζ (paper Sec. 4, "Robustness"), seeded per transform."""
 
 from __future__ import annotations
 

@@ -62,7 +62,7 @@ def project_l2_ball(delta: Tensor, epsilon: float) -> Tensor:
 def sample_initial_delta(
     like: Tensor, init_std: float, generator: torch.Generator | None = None
 ) -> Tensor:
-    """δ⁰ ~ N(0, σ² I) with the shape, dtype and device of ``like`` (Algorithm 2, first line).
+    """δ⁰ ~ N(0, σ² I) with the shape, dtype and device of ``like`` (Algorithm 1, first line).
 
     With an explicit ``generator`` the draw is made on the generator's device and moved to
     ``like.device``, so a CPU generator drives CUDA inputs reproducibly.

@@ -1,4 +1,4 @@
-"""Cart-pole from pybullet_data ``cartpole.urdf`` (paper Sec. 5, swing-up)."""
+"""Cart-pole from pybullet_data ``cartpole.urdf`` (paper Sec. 4, swing-up)."""
 
 from __future__ import annotations
 

@@ -16,7 +16,7 @@ KUKA_ACTIVE_JOINTS = {3: (2, 4, 6), 5: (1, 2, 4, 5, 6), 7: (1, 2, 3, 4, 5, 6, 7)
 
 
 class KukaIiwa(RigidBodyDynamics):
-    """Torque-controlled iiwa; inactive joints locked at ``0`` rad (paper Sec. 5).
+    """Torque-controlled iiwa; inactive joints locked at ``0`` rad (paper Sec. 4).
 
     ``dof=3`` keeps joints 2, 4, 6 (a planar arm in the x-z plane), ``dof=5`` joints 1, 2, 4, 5, 6,
     ``dof=7`` all seven. ``x = [q, q̇]`` of the active joints, ``u`` = their torques, bounded by

@@ -1,4 +1,4 @@
-"""``cartpole_swingup``: swing the pybullet_data cart-pole up from hanging (paper Sec. 5)."""
+"""``cartpole_swingup``: swing the pybullet_data cart-pole up from hanging (paper Sec. 4)."""
 
 from __future__ import annotations
 

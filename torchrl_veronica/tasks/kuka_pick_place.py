@@ -1,4 +1,4 @@
-"""``kuka_pick_place``: 3-DOF reaching with or without a grasped 5 kg object (paper Sec. 5)."""
+"""``kuka_pick_place``: 3-DOF reaching with or without a grasped 5 kg object (paper Sec. 4)."""
 
 from __future__ import annotations
 

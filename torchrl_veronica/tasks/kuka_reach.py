@@ -1,4 +1,4 @@
-"""``kuka3_reach``, ``kuka5_reach``, ``kuka7_reach``: reach a goal configuration (paper Sec. 5).
+"""``kuka3_reach``, ``kuka5_reach``, ``kuka7_reach``: reach a goal configuration (paper Sec. 4).
 
 The KUKA iiwa (pybullet_data ``kuka_iiwa/model.urdf``) with 3 (joints 2, 4, 6: a planar arm),
 5 (joints 1, 2, 4, 5, 6) or 7 active joints, torque-controlled within the URDF effort limits

@@ -1,4 +1,4 @@
-"""ADMM teacher: the trajectory side of paper Algorithm 1 (eqs. admm_to, xr_update_main,
+"""ADMM teacher: the trajectory side of paper Algorithm 2 (eqs. admm_to, xr_update_main,
 dual_updates).
 
 Holds, for N trajectories, the TO solution ``(X^TO, U^TO)``, the policy-learning copies
@@ -53,7 +53,7 @@ def _rms_norm(d: torch.Tensor) -> float:
 
 
 class ADMMTeacher:
-    """Trajectory optimization side of ADMM (paper Algorithm 1).
+    """Trajectory optimization side of ADMM (paper Algorithm 2).
 
     Args:
         task: a ``Task`` (``goal_state``, ``observation``, ``horizon``).
@@ -180,7 +180,7 @@ class ADMMTeacher:
         self.solution = out
         X, U = out.get(keys.STATE), out.get(keys.ACTION)
         if self.variables is None:
-            # X^PL, U^PL start as the first TO solution; duals start at zero (Algorithm 1).
+            # X^PL, U^PL start as the first TO solution; duals start at zero (Algorithm 2).
             self.variables = TensorDict(
                 {
                     STATE_TO: X.clone(),
