@@ -340,3 +340,48 @@ def test_demonstrations_and_resume():
     assert other.residuals() == teacher.residuals()
     a, b = teacher.primal_to_update(), other.primal_to_update()
     assert torch.equal(a["action"], b["action"])
+
+
+def test_dual_residual_value_hand_computed():
+    """dual = ρx·rms_i‖X^PL,new_i − X^PL,old_i‖ + ρu·rms_i‖U^PL,new_i − U^PL,old_i‖ (module
+    docstring) with ρx = 2, ρu = 3, for a constant policy, whose PL update has the closed form
+    X^PL = X^TO + λx, U^PL = (2wc + ρu(U^TO + λu)) / (2w + ρu); 0 before the first PL update;
+    kept by the dual update and by a state_dict round trip."""
+    rho_x, rho_u, w = 2.0, 3.0, 1 / 6
+    _, teacher = _teacher(rho_x=rho_x, rho_u=rho_u)
+    teacher.primal_to_update()
+    assert teacher.residuals()["dual"] == 0.0
+    v0 = _with_duals(teacher)
+    g = torch.Generator().manual_seed(8)
+    # per-trajectory scales make the RMS over trajectories differ from their mean
+    scale = torch.arange(1.0, 7.0, dtype=torch.float64).view(6, 1, 1)
+    v0["action_pl"] = v0["action_pl"] + scale * torch.randn(
+        v0["action_pl"].shape, generator=g, dtype=torch.float64
+    )
+    teacher.variables = v0.clone()
+    c = np.array([0.4, -0.7])
+
+    class Const(torch.nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.c = torch.nn.Parameter(torch.tensor(c))
+
+        def forward(self, obs):
+            return self.c.expand(*obs.shape[:-1], 2) + 0 * obs[..., :2]
+
+    teacher.primal_pl_update(TensorDictModule(Const(), ["observation"], ["action"]))
+    x_to, lx = v0["state_to"].numpy(), v0["dual_state"].numpy()
+    u_to, lu = v0["action_to"].numpy(), v0["dual_action"].numpy()
+    x_new = x_to + lx
+    u_new = (2 * w * c + rho_u * (u_to + lu)) / (2 * w + rho_u)
+    dx = np.sqrt(np.mean([np.sum((x_new[i] - v0["state_pl"][i].numpy()) ** 2) for i in range(6)]))
+    du = np.sqrt(np.mean([np.sum((u_new[i] - v0["action_pl"][i].numpy()) ** 2) for i in range(6)]))
+    mean_du = np.mean([np.linalg.norm(u_new[i] - v0["action_pl"][i].numpy()) for i in range(6)])
+    assert abs(du - mean_du) > 0.05 * du  # RMS and mean differ: the test tells them apart
+    want = rho_x * dx + rho_u * du
+    assert teacher.residuals()["dual"] == pytest.approx(want, rel=1e-10)
+    teacher.dual_update()  # duals change, X^PL does not: the dual residual stays
+    assert teacher.residuals()["dual"] == pytest.approx(want, rel=1e-10)
+    _, other = _teacher(rho_x=rho_x, rho_u=rho_u)
+    other.load_state_dict(teacher.state_dict())
+    assert other.residuals()["dual"] == pytest.approx(want, rel=1e-10)

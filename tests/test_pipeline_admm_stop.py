@@ -1,0 +1,161 @@
+"""The ADMM loop's stopping rule and best-policy choice, Q_BC by hand, and
+``evaluation.unstable_factor`` through to ``report.md``/``report.json`` and the plot cap."""
+
+import copy
+import json
+from pathlib import Path
+
+import pytest
+import torch
+from tensordict import TensorDict
+from tensordict.nn import TensorDictModule
+
+import torchrl_veronica.evaluation.plots as plots
+import torchrl_veronica.pipeline as pipeline
+
+ROOT = Path(__file__).resolve().parents[1]
+RECIPE = ROOT / "recipes" / "quick.yaml"
+# Scripted Q_BC per ADMM iteration. none: best at 2, the tie at 3 is no decrease, the 4th
+# iteration exhausts patience 2 (the lower values after it are never reached). gaussian:
+# decreasing every time, stopped by admm.max_iterations = 5 with the last policy best.
+SCRIPT = {"none": [5.0, 3.0, 3.0, 4.0, 1.0, 0.5], "gaussian": [5.0, 4.0, 3.0, 2.0, 1.0, 0.5]}
+OVERRIDES = [
+    "task.options={horizon: 10}",
+    "task.num_initial_conditions=3",
+    "teacher.max_iterations=2",
+    "teacher.drop_unconverged=false",
+    "loss.variants=[none, gaussian]",
+    "learner.epochs=2",
+    "learner.batch_size=16",
+    "learner.progress=false",
+    "learner.logger=none",
+    "admm.max_iterations=5",
+    "admm.patience=2",
+    "evaluation.num_initial_conditions=3",
+    "evaluation.conditions=[undisturbed, model_mismatch]",
+    "evaluation.unstable_factor=3.0",
+]
+
+
+@pytest.fixture(scope="module")
+def scripted_run(tmp_path_factory):
+    """A run whose Q_BC values are scripted; records the policy each value was given for."""
+    seen = {v: [] for v in SCRIPT}
+    current = []  # the variant whose ADMM chain runs
+    real_run_variant = pipeline._run_variant
+    mp = pytest.MonkeyPatch()
+
+    def run_variant(cfg, task, run_dir, variant, *args):
+        current.append(variant)
+        return real_run_variant(cfg, task, run_dir, variant, *args)
+
+    def scripted_q_bc(policy, demos, **kw):
+        variant = current[-1]
+        seen[variant].append(copy.deepcopy(policy.state_dict()))
+        return SCRIPT[variant][len(seen[variant]) - 1]
+
+    mp.setattr(pipeline, "q_bc", scripted_q_bc)
+    mp.setattr(pipeline, "_run_variant", run_variant)
+    run_dir = tmp_path_factory.mktemp("stop") / "run"
+    try:
+        pipeline.run_recipe(RECIPE, run_dir=run_dir, overrides=OVERRIDES, progress=False)
+    finally:
+        mp.undo()
+    return run_dir, seen
+
+
+def test_patience_stops_and_the_best_policy_is_kept(scripted_run):
+    run_dir, seen = scripted_run
+    none = torch.load(run_dir / "checkpoints" / "none" / "final.pt", weights_only=False)
+    gauss = torch.load(run_dir / "checkpoints" / "gaussian" / "final.pt", weights_only=False)
+    assert [h["q_bc"] for h in none["history"]] == [5.0, 3.0, 3.0, 4.0]
+    assert none["best_iteration"] == 2 and len(seen["none"]) == 4
+    assert [h["q_bc"] for h in gauss["history"]] == SCRIPT["gaussian"][:5]
+    assert gauss["best_iteration"] == 5 and len(seen["gaussian"]) == 5
+    # the kept policy is the one trained in the best iteration, not the last one
+    for k, t in none["policy"].items():
+        assert torch.equal(t, seen["none"][1][k]), k
+    assert any(not torch.equal(t, seen["none"][3][k]) for k, t in none["policy"].items())
+    assert any(not torch.equal(t, seen["none"][2][k]) for k, t in none["policy"].items())
+    for k, t in gauss["policy"].items():
+        assert torch.equal(t, seen["gaussian"][4][k]), k
+    lines = [json.loads(x) for x in (run_dir / "metrics.jsonl").read_text().splitlines()]
+    assert [(r["variant"], r["iteration"]) for r in lines] == [
+        *(("none", p) for p in range(1, 5)),
+        *(("gaussian", p) for p in range(1, 6)),
+    ]
+    report = json.loads((run_dir / "report.json").read_text())
+    assert report["admm"]["none"] == [
+        {"iteration": p, "q_bc": q} for p, q in enumerate([5.0, 3.0, 3.0, 4.0], 1)
+    ]
+    # the saved final policy is what load_policies gives
+    loaded = pipeline.load_policies(run_dir)["none"]
+    for k, t in loaded.state_dict().items():
+        assert torch.equal(t, none["policy"][k]), k
+
+
+def test_q_bc_hand_computed():
+    """π(o) = diag(1, 2) o + (0, 1) on 6 samples: squared errors 1, 0, 1, 4, 4, 25 (summed over
+    the 2 action dims) → Q_BC = 35 / 6, for a [2, 3] batch and in chunks of 4."""
+    lin = torch.nn.Linear(2, 2).double()
+    with torch.no_grad():
+        lin.weight.copy_(torch.tensor([[1.0, 0.0], [0.0, 2.0]]))
+        lin.bias.copy_(torch.tensor([0.0, 1.0]))
+    policy = TensorDictModule(lin, ["observation"], ["action"])
+    obs = torch.tensor([[0, 0], [1, 0], [0, 1], [1, 1], [2, 0], [0, 2]], dtype=torch.float32)
+    act = torch.tensor([[0, 0], [1, 1], [1, 3], [1, 1], [0, 1], [0, 0]], dtype=torch.float32)
+    demos = TensorDict(observation=obs.view(2, 3, 2), action=act.view(2, 3, 2), batch_size=[2, 3])
+    assert pipeline.q_bc(policy, demos) == pytest.approx(35 / 6, rel=1e-12)
+    assert pipeline.q_bc(policy, demos, chunk=4) == pytest.approx(35 / 6, rel=1e-12)
+    assert pipeline.q_bc(policy, demos[1:]) == pytest.approx((4 + 4 + 25) / 3, rel=1e-12)
+
+
+def _hand_results(template: dict) -> dict:
+    """The run's evaluation with hand-set costs: baseline max 4 → cap 3 × 4 = 12; variant costs
+    1, 12, 12.5 (one of three above the cap: 33.3 %; with factor 2 it would be two: 66.7 %)."""
+    results = copy.deepcopy(template)
+    results["baseline"]["cost"] = torch.tensor([1.0, 4.0, 2.0], dtype=torch.float64)
+    for per in results["rollouts"].values():
+        for m in per.values():
+            m["cost"] = torch.tensor([1.0, 12.0, 12.5], dtype=torch.float64)
+    return results
+
+
+def test_unstable_factor_reaches_report_and_plot_cap(scripted_run, tmp_path, monkeypatch):
+    import shutil
+
+    run_dir = tmp_path / "run"
+    shutil.copytree(scripted_run[0], run_dir)
+    real = torch.load(run_dir / "evaluation.pt", weights_only=False)
+    torch.save(_hand_results(real), run_dir / "evaluation.pt")
+    figures = {}
+    real_save = plots._save
+
+    def keep(fig, path):
+        figures[Path(path).name] = [
+            (ax.get_ylim(), [line.get_ydata().tolist() for line in ax.get_lines()])
+            for ax in fig.axes
+        ]
+        return real_save(fig, path)
+
+    monkeypatch.setattr(plots, "_save", keep)
+    report = pipeline.report_run(run_dir)
+    assert report["unstable_factor"] == 3.0
+    assert report["baseline"]["max_cost"] == 4.0
+    for cond in ("undisturbed", "model_mismatch"):
+        for v in ("none", "gaussian"):
+            assert report["results"][cond][v]["unstable_percent"] == pytest.approx(100 / 3)
+    assert json.loads((run_dir / "report.json").read_text()) == report
+    md = (run_dir / "report.md").read_text()
+    assert "cost exceeds 3 × the baseline maximum" in md
+    unstable = md.split("## Unstable rollouts (%)")[1].split("##")[0]
+    assert "| undisturbed | 33.3 | 33.3 |" in unstable
+    # cost-percentile plot: y axis up to 1.05 × cap, every curve clamped at the cap 12
+    axes = figures["cost_percentiles.png"]
+    assert len(axes) == 2
+    for (low, high), lines in axes:
+        assert (low, high) == pytest.approx((0.0, 12.6))
+        baseline, *variants = lines
+        assert max(baseline) == pytest.approx(4.0)
+        assert [max(v) for v in variants] == pytest.approx([12.0, 12.0])
+        assert all(min(v) == pytest.approx(1.0) for v in variants)
