@@ -91,3 +91,21 @@ def test_render_errors(run, tmp_path, capsys):
     assert "[0, 3)" in capsys.readouterr().err
     assert main(["render", str(run), "--condition", "windy"]) == 2
     assert "windy" in capsys.readouterr().err
+
+
+def test_pick_and_place_frames_show_the_held_object():
+    from torchrl_veronica.evaluation.render import render_frames
+    from torchrl_veronica.tasks import make_task
+
+    task = make_task("kuka_pick_place")
+    s = task.sample(1, generator=torch.Generator().manual_seed(0))["state"][0]
+    free, held = s.clone(), s.clone()
+    free[-1], held[-1] = 0.0, 1.0
+    img = np.asarray(
+        render_frames(task, [("x", free.expand(2, -1)), ("x", held.expand(2, -1))], width=96)[0]
+    )
+    # same pose and camera: the panels differ only where the held object is drawn
+    changed = (img[:, 98:] != img[:, :96]).any(axis=-1)
+    assert changed.sum() > 30
+    rows, cols = np.nonzero(changed)
+    assert np.ptp(rows) < 40 and np.ptp(cols) < 40  # one compact object, not another pose

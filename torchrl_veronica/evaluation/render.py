@@ -6,7 +6,8 @@ disturbance draws), the TO baseline with its DDP feedback gains in the undisturb
 the policy under the chosen condition, and start ``I`` is shown. Frames are drawn by PyBullet's
 TinyRenderer (``getCameraImage`` in a DIRECT client: no display needed) from the robot's URDF,
 every ``stride``-th time step, the baseline on the left and the policy on the right with the
-goal's end-effector position as a red sphere; Pillow writes the GIF. The GIF goes to
+goal's end-effector position as a red sphere (and, for pick-and-place, the held object as a
+grey cube at the flange while the grasp flag is set); Pillow writes the GIF. The GIF goes to
 ``RUN/videos/`` and ``report.md`` links every GIF there (:func:`link_videos`).
 """
 
@@ -88,12 +89,35 @@ class _Scene:
         for j, q in info.locked_positions.items():
             pb.resetJointState(self.body, int(j), float(q), physicsClientId=self.cid)
         self.joints = [int(j) for j in info.joint_indices]
-        self.links = range(-1, pb.getNumJoints(self.body, physicsClientId=self.cid))
+        n = pb.getNumJoints(self.body, physicsClientId=self.cid)
+        self.links = range(-1, n)
         self.marker = None
+        # pick-and-place: a grey cube at the flange while the grasp flag is set
+        self.flag, self.payload, self.flange = info.flag_index, None, None
+        names = [
+            pb.getJointInfo(self.body, j, physicsClientId=self.cid)[12].decode() for j in range(n)
+        ]
+        if self.flag is not None and getattr(task, "ee_link", None) in names:
+            self.flange = names.index(task.ee_link)
+            shape = pb.createVisualShape(
+                pb.GEOM_BOX, halfExtents=[0.05] * 3, rgbaColor=[0.4, 0.4, 0.4, 1],
+                physicsClientId=self.cid,
+            )  # fmt: skip
+            self.payload = pb.createMultiBody(
+                baseMass=0, baseVisualShapeIndex=shape, physicsClientId=self.cid
+            )
 
     def pose(self, state: torch.Tensor) -> None:
+        pb = self.pb
         for i, j in enumerate(self.joints):
-            self.pb.resetJointState(self.body, j, float(state[i]), physicsClientId=self.cid)
+            pb.resetJointState(self.body, j, float(state[i]), physicsClientId=self.cid)
+        if self.payload is not None:
+            held = float(state[self.flag]) > 0.5
+            where = pb.getLinkState(self.body, self.flange, physicsClientId=self.cid)[4]
+            pb.resetBasePositionAndOrientation(
+                self.payload, where if held else [0, 0, -100], [0, 0, 0, 1],
+                physicsClientId=self.cid,
+            )  # fmt: skip
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         boxes = np.array(
