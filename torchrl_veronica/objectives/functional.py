@@ -52,11 +52,10 @@ def project_l2_ball(delta: Tensor, epsilon: float) -> Tensor:
                 [0.1000, 0.0000]])
     """
     norm = torch.linalg.vector_norm(delta, dim=-1, keepdim=True)
-    eps = torch.as_tensor(epsilon, dtype=delta.dtype, device=delta.device)
     tiny = torch.finfo(delta.dtype).tiny
-    # ε / max(||δ||, ε): 1 inside the ball, ε/||δ|| outside; the clamp keeps ε = 0 finite (0/tiny).
-    scale = eps / torch.maximum(norm, eps).clamp_min(tiny)
-    return delta * scale
+    # ε / max(||δ||, ε): 1 inside the ball, ε/||δ|| outside; the floor at tiny keeps ε = 0 finite
+    # (0/tiny). One clamp: max(max(||δ||, ε), tiny) = max(||δ||, max(ε, tiny)).
+    return delta * (float(epsilon) / norm.clamp_min(max(float(epsilon), tiny)))
 
 
 def sample_initial_delta(
@@ -178,12 +177,19 @@ def follower_ascent(
     else:
 
         def grad_r(d: Tensor, target: Tensor) -> Tensor:
-            # ∇_δ Σᵢ rᵢ by reverse mode w.r.t. δ only; a fresh leaf where δ is off the graph
-            # (δ⁰, or every step of AR), on the graph (create_graph) for SAR's later steps.
+            # ∇_δ Σᵢ rᵢ = J_π(x+δ)ᵀ · 2(π(x+δ) − π(x)): one vector-Jacobian product of the policy
+            # w.r.t. δ only (the cotangent written out, so no pow/sum nodes get differentiated
+            # twice). δ is a fresh leaf where it is off the graph (δ⁰, every AR step) and stays
+            # on it (create_graph) for SAR's later steps.
             with torch.enable_grad():
                 if not d.requires_grad:
                     d = d.detach().requires_grad_()
-                (g,) = torch.autograd.grad(total_r(d, target), d, create_graph=differentiable)
+                perturbed = policy(obs + d)
+                gap = perturbed if differentiable else perturbed.detach()
+                cotangent = 2 * (gap - target)
+                (g,) = torch.autograd.grad(
+                    perturbed, d, grad_outputs=cotangent, create_graph=differentiable
+                )
             return g
 
     def run(delta: Tensor, target: Tensor) -> Tensor:
