@@ -228,3 +228,18 @@ def test_autograd_engine_ar_leaves_no_graph_and_no_parameter_gradient():
     )  # fmt: skip
     assert not dk.requires_grad and dk.grad_fn is None
     assert all(p.grad is None for p in net.parameters())
+
+
+@pytest.mark.parametrize("differentiable", [False, True])
+def test_autograd_engine_policy_ignoring_its_input_gives_zero_steps(differentiable):
+    """As torch.func.grad: ∇_δ r = 0 where π does not read δ (constant or input-free policy)."""
+    w = torch.nn.Parameter(torch.ones(3, dtype=torch.float64))
+    x = torch.randn(4, 5, dtype=torch.float64)
+    d0 = 0.01 * torch.randn_like(x)
+    for pol in (lambda o: w.expand(*o.shape[:-1], 3), lambda o: torch.ones(*o.shape[:-1], 3)):
+        for engine in ("func", "autograd"):
+            dk = follower_ascent(
+                pol, x, d0, pol(x), epsilon=0.1, num_steps=2, step_size=1.0,
+                differentiable=differentiable, grad_engine=engine,
+            )  # fmt: skip
+            torch.testing.assert_close(dk.detach(), project_l2_ball(d0, 0.1))

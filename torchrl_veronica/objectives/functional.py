@@ -185,10 +185,17 @@ def follower_ascent(
                 if not d.requires_grad:
                     d = d.detach().requires_grad_()
                 perturbed = policy(obs + d)
+                if not perturbed.requires_grad:  # π does not depend on its input here
+                    return torch.zeros_like(d)
                 gap = perturbed if differentiable else perturbed.detach()
                 cotangent = 2 * (gap - target)
                 (g,) = torch.autograd.grad(
-                    perturbed, d, grad_outputs=cotangent, create_graph=differentiable
+                    perturbed,
+                    d,
+                    grad_outputs=cotangent,
+                    create_graph=differentiable,
+                    allow_unused=True,
+                    materialize_grads=True,
                 )
             return g
 
