@@ -262,3 +262,53 @@ def test_kuka_warm_start_is_bounded_and_reaches_towards_the_goal(name):
     assert float(after.mean()) < 0.2 * float(before.mean()), (before, after)
     with pytest.raises(ValueError, match="goal_state"):
         task.initial_actions(init["state"], x_goal[:2])
+
+
+def _bullet_link_positions(urdf, positions: dict[int, float], link_name: str, qs) -> np.ndarray:
+    """World positions of ``link_name`` by PyBullet's forward kinematics (``getLinkState``) for
+    each row of ``qs`` (values of the joints listed first in ``positions``; the other joints
+    of ``positions`` keep their value)."""
+    cid = p.connect(p.DIRECT)
+    try:
+        body = p.loadURDF(urdf, useFixedBase=True, physicsClientId=cid)
+        names = [
+            p.getJointInfo(body, j, physicsClientId=cid)[12].decode()
+            for j in range(p.getNumJoints(body, physicsClientId=cid))
+        ]
+        link = names.index(link_name)
+        out = []
+        for q in qs:
+            for j, v in {**positions, **dict(zip(positions, q, strict=False))}.items():
+                p.resetJointState(body, j, float(v), physicsClientId=cid)
+            st = p.getLinkState(body, link, computeForwardKinematics=1, physicsClientId=cid)
+            out.append(st[4])
+        return np.array(out)
+    finally:
+        p.disconnect(cid)
+
+
+@pytest.mark.parametrize("name", ["kuka5_reach", "kuka_pick_place"])
+def test_kuka_task_error_equals_pybullet_link_state_distance(name):
+    """Task error = distance of the flange (the task's ``ee_link``) at ``q`` and at ``q_goal``
+    by PyBullet's own forward kinematics, on the original URDF with the inactive joints at
+    their locked positions; the grasp flag plays no part."""
+    task = make_task(name)
+    info = task.bullet
+    init = task.sample(6, generator=torch.Generator().manual_seed(7))
+    state, goal = init["state"].double(), init["goal"].double()
+    nq = len(info.joint_indices)
+    state[:, :nq] = 1.4 * state[:, :nq]  # beyond the sampling box, still inside the URDF
+    positions = {j: 0.0 for j in info.joint_indices}
+    positions.update(info.locked_positions)
+    at_q = _bullet_link_positions(info.urdf_path, positions, task.ee_link, state[:, :nq])
+    at_goal = _bullet_link_positions(info.urdf_path, positions, task.ee_link, goal)
+    want = np.linalg.norm(at_q - at_goal, axis=-1)
+    got = task.task_error(state.to(task.dtype), goal.to(task.dtype)).double().numpy()
+    assert want.min() > 0.05  # far from the goal: a real distance
+    np.testing.assert_allclose(got, want, rtol=0, atol=2e-6)
+    ee = task.end_effector(state[:, :nq].to(task.dtype)).double().numpy()
+    np.testing.assert_allclose(ee, at_q, rtol=0, atol=2e-6)
+    if name == "kuka_pick_place":
+        flipped = state.clone()
+        flipped[:, -1] = 1.0 - flipped[:, -1]
+        assert torch.equal(task.task_error(flipped, goal), task.task_error(state, goal))
