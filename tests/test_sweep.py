@@ -115,6 +115,10 @@ def test_epsilon_sweep_shares_the_teacher_solve_and_tabulates_each_value(tmp_pat
     assert main([*argv, "--no-progress", "--resume"]) == 0
     assert (pos / "report.json").stat().st_mtime_ns == stamp
     assert json.loads((run / "sweep.json").read_text()) == sweep
+    (run / "sweep.md").unlink()
+    assert main(["report", str(run)]) == 0  # a sweep folder: its table and plot rebuilt
+    assert json.loads((run / "sweep.json").read_text()) == sweep
+    assert (run / "sweep.md").read_text() == md
     capsys.readouterr()
     assert main([*argv, "--no-progress"]) == 2
     assert "already holds a sweep" in capsys.readouterr().err

@@ -24,6 +24,7 @@ import argparse
 import logging
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 
 __all__ = ["build_parser", "main"]
 
@@ -96,7 +97,8 @@ def build_parser() -> argparse.ArgumentParser:
     ren.add_argument("--height", type=int, default=180, help="height of each panel (pixels)")
     rep = sub.add_parser(
         "report",
-        help="rewrite report.md/report.json/plots of a run; with --compare RUN [RUN ...], the "
+        help="rewrite report.md/report.json/plots of a run (sweep.md/json/plots of a sweep "
+        "folder); with --compare RUN [RUN ...], the "
         "median task error of several finished runs in one table (paper Table 2)",
     )
     rep.add_argument("run_dir", nargs="?", default=None)
@@ -181,7 +183,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         else:
             if args.run_dir is None:
                 raise ValueError("veronica report needs RUN_DIR (or --compare RUN [RUN ...])")
-            pipeline.report_run(args.run_dir)
+            from .sweep import SPEC_FILE, report_sweep
+
+            if (Path(args.run_dir) / SPEC_FILE).is_file():  # a `veronica sweep` folder
+                report_sweep(args.run_dir)
+            else:
+                pipeline.report_run(args.run_dir)
     except (FileNotFoundError, FileExistsError, ValueError, KeyError) as err:
         msg = err.args[0] if isinstance(err, KeyError) and err.args else err
         print(f"veronica {args.command}: error: {msg}", file=sys.stderr)

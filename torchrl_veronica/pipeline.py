@@ -367,7 +367,10 @@ def adopt_stages(
     for donor in (Path(d) for d in donors):
         if not (donor / "config.yaml").is_file() or donor.resolve() == run_dir.resolve():
             continue
-        theirs = stage_settings(load_config(donor / "config.yaml"))
+        try:
+            theirs = stage_settings(load_config(donor / "config.yaml"))
+        except ValueError:  # a donor this version cannot read shares nothing
+            continue
         for stage, settings in mine.items():
             files = _stage_files(stage)
             if settings is None or stage in adopted or theirs.get(stage) != settings:

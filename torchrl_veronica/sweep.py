@@ -35,6 +35,7 @@ __all__ = [
     "EPSILON_VARIANTS",
     "parse_sweep",
     "point_overrides",
+    "report_sweep",
     "run_sweep",
     "split_values",
 ]
@@ -172,12 +173,10 @@ def run_sweep(
     Returns:
         The sweep report (also in ``sweep.json``).
     """
-    from .evaluation.sweep_report import build_sweep_report, write_sweep_report
-    from .pipeline import _default_run_dir, _log, _seed_config, run_recipe, stage_settings
+    from .pipeline import _default_run_dir, _log, run_recipe
 
     key, values, fixed = parse_sweep(overrides)
-    points = [(v, *point_overrides(recipe, fixed, key, v)) for v in values]
-    configs = [load_config(recipe, over) for _, over, _ in points]  # every point valid first
+    plan = _plan(recipe, fixed, key, values)  # every point's recipe is checked first
     if run_dir is None:
         stem = Path(recipe).stem if isinstance(recipe, (str, os.PathLike)) else "recipe"
         run_dir = _default_run_dir(f"sweep-{stem}-{key}", resume)
@@ -188,19 +187,9 @@ def run_sweep(
         "recipe": config_to_dict(load_config(recipe, fixed)),
     }
     _check_spec(run_dir, spec, resume)
-    # which point first computes each stage of each point (the later ones link to it)
-    settings = [stage_settings(_seed_config(c, c.seeds[0]) if c.seeds else c) for c in configs]
-    shared = [
-        {
-            stage: next(v for v, s in zip(values, settings, strict=True) if s.get(stage) == st)
-            for stage, st in mine.items()
-            if st is not None
-        }
-        for mine in settings
-    ]
     done: list[Path] = []
-    for value, over, _ in points:
-        sub = _point_dir(run_dir, key, value)
+    for point in plan:
+        value, sub = point["value"], _point_dir(run_dir, key, point["value"])
         if resume and (sub / "report.json").is_file():
             _log(f"sweep {key}={value}: finished earlier ({sub})")
         else:
@@ -209,18 +198,60 @@ def run_sweep(
                 recipe,
                 run_dir=sub,
                 resume=resume and (sub / "config.yaml").is_file(),
-                overrides=over,
+                overrides=point["overrides"],
                 progress=progress,
                 share_from=done,
             )
         done.append(sub)
-    report = build_sweep_report(
-        key,
-        [
-            {"value": v, "run_dir": str(_point_dir(run_dir, key, v)), "aliases": a, "shared": s}
-            for (v, _, a), s in zip(points, shared, strict=True)
-        ],
-    )
-    write_sweep_report(report, run_dir)
+    report = _write(run_dir, key, plan)
     _log(f"done: {run_dir / 'sweep.md'}")
     return report
+
+
+def _plan(recipe, fixed: list[str], key: str, values: list[str]) -> list[dict]:
+    """Per value: its overrides, aliases, config and which point first computes each of its
+    shareable stages (the later points link to it)."""
+    from .pipeline import _seed_config, stage_settings
+
+    plan = []
+    for v in values:
+        over, aliases = point_overrides(recipe, fixed, key, v)
+        cfg = load_config(recipe, over)
+        one = _seed_config(cfg, cfg.seeds[0]) if cfg.seeds else cfg
+        plan.append(
+            {"value": v, "overrides": over, "aliases": aliases, "settings": stage_settings(one)}
+        )
+    for point in plan:
+        point["shared"] = {
+            stage: next(q["value"] for q in plan if q["settings"].get(stage) == st)
+            for stage, st in point["settings"].items()
+            if st is not None
+        }
+    return plan
+
+
+def _write(run_dir: Path, key: str, plan: list[dict]) -> dict:
+    from .evaluation.sweep_report import build_sweep_report, write_sweep_report
+
+    points = [
+        {
+            "value": p["value"],
+            "run_dir": str(_point_dir(run_dir, key, p["value"])),
+            "aliases": p["aliases"],
+            "shared": p["shared"],
+        }
+        for p in plan
+    ]
+    report = build_sweep_report(key, points)
+    write_sweep_report(report, run_dir)
+    return report
+
+
+def report_sweep(run_dir: str | os.PathLike) -> dict:
+    """Rewrite ``sweep.md``, ``sweep.json`` and the plot of a sweep folder from its points."""
+    run_dir = Path(run_dir)
+    path = run_dir / SPEC_FILE
+    if not path.is_file():
+        raise FileNotFoundError(f"{str(run_dir)!r} is not a sweep folder (no {SPEC_FILE})")
+    spec = json.loads(path.read_text())
+    return _write(run_dir, spec["key"], _plan(spec["recipe"], [], spec["key"], spec["values"]))
