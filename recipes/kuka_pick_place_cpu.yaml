@@ -1,6 +1,6 @@
 # CPU companion of recipes/kuka_pick_place.yaml (under an hour on a 2-core CPU): the same task,
 # network, losses and evaluation; scaled down: N = 256 trajectories (paper-scale: 5000),
-# 40 epochs averaged over the last 10 (300 / 75), at most 3 ADMM iterations (15), minibatch
+# 150 epochs averaged over the last quarter (300 / 75), at most 3 ADMM iterations (15), minibatch
 # 512 (256). Measured times: docs/reproduction.md.
 #   veronica train recipes/kuka_pick_place_cpu.yaml --run-dir runs/pick_place_cpu
 seed: 0
@@ -34,7 +34,7 @@ loss:
   init_std: 1.0e-3
   follower: sgd
 learner:
-  epochs: 40
+  epochs: 150
   batch_size: 512
   lr: 1.0e-3
   weight_decay: 1.0e-2
