@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
-# Create .venv (once) with the pinned torch first, then the project with its test, dev and
-# crocoddyl (reference solver) extras. Idempotent: re-running only installs what changed in
+# Create .venv (once) with the pinned torch first, then the project with its test, dev,
+# crocoddyl (reference solver) and ray (teacher.backend: ray) extras. Idempotent: re-running only installs what changed in
 # pyproject.toml (delete .venv to switch torch builds).
 #
 # TORCH_INDEX_URL picks the torch build (default: pip's configured index; from PyPI on Linux that
@@ -23,6 +23,6 @@ if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
   echo "[setup] installing torch==2.13.0 (from ${TORCH_INDEX_URL:-the default index}) and the" \
     "project (first run takes a few minutes)" >&2
   .venv/bin/python -m pip install -q "torch==2.13.0" ${torch_source[@]+"${torch_source[@]}"} >&2
-  .venv/bin/python -m pip install -q -e ".[test,dev,crocoddyl]" >&2
+  .venv/bin/python -m pip install -q -e ".[test,dev,crocoddyl,ray]" >&2
   touch "$stamp"
 fi

@@ -101,8 +101,9 @@ class TrackingPolicy(OpenLoopPolicy):
         return td
 
 
-def make_condition_env(task, num_envs: int, condition: str, cfg: EvaluationConfig):
-    """``BulletTaskEnv`` for ``condition`` (with its disturbance transform)."""
+def make_condition_env(task, num_envs: int, condition: str, cfg: EvaluationConfig, share=None):
+    """``BulletTaskEnv`` for ``condition`` (with its disturbance transform); ``share``: see
+    :func:`evaluate_policies`."""
     from torchrl.envs import TransformedEnv
 
     from .envs import BulletTaskEnv
@@ -114,11 +115,11 @@ def make_condition_env(task, num_envs: int, condition: str, cfg: EvaluationConfi
     if condition == "sensor_noise":
         from .envs import SensorNoise
 
-        env = TransformedEnv(env, SensorNoise(cfg.sensor_noise_zeta))
+        env = TransformedEnv(env, SensorNoise(cfg.sensor_noise_zeta, share=share))
     elif condition == "transition_noise":
         from .envs import TransitionNoise
 
-        env = TransformedEnv(env, TransitionNoise(cfg.transition_noise_zeta))
+        env = TransformedEnv(env, TransitionNoise(cfg.transition_noise_zeta, share=share))
     return env
 
 
@@ -173,6 +174,7 @@ def evaluate_policies(
     *,
     baseline: TensorDict,
     progress: bool = False,
+    share: tuple[int, int, int] | None = None,
 ) -> dict:
     """Roll every policy out under every condition, plus the open-loop TO baseline.
 
@@ -183,6 +185,11 @@ def evaluate_policies(
         cfg: evaluation settings (conditions, ζ, mass offset, seed).
         baseline: :func:`solve_baseline` output for ``initial``.
         progress: print one line per rollout batch.
+        share: ``(start, stop, total)`` when ``initial`` and ``baseline`` are rows
+            ``[start, stop)`` of ``total`` held-out starts split over workers
+            (:func:`~torchrl_veronica.sharded_evaluation.evaluate_policies_sharded`): the
+            noise is that of the whole batch's rows, and the traces come only from the share
+            holding ``cfg.plot_index`` (the others return none).
 
     Returns:
         ``{"baseline": metrics, "rollouts": {condition: {variant: metrics}},
@@ -193,9 +200,13 @@ def evaluate_policies(
     num = initial.batch_size[0]
     steps = task.horizon
     results: dict = {"rollouts": {}, "traces": {}}
-    idx = cfg.plot_index
+    start = 0 if share is None else share[0]
+    if share is not None and share[1] - share[0] != num:
+        raise ValueError(f"share {share} has {share[1] - share[0]} rows, initial has {num}")
+    idx = cfg.plot_index - start
+    traces = 0 <= idx < num
 
-    env = make_condition_env(task, num, "undisturbed", cfg)
+    env = make_condition_env(task, num, "undisturbed", cfg, share)
     try:
         torch.manual_seed(derive_seed(cfg.seed, "baseline"))
         if FEEDBACK_GAIN in baseline.keys() and STATE in baseline.keys():
@@ -209,13 +220,14 @@ def evaluate_policies(
         m = rollout_metrics(task, traj)
     finally:
         env.close()
-    results["traces"]["baseline"] = {"state": m["states"][idx], "action": m["actions"][idx]}
+    if traces:
+        results["traces"]["baseline"] = {"state": m["states"][idx], "action": m["actions"][idx]}
     results["baseline"] = {k: v for k, v in m.items() if k not in ("states", "actions")}
     results["baseline"]["ddp_cost"] = baseline.get("cost").double()
 
     for condition in cfg.conditions:
         results["rollouts"][condition] = {}
-        env = make_condition_env(task, num, condition, cfg)
+        env = make_condition_env(task, num, condition, cfg, share)
         try:
             for variant, policy in policies.items():
                 if progress:
@@ -224,7 +236,7 @@ def evaluate_policies(
                 policy.eval()
                 traj = rollout(env, policy, initial, steps)
                 m = rollout_metrics(task, traj)
-                if condition == "undisturbed":
+                if condition == "undisturbed" and traces:
                     results["traces"][variant] = {
                         "state": m["states"][idx],
                         "action": m["actions"][idx],
@@ -234,7 +246,7 @@ def evaluate_policies(
                 }
         finally:
             env.close()
-    if getattr(task.bullet, "flag_index", None) is not None:
+    if traces and getattr(task.bullet, "flag_index", None) is not None:
         results["grasp_traces"] = grasp_traces(task, policies, initial[idx : idx + 1], cfg)
     return results
 

@@ -141,6 +141,13 @@ class TeacherConfig:
             against 1372).
         drop_unconverged: leave the trajectories whose DDP solve did not converge out of the
             demonstrations (they are counted in ``metrics.jsonl`` as ``unconverged``).
+        backend: ``"local"`` (solve in this process) or ``"ray"``: every teacher solve (ADMM,
+            TO baseline, DAgger) and the disturbed-rollout evaluation are split into
+            ``num_workers`` contiguous shares solved by Ray workers
+            (:class:`~torchrl_veronica.teacher.ShardedSolver`; same results).
+        num_workers: Ray workers (shares) per solve with ``backend: ray``.
+        ray_address: the Ray cluster to use when none is running in the process (``null``: a
+            new local Ray; ``auto``: the cluster this machine is part of; ``ray://host:10001``).
     """
 
     max_iterations: int = 100
@@ -150,6 +157,9 @@ class TeacherConfig:
     warm_start: bool = False
     box_gains: str = "after_full_step"
     drop_unconverged: bool = True
+    backend: str = "local"
+    num_workers: int = 2
+    ray_address: str | None = None
 
 
 @dataclass
@@ -381,6 +391,7 @@ def _check(cond: bool, key: str, msg: str, value: Any) -> None:
 _SEED_RANGE = "an integer in [0, 2**63)"
 _TEACHER_REGULARIZATION = ("both", "state", "control")
 _BOX_GAINS = ("after_full_step", "always")
+_BACKENDS = ("local", "ray")
 _POLICY_KINDS = ("mlp", "residual_mlp")
 _FOLLOWERS = ("sgd", "adam")
 _LOGGERS = ("csv", "tensorboard", "none")
@@ -452,6 +463,24 @@ def _validate(cfg: RecipeConfig) -> None:
     _number(te, "teacher", "mu_init", low=0, strict=False)
     _choice(te, "teacher", "regularization", _TEACHER_REGULARIZATION)
     _choice(te, "teacher", "box_gains", _BOX_GAINS)
+    _choice(te, "teacher", "backend", _BACKENDS)
+    _count(te, "teacher", "num_workers")
+    if te.ray_address is not None:
+        _check(
+            te.ray_address.strip() != "",
+            "teacher.ray_address",
+            "must be null or a Ray address",
+            te.ray_address,
+        )
+    if te.backend == "ray":
+        import importlib.util
+
+        _check(
+            importlib.util.find_spec("ray") is not None,
+            "teacher.backend",
+            "'ray' needs the ray package (pip install 'torchrl_veronica[ray]')",
+            te.backend,
+        )
 
     a = cfg.admm
     for name in ("rho_x", "rho_u", "pl_lr", "pl_tolerance"):

@@ -697,7 +697,17 @@ def evaluate_run(
         _record_time(base_path.parents[1], started, "baseline_solve")
     _log(f"evaluation: {len(policies)} variants x {len(ev.conditions)} conditions in PyBullet")
     started = time.perf_counter()
-    results = evaluate_policies(task, policies, initial, ev, baseline=baseline, progress=progress)
+    if cfg.teacher.backend == "ray":  # the rollouts shard like the teacher's solves
+        from .sharded_evaluation import evaluate_policies_sharded
+
+        results = evaluate_policies_sharded(
+            task, policies, initial, ev, baseline=baseline, num_workers=cfg.teacher.num_workers,
+            address=cfg.teacher.ray_address, progress=progress,
+        )  # fmt: skip
+    else:
+        results = evaluate_policies(
+            task, policies, initial, ev, baseline=baseline, progress=progress
+        )
     out_dir.mkdir(parents=True, exist_ok=True)
     _record_time(out_dir, started, "evaluation")
     if overrides:

@@ -139,3 +139,44 @@ def test_noise_bad_input():
     env = TransformedEnv(TorchTaskEnv(make_task("cartpole_swingup"), 2), SensorNoise(0.0))
     td = env.reset()
     torch.testing.assert_close(td["observation"], td["state"])  # ζ = 0: no noise
+
+
+@pytest.mark.parametrize("seeded", [True, False])
+def test_a_share_of_the_batch_gets_the_whole_batchs_noise_rows(pick_place, seeded):
+    """Envs over rows [2, 5) and [5, 8) of 8 rollouts (``share``) see the noise that rows
+    2..7 see in one env of 8, with a private seed or torch's global RNG."""
+    task = pick_place
+    init = task.sample(8, generator=torch.Generator().manual_seed(1)).apply(lambda t: t.double())
+    actions = torch.rand(8, 4, 3, generator=torch.Generator().manual_seed(2), dtype=torch.float64)
+
+    def run(rows, share):
+        ts = [
+            SensorNoise(0.05, seed=0 if seeded else None, share=share),
+            TransitionNoise(0.01, seed=1 if seeded else None, share=share),
+        ]
+        env = TransformedEnv(TorchTaskEnv(task, rows.stop - rows.start), Compose(*ts))
+        torch.manual_seed(5)
+        td = env.reset(init[rows].clone())
+        out = []
+        for t in range(actions.shape[1]):
+            td["action"] = actions[rows, t]
+            td = env.step(td)
+            out.append(td.clone())
+            td = step_mdp(td)
+        return torch.stack(out, 1)
+
+    whole = run(slice(0, 8), None)
+    parts = [run(slice(2, 5), (2, 5, 8)), run(slice(5, 8), (5, 8, 8))]
+    for key in ("observation", "state"):
+        got = torch.cat([p["next", key] for p in parts], 0)
+        # the draws are the same; the batched float64 dynamics round differently per batch size
+        # (~1e-15), far below the 1e-2 noise a wrong row would leave
+        torch.testing.assert_close(got, whole["next", key][2:], rtol=0, atol=1e-12)
+    noisy = whole["next", "observation"] - task.observation(
+        whole["next", "state"], whole["next", "goal"]
+    )
+    assert float(noisy.abs().max()) > 0  # the sensor noise is there to be compared
+    with pytest.raises(ValueError, match=r"share must be None or \(start, stop, total\)"):
+        SensorNoise(0.1, share=(3, 2, 8))
+    with pytest.raises(ValueError, match=r"share .* has 3 rows"):
+        run(slice(0, 2), (2, 5, 8))

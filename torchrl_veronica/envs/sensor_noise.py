@@ -22,6 +22,8 @@ class SensorNoise(Transform):
             the same seed gives the same noise sequence.
         mask: ``bool [obs_dim]`` override of the noisy entries (default: the task's
             ``measured_mask``; needed when the transform is used outside an env).
+        share: ``(start, stop, total)`` when the env's rollouts are rows ``[start, stop)`` of a
+            batch of ``total`` split over workers: they get the noise of the whole batch's rows.
 
     Examples:
         >>> from torchrl.envs import TransformedEnv
@@ -38,10 +40,15 @@ class SensorNoise(Transform):
     """
 
     def __init__(
-        self, zeta: float, *, seed: int | None = None, mask: torch.Tensor | None = None
+        self,
+        zeta: float,
+        *,
+        seed: int | None = None,
+        mask: torch.Tensor | None = None,
+        share: tuple[int, int, int] | None = None,
     ) -> None:
         super().__init__(in_keys=[OBSERVATION], out_keys=[OBSERVATION])
-        self.noise = UniformBallNoise(zeta, seed)
+        self.noise = UniformBallNoise(zeta, seed, share=share)
         self.zeta = self.noise.zeta
         self._mask = None if mask is None else torch.as_tensor(mask, dtype=torch.bool)
 

@@ -22,14 +22,18 @@ class TransitionNoise(Transform):
     Args:
         zeta: noise radius ``ζ ≥ 0``.
         seed: seed of the transform's own generator (``None``: torch's global RNG).
+        share: ``(start, stop, total)`` when the env's rollouts are rows ``[start, stop)`` of a
+            batch of ``total`` split over workers: they get the noise of the whole batch's rows.
 
     Raises:
         ValueError: ``zeta < 0``; the transform is not on a ``TorchTaskEnv``/``BulletTaskEnv``.
     """
 
-    def __init__(self, zeta: float, *, seed: int | None = None) -> None:
+    def __init__(
+        self, zeta: float, *, seed: int | None = None, share: tuple[int, int, int] | None = None
+    ) -> None:
         super().__init__(in_keys=[STATE], out_keys=[STATE])
-        self.noise = UniformBallNoise(zeta, seed)
+        self.noise = UniformBallNoise(zeta, seed, share=share)
         self.zeta = self.noise.zeta
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:

@@ -1,11 +1,12 @@
-"""Trajectory-optimization teachers: quadratic cost, batched box-DDP, the ADMM teacher and the
-solver factory."""
+"""Trajectory-optimization teachers: quadratic cost, batched box-DDP, the ADMM teacher, the
+solver factory and the Ray-sharded solver."""
 
 from .admm_teacher import ADMMTeacher
 from .box_ddp import BoxDDP
 from .box_qp import BoxQPResult, box_qp
 from .demonstrations import trajectory_demonstrations
 from .quadratic_cost import QuadraticCost
+from .sharded_solver import ShardedSolver
 from .solver_factory import SolverSettings, make_solver
 
 __all__ = [
@@ -13,6 +14,7 @@ __all__ = [
     "BoxDDP",
     "BoxQPResult",
     "QuadraticCost",
+    "ShardedSolver",
     "SolverSettings",
     "box_qp",
     "make_solver",

@@ -10,6 +10,7 @@ from typing import Protocol
 
 from .box_ddp import BoxDDP
 from .quadratic_cost import QuadraticCost
+from .sharded_solver import ShardedSolver
 
 __all__ = ["SolverSettings", "make_solver"]
 
@@ -23,16 +24,20 @@ class SolverSettings(Protocol):
     regularization: str
     box_gains: str
     warm_start: bool
+    # optional (default "local"): "ray" shards every solve over num_workers Ray workers
+    # backend: str; num_workers: int; ray_address: str | None
 
 
-def make_solver(task, settings: SolverSettings) -> BoxDDP:
+def make_solver(task, settings: SolverSettings) -> BoxDDP | ShardedSolver:
     """The box-DDP for ``task`` (its dynamics, ``Q, R, Qf``, horizon and control limits).
 
     Args:
         task: a ``Task`` (``tasks.make_task``).
         settings: ``max_iterations``, ``tolerance``, ``mu_init``, ``regularization``,
             ``box_gains`` (passed to :class:`BoxDDP`) and ``warm_start``: seed solves without
-            ``u_init`` with the task's ``initial_actions`` heuristic when it has one.
+            ``u_init`` with the task's ``initial_actions`` heuristic when it has one;
+            optionally ``backend`` (``"ray"``: the box-DDP wrapped in a :class:`ShardedSolver`
+            with ``num_workers`` and ``ray_address``; default ``"local"``).
 
     Examples:
         >>> from types import SimpleNamespace
@@ -45,7 +50,7 @@ def make_solver(task, settings: SolverSettings) -> BoxDDP:
         (20, True)
     """
     warm = getattr(task, "initial_actions", None) if settings.warm_start else None
-    return BoxDDP(
+    ddp = BoxDDP(
         task.dynamics,
         QuadraticCost(task.Q, task.R, task.Qf),
         task.horizon,
@@ -58,3 +63,6 @@ def make_solver(task, settings: SolverSettings) -> BoxDDP:
         box_gains=settings.box_gains,
         warm_start=warm,
     )
+    if getattr(settings, "backend", "local") == "ray":
+        return ShardedSolver(ddp, settings.num_workers, settings.ray_address)
+    return ddp
