@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Create .venv (once) with the pinned torch first, then the project with its test, dev,
-# crocoddyl (reference solver) and ray (teacher.backend: ray) extras. Idempotent: re-running only installs what changed in
-# pyproject.toml (delete .venv to switch torch builds).
+# crocoddyl (reference solver) and ray (teacher.backend: ray) extras. Idempotent: re-running only
+# installs what changed in pyproject.toml (delete .venv to switch torch builds).
 #
 # TORCH_INDEX_URL picks the torch build (default: pip's configured index; from PyPI on Linux that
 # is the CUDA build, a few GB):
