@@ -139,6 +139,7 @@ def test_bad_arguments_and_worker_errors(kuka3, ray_session):
     x0 = initial["state"]
     with pytest.raises(ValueError, match="u_init has 3 problems, x0 has 7"):
         sharded.solve(x0, u_init=torch.zeros(3, task.horizon, task.control_dim))
-    # a shape only the wrapped solver checks: raised in a worker, re-raised here as ValueError
-    with pytest.raises(ValueError, match=r"u_init must have shape \(4, 25, 3\)"):
+    # a shape only the wrapped solver checks: raised in the workers (shares of 4 and 3
+    # problems, whichever fails first), re-raised here as the ValueError it is
+    with pytest.raises(ValueError, match=r"u_init must have shape \([34], 25, 3\)"):
         sharded.solve(x0, u_init=torch.zeros(N, task.horizon + 1, task.control_dim))
