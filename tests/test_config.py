@@ -210,6 +210,9 @@ BAD_VALUES = [
         "teacher.box_gains=never",
         "teacher.box_gains must be 'after_full_step' or 'always', got 'never'",
     ),
+    ("teacher.backend=dask", "teacher.backend must be 'local' or 'ray', got 'dask'"),
+    ("teacher.num_workers=0", "teacher.num_workers must be >= 1, got 0"),
+    ("teacher.ray_address=' '", "teacher.ray_address must be null or a Ray address, got ' '"),
     ("admm.rho_x=0", "admm.rho_x must be a finite number > 0, got 0.0"),
     ("admm.rho_u=.inf", "admm.rho_u must be a finite number > 0, got inf"),
     ("admm.pl_lr=-0.01", "admm.pl_lr must be a finite number > 0, got -0.01"),
@@ -340,3 +343,15 @@ def test_out_of_range_values_name_section_key_value_and_range(override, message)
 )
 def test_boundary_values_are_accepted(override):
     load_config({"task": {"name": "kuka3_reach"}}, [override])
+
+
+def test_ray_backend_needs_the_ray_package(monkeypatch):
+    import importlib.util
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(
+        importlib.util, "find_spec", lambda name, *a: None if name == "ray" else real(name, *a)
+    )
+    with pytest.raises(ValueError, match=r"^teacher\.backend 'ray' needs the ray package"):
+        load_config(None, ["teacher.backend=ray"])
+    assert load_config(None, ["teacher.backend=local"]).teacher.backend == "local"
