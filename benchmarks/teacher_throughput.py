@@ -7,8 +7,10 @@ problems, measured fairly:
   thread each) solving disjoint contiguous shares of its ``--croc-problems`` problems
   (≥ 64) at the same time, its throughput being problems / wall time from a common start
   (a barrier) to the last worker's end;
-* interleaved repeats: every repeat times Crocoddyl, then each B in turn, so load changes on a
-  shared machine hit both; per-repeat ratios are printed and summarized (median, range);
+* interleaved repeats: Crocoddyl is timed before and after each of our measurements (each B
+  in turn, every repeat), each ratio against the geometric mean of the two Crocoddyl runs
+  around it, so load changes on a shared machine hit both; ratios are summarized (median,
+  range) with the load average;
 * first calls excluded: ours solves a small batch once before timing, every Crocoddyl worker
   one problem; both first-call times are reported apart;
 * B = 1 is latency: ``--b1-solves`` problems solved one at a time, throughput 1 / mean time;
@@ -249,18 +251,30 @@ def main() -> None:
     croc_rates, results = [], {}
     try:
         for rep in range(args.repeats):
+            # Crocoddyl is timed between every two of our measurements: each ratio uses the
+            # Crocoddyl runs just before and after (geometric mean), so load changes on a
+            # shared machine hit both.
+            c_before = None
             if pool is not None:
-                c_rate, c_costs, c_iters = pool.solve()
-                croc_rates.append(c_rate)
+                c_before, c_costs, c_iters = pool.solve()
+                croc_rates.append(c_before)
             for B in args.batch_sizes:
                 rate, costs, iters = solve_ours(ddp, x0, u0, xg, B, args.b1_solves, sync)
                 rates[B].append(rate)
                 if pool is not None:
-                    ratios[B].append(rate / c_rate)
+                    c_after, c_costs, c_iters = pool.solve()
+                    croc_rates.append(c_after)
+                    ratios[B].append(rate / (c_before * c_after) ** 0.5)
+                    c_before = c_after
                 results[B] = (costs.double().cpu().numpy(), iters.cpu().numpy())
             line = " ".join(f"B={B}: {rates[B][-1]:.1f}" for B in args.batch_sizes)
-            croc_line = f"Crocoddyl {croc_rates[-1]:.1f}, " if pool is not None else ""
-            print(f"repeat {rep + 1}: {croc_line}ours {line} trajectories/s")
+            n_c = len(args.batch_sizes) + 1
+            croc_line = (
+                f"Crocoddyl {' '.join(f'{c:.1f}' for c in croc_rates[-n_c:])}, "
+                if pool is not None
+                else ""
+            )
+            print(f"repeat {rep + 1}: {croc_line}ours {line} trajectories/s", flush=True)
     finally:
         if pool is not None:
             pool.close()
@@ -284,8 +298,8 @@ def main() -> None:
             row += f" {np.median(rel):>14.2e} {rel.max():>9.2e} {f'{(rel <= 1e-6).sum()}/{m}':>9}"
         print(row)
     print(
-        "ratio: ours / Crocoddyl within each repeat; costs: the problems both solved (the first "
-        "min(B, croc problems); B=1: the b1 solves)."
+        "ratio: ours / Crocoddyl timed just before and after; costs: the problems both solved "
+        "(the first min(B, croc problems); B=1: the b1 solves)."
     )
 
 

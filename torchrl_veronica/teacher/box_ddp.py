@@ -4,7 +4,10 @@ Solves B trajectory optimization problems (eq. TO, with the ADMM residual terms 
 at once: one ``dynamics.linearize`` call on the whole ``[B, T]`` nominal trajectory per
 iteration, a backward pass over time with a batched box-QP per step, and a forward pass with a
 per-problem backtracking line search. Regularization, acceptance and convergence are per problem;
-converged problems are frozen while the others keep iterating.
+converged problems leave the active batch (each iteration gathers the active ones), so a batch
+costs the sum of its problems' iterations. ``multiple_shooting=True`` is FDDP (Mastalli et al.
+2020, "Crocoddyl: an efficient and versatile framework for multi-contact optimal control"):
+``solve(x_init=...)`` starts from an infeasible state trajectory whose gaps the steps close.
 """
 
 from __future__ import annotations
@@ -65,6 +68,15 @@ class BoxDDP:
             optimum, box-QP gains freeze the feedback of clamped controls and the line search
             stalls at tiny steps. ``"always"``: box-QP gains from the first iteration (Tassa et
             al. 2014; best when the initial guess is already good).
+        multiple_shooting: FDDP (Mastalli et al. 2020, as Crocoddyl's ``SolverBoxFDDP``):
+            the states are decision variables too and the defects ("gaps")
+            ``f̄_{t+1} = f(x_t, u_t) − x_{t+1}``, ``f̄_0 = x0 − x_0`` of a state trajectory
+            given to ``solve(x_init=...)`` (e.g. ADMM's ``X^PL``) enter the backward pass
+            (``V_x ← V_x + V_xx f̄``) and the expected reduction; a step of size ``α`` leaves
+            gaps ``(1 − α) f̄`` (a full step closes them and rolls out), steps that increase
+            the cost by less than ``2·|expected|`` are accepted while gaps remain, and a problem
+            converges only once it is feasible. ``False`` (default): every start is a rollout
+            of the controls (single shooting), as before.
         warm_start: optional initial guess ``warm_start(x0 [B, nx], x_goal [B, nx] or None) →
             U [B, T, nu]`` used when ``solve`` gets no ``u_init`` (e.g. a task's swing-up
             heuristic, or gravity compensation plus PD towards the goal); it only seeds the
@@ -104,6 +116,7 @@ class BoxDDP:
         step_decrease: float = 0.5,
         step_increase: float = 0.01,
         box_gains: str = "after_full_step",
+        multiple_shooting: bool = False,
         warm_start: Callable[[torch.Tensor, torch.Tensor | None], torch.Tensor] | None = None,
     ) -> None:
         low, high, self._ref = check_dynamics(dynamics, control_low, control_high)
@@ -144,6 +157,9 @@ class BoxDDP:
         self.step_decrease = check_nonnegative("step_decrease", step_decrease)
         self.step_increase = check_nonnegative("step_increase", step_increase)
         self.box_gains = check_choice("box_gains", box_gains, ("after_full_step", "always"))
+        if not isinstance(multiple_shooting, bool):
+            raise ValueError(f"multiple_shooting must be a bool, got {multiple_shooting!r}")
+        self.multiple_shooting = multiple_shooting
         if warm_start is not None and not callable(warm_start):
             raise ValueError(
                 f"warm_start must be callable or None, got {type(warm_start).__name__}"
@@ -182,22 +198,35 @@ class BoxDDP:
             xs.append(self.dynamics.step(xs[-1], actions[:, t]))
         return torch.stack(xs, 1)
 
-    def _closed_loop(self, x0, X, U, k, K, alphas):
-        """Rollouts for every step size at once: ``alphas [A]`` → states ``[A, b, T+1, nx]``."""
+    def _closed_loop(self, x0, X, U, k, K, alphas, gaps=None):
+        """Rollouts for every step size at once: ``alphas [A]`` → states ``[A, b, T+1, nx]``.
+
+        With ``gaps [b, T+1, nx]`` (FDDP), each state is shifted by ``(α − 1) f̄_t`` (Crocoddyl's
+        ``SolverFDDP::forwardPass``), which leaves gaps ``(1 − α) f̄``; ``α = 1`` is a rollout.
+        """
         A, b = alphas.shape[0], x0.shape[0]
         a = alphas.view(A, 1, 1)
         x = x0.unsqueeze(0).expand(A, *x0.shape)
+        if gaps is not None:
+            x = x + (a - 1) * gaps[:, 0]
         xs, us = [x], []
         for t in range(U.shape[1]):
             dx = (x - X[:, t]).unsqueeze(-1)
             u = self._clamp(U[:, t] + a * k[:, t] + (K[:, t] @ dx).squeeze(-1))
             x = self.dynamics.step(x.reshape(A * b, -1), u.reshape(A * b, -1)).reshape(A, b, -1)
+            if gaps is not None:
+                x = x + (a - 1) * gaps[:, t + 1]
             us.append(u)
             xs.append(x)
         return torch.stack(xs, 2), torch.stack(us, 2)
 
-    def _backward(self, fx, fu, X, U, goal, x_ref, u_ref, mu, k_warm, boxed):
-        """One backward pass for a batch; returns ``k, K, dV1, dV2, ok``.
+    def _backward(self, fx, fu, X, U, goal, x_ref, u_ref, mu, k_warm, boxed, gaps=None):
+        """One backward pass for a batch; returns ``k, K, dV1, dV2, ok, gap_terms``.
+
+        With ``gaps [b, T+1, nx]`` (FDDP), ``V_x ← V_x + V_xx f̄_t`` at every node (the
+        gradient at the end of the interval, Crocoddyl's ``computeValueFunction``) and
+        ``gap_terms = (Σ V_x·f̄, Σ f̄ᵀV_xx f̄, W = V_xx f̄ [b, T+1, nx])`` for the expected
+        reduction; else ``gap_terms`` is None.
 
         ``boxed [b]`` selects the box-QP gains; the other problems get unconstrained gains.
         Per step, the whole ``Q`` function comes from two products with ``F = [f_x f_u]``:
@@ -214,6 +243,10 @@ class BoxDDP:
         xr_f = None if x_ref is None else x_ref[:, -1]
         Vx, Vxx = self.cost.terminal_derivatives(X[:, -1], goal, xr_f, rx)
         Vxx = Vxx.expand(b, nx, nx)
+        if gaps is not None:
+            ws = [(Vxx @ gaps[:, -1].unsqueeze(-1)).squeeze(-1)]
+            Vx = Vx + ws[0]
+            gV = (Vx * gaps[:, -1]).sum(-1)
         l_vec = torch.cat([l_x, l_u], -1)  # [b, T, nx + nu]
         l_mat = torch.cat(
             [torch.cat([l_xx, l_ux.transpose(-1, -2)], -1), torch.cat([l_ux, l_uu], -1)], -2
@@ -264,6 +297,10 @@ class BoxDDP:
             Vxx = 0.5 * (Vxx + Vxx.transpose(-1, -2))
             if reg == "both":
                 Vxx = Vxx + mu_x
+            if gaps is not None:
+                ws.append((Vxx @ gaps[:, t].unsqueeze(-1)).squeeze(-1))
+                Vx = Vx + ws[-1]
+                gV = gV + (Vx * gaps[:, t]).sum(-1)
         k = torch.stack(ks[::-1], 1)
         K = torch.stack(Ks[::-1], 1)
         ok = torch.stack(oks, 1).all(1) & torch.isfinite(k).all(-1).all(-1)
@@ -274,7 +311,11 @@ class BoxDDP:
         Quu_all = torch.stack(quus[::-1], 1)
         dV1 = (k * Qu_all).sum((-1, -2))
         dV2 = 0.5 * (k.unsqueeze(-2) @ Quu_all @ k.unsqueeze(-1)).flatten(1).sum(-1)
-        return k, K, dV1, dV2, ok
+        gap_terms = None
+        if gaps is not None:
+            W = torch.stack(ws[::-1], 1)  # [b, T+1, nx]
+            gap_terms = (gV, (W * gaps).sum((-1, -2)), W)
+        return k, K, dV1, dV2, ok, gap_terms
 
     # ------------------------------------------------------------------ solve
     @torch.no_grad()
@@ -284,6 +325,7 @@ class BoxDDP:
         u_init: torch.Tensor | None = None,
         targets: TensorDict | None = None,
         x_goal: torch.Tensor | None = None,
+        x_init: torch.Tensor | None = None,
     ) -> TensorDict:
         """Solve ``B`` problems from ``x0 [B, nx]``.
 
@@ -295,6 +337,9 @@ class BoxDDP:
                 ``dual_state``, ``dual_action`` (same shapes): adds the ADMM residual terms of
                 eq. admm_to with the solver's ``rho_x``, ``rho_u``.
             x_goal: goal state ``[nx]`` or ``[B, nx]`` overriding the cost's.
+            x_init: with ``multiple_shooting=True``, a state trajectory ``[B, T+1, nx]`` to
+                start from with ``u_init`` (need not be dynamically feasible, e.g. ADMM's
+                ``X^PL``); by default the rollout of the controls.
 
         Returns:
             TensorDict[B] with ``state [B,T+1,nx]``, ``action [B,T,nu]``, ``feedback_gain
@@ -302,7 +347,10 @@ class BoxDDP:
             residual terms included), ``task_cost [B]`` (without residual terms), ``converged
             [B]``, ``iterations [B]``. A problem whose initial rollout has a non-finite cost
             is returned as rolled out (``converged`` False, ``iterations`` 0): warm-start
-            unstable systems (e.g. with gravity-compensating torques).
+            unstable systems (e.g. with gravity-compensating torques). With
+            ``multiple_shooting``, also ``gap [B]``: the largest remaining defect
+            ``|f̄|_∞`` (0 once a full step was taken; a problem that stops with gaps returns
+            its gapped states).
         """
         dyn = self.dynamics
         nx, nu, T = dyn.state_dim, dyn.control_dim, self.horizon
@@ -353,18 +401,42 @@ class BoxDDP:
         def sub(t, idx):
             return None if t is None else t[idx]
 
+        gaps = None
+        if x_init is not None:
+            if not self.multiple_shooting:
+                raise ValueError(
+                    "x_init (a state trajectory to start from) needs "
+                    "BoxDDP(multiple_shooting=True); single shooting starts from the rollout"
+                )
+            x_init = torch.as_tensor(x_init)
+            if x_init.shape != (B, T + 1, nx):
+                raise ValueError(
+                    f"x_init must have shape {(B, T + 1, nx)}, got {tuple(x_init.shape)}"
+                )
+            X = x_init.to(x0).clone()
+            # Gaps f̄_0 = x0 − x_0, f̄_{t+1} = f(x_t, u_t) − x_{t+1}: one batched step.
+            nxt = dyn.step(X[:, :-1].reshape(B * T, nx), U.reshape(B * T, nu)).reshape(B, T, nx)
+            gaps = torch.cat([(x0 - X[:, 0]).unsqueeze(1), nxt - X[:, 1:]], 1)
+        else:
+            X = self.rollout(x0, U)
+            if self.multiple_shooting:
+                gaps = torch.zeros_like(X)
+
         def total(Xs, Us, idx):
             return self.cost.total(
                 Xs, Us, sub(goal, idx), sub(x_ref, idx), sub(u_ref, idx), self.rho_x, self.rho_u
             )
 
         all_idx = torch.arange(B, device=self.device)
-        X = self.rollout(x0, U)
         J = total(X, U, all_idx)
         mu = torch.full((B,), self.mu_init, dtype=self.dtype, device=self.device)
         k = torch.zeros_like(U)
         K = torch.zeros(B, T, nu, nx, dtype=self.dtype, device=self.device)
         active = torch.isfinite(J)
+        if gaps is not None:
+            active &= torch.isfinite(gaps).flatten(1).all(-1)
+        # Crocoddyl's is_feasible: FDDP problems become feasible at their first full step.
+        feasible = torch.full((B,), gaps is None, dtype=torch.bool, device=self.device)
         boxed = torch.full((B,), self.box_gains == "always", dtype=torch.bool, device=self.device)
         converged = torch.zeros(B, dtype=torch.bool, device=self.device)
         iterations = torch.zeros(B, dtype=torch.long, device=self.device)
@@ -378,8 +450,10 @@ class BoxDDP:
                 fx, fu = linearize(dyn, Xa[:, :-1], Ua)
             fx, fu = fx.detach(), fu.detach()
             ga, xra, ura = sub(goal, idx), sub(x_ref, idx), sub(u_ref, idx)
-            boxa = boxed[idx]
-            ka, Ka, dV1, dV2, ok = self._backward(fx, fu, Xa, Ua, ga, xra, ura, mua, k[idx], boxa)
+            boxa, feas_a, gapa = boxed[idx], feasible[idx], sub(gaps, idx)
+            ka, Ka, dV1, dV2, ok, gt = self._backward(
+                fx, fu, Xa, Ua, ga, xra, ura, mua, k[idx], boxa, gapa
+            )
             # Retry failed backward passes with more regularization (only those problems).
             retry = (~ok).nonzero().squeeze(-1)
             while retry.numel() > 0:
@@ -389,13 +463,16 @@ class BoxDDP:
                     break
                 r = self._backward(
                     fx[retry], fu[retry], Xa[retry], Ua[retry], sub(ga, retry), sub(xra, retry),
-                    sub(ura, retry), mua[retry], ka[retry], boxa[retry],
+                    sub(ura, retry), mua[retry], ka[retry], boxa[retry], sub(gapa, retry),
                 )  # fmt: skip
-                ka[retry], Ka[retry], dV1[retry], dV2[retry], ok[retry] = r
+                ka[retry], Ka[retry], dV1[retry], dV2[retry], ok[retry] = r[:5]
+                if gt is not None:
+                    for mine, new in zip(gt, r[5], strict=True):
+                        mine[retry] = new
                 retry = retry[~r[4]]
             scale = 1.0 + Ja.abs()
             expected_full = -(dV1 + dV2)
-            conv_now = ok & (expected_full < self.tolerance * scale)
+            conv_now = ok & feas_a & (expected_full < self.tolerance * scale)
             # Forward pass with per-problem backtracking line search.
             accepted = torch.zeros_like(ok)
             step = torch.zeros_like(Ja)
@@ -415,12 +492,31 @@ class BoxDDP:
                 size = 1 if first_try else max(1, _ONE_SHOT_ROLLOUTS // p.numel())
                 group, remaining = remaining[:size], remaining[size:]
                 alphas = torch.tensor(group, dtype=self.dtype, device=self.device)
-                Xt, Ut = self._closed_loop(x0[idx[p]], Xa[p], Ua[p], ka[p], Ka[p], alphas)
+                Xt, Ut = self._closed_loop(
+                    x0[idx[p]], Xa[p], Ua[p], ka[p], Ka[p], alphas, sub(gapa, p)
+                )
                 A, b = len(group), p.numel()
                 Jt = total(Xt.flatten(0, 1), Ut.flatten(0, 1), idx[p].repeat(A)).view(A, b)
                 a = alphas.view(A, 1)
-                expected = -(a * dV1[p] + a * a * dV2[p])
-                good = torch.isfinite(Jt) & ((Ja[p] - Jt) >= self.armijo * expected)
+                if gt is None:
+                    expected = -(a * dV1[p] + a * a * dV2[p])
+                    good = torch.isfinite(Jt) & ((Ja[p] - Jt) >= self.armijo * expected)
+                else:
+                    # FDDP's expected reduction α d₀ + ½α² d₁ (Crocoddyl's
+                    # SolverFDDP::expectedImprovement), with the gap terms of the backward
+                    # pass and dv = Σ (V_xx f̄)·(x_try − x) of this rollout.
+                    gV, fVf, W = (g[p] for g in gt)
+                    dv = (W.unsqueeze(0) * (Xt - Xa[p].unsqueeze(0))).sum((-1, -2))
+                    d0 = -dV1[p] - gV + dv
+                    d1 = -2.0 * dV2[p] + fVf - 2.0 * dv
+                    expected = a * d0 + 0.5 * a * a * d1
+                    dJ = Ja[p] - Jt
+                    # while gaps remain, a small cost increase that closes them is accepted
+                    good = torch.isfinite(Jt) & torch.where(
+                        expected >= 0,
+                        dJ >= self.armijo * expected,
+                        ~feas_a[p] & (dJ > 2.0 * expected),
+                    )
                 any_good = good.any(0)
                 first = torch.argmax(good.to(torch.uint8), 0)  # largest accepted step
                 sel = p[any_good]
@@ -436,18 +532,26 @@ class BoxDDP:
             mua = torch.where(big, torch.where(dec < self.mu_min, 0.0, dec), mua)
             failed = (~accepted & ~conv_now) | (accepted & (step <= self.step_increase))
             mua = torch.where(failed, torch.clamp(mua * self.mu_factor, min=self.mu_min), mua)
-            small_step = accepted & ((Ja - Jn) < self.tolerance * scale)
+            small_step = accepted & feas_a & ((Ja - Jn) < self.tolerance * scale)
             conv = conv_now | small_step
             X[idx], U[idx], J[idx], mu[idx] = Xn, Un, Jn, mua
             # Box-QP gains from the first full step on, or when the clamped step found nothing.
             boxed[idx] = boxa | (accepted & (step >= 1.0)) | ~accepted
             k[idx], K[idx] = ka, Ka
+            if gaps is not None:
+                full = accepted & (step >= 1.0)
+                gaps[idx] = torch.where(
+                    full.view(-1, 1, 1), 0.0, gapa * (1.0 - step).view(-1, 1, 1)
+                )
+                feasible[idx] = feas_a | full
             converged[idx] = conv
             active[idx] = ~conv & (mua <= self.mu_max)
 
         task_cost = self.cost.total(X, U, goal)
+        extra = {} if gaps is None else {"gap": gaps.abs().flatten(1).amax(-1)}
         return TensorDict(
             {
+                **extra,
                 keys.STATE: X,
                 keys.ACTION: U,
                 keys.FEEDBACK_GAIN: K,
