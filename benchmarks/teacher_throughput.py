@@ -10,7 +10,8 @@ problems, measured fairly:
 * interleaved repeats: Crocoddyl is timed before and after each of our measurements (each B
   in turn, every repeat), each ratio against the geometric mean of the two Crocoddyl runs
   around it, so load changes on a shared machine hit both; ratios are summarized (median,
-  range) with the load average;
+  range) with the load average, per wall second and per CPU second (the processes' own CPU
+  time, all threads or workers together: what a loaded shared machine distorts least);
 * first calls excluded: ours solves a small batch once before timing, every Crocoddyl worker
   one problem; both first-call times are reported apart;
 * B = 1 is latency: ``--b1-solves`` problems solved one at a time, throughput 1 / mean time;
@@ -32,7 +33,8 @@ first full step, μ on Q_uu and V_xx from 1e-9).
 Usage:
     python benchmarks/teacher_throughput.py [--batch-sizes 1 64 1024] [--threads 1]
         [--repeats 3] [--croc-problems 64] [--b1-solves 8] [--horizon 100]
-        [--dtype float64] [--device cpu] [--warm-start task|gravity]
+        [--dtype float64] [--backward-dtype float32] [--device cpu]
+        [--warm-start task|gravity]
 """
 
 from __future__ import annotations
@@ -113,8 +115,10 @@ def _croc_worker(conn, barrier, horizon, x0, x_goal, u_init, tolerance, max_iter
     while conn.recv() == "solve":
         barrier.wait()
         t0 = time.perf_counter()  # CLOCK_MONOTONIC: comparable across processes
+        c0 = time.process_time()
         res = [solve_one(i) for i in range(x0.shape[0])]
-        conn.send((t0, time.perf_counter(), [c for c, _ in res], [n for _, n in res]))
+        cpu = time.process_time() - c0
+        conn.send((t0, time.perf_counter(), cpu, [c for c, _ in res], [n for _, n in res]))
 
 
 class CrocoddylPool:
@@ -135,14 +139,16 @@ class CrocoddylPool:
         self.first_call = [c.recv() for c in self.conns]
 
     def solve(self):
-        """``(problems per second, costs, iterations)`` of one timed solve of all problems."""
+        """``(problems per second, per CPU second, costs, iterations)`` of one timed solve of
+        all problems (CPU seconds summed over the workers)."""
         for c in self.conns:
             c.send("solve")
         out = [c.recv() for c in self.conns]
         wall = max(o[1] for o in out) - min(o[0] for o in out)
-        costs = np.concatenate([o[2] for o in out])
-        iters = np.concatenate([o[3] for o in out])
-        return costs.size / wall, costs, iters
+        cpu = sum(o[2] for o in out)
+        costs = np.concatenate([o[3] for o in out])
+        iters = np.concatenate([o[4] for o in out])
+        return costs.size / wall, costs.size / cpu, costs, iters
 
     def close(self):
         for c in self.conns:
@@ -152,24 +158,23 @@ class CrocoddylPool:
 
 
 def solve_ours(ddp, x0, u_init, x_goal, B, b1_solves, sync):
-    """``(trajectories per second, costs, iterations)``; B = 1 solves ``b1_solves`` problems
-    one at a time (latency), otherwise one batch of B."""
-    if B == 1:
-        costs, iters, elapsed = [], [], 0.0
-        for i in range(b1_solves):
-            sync()
-            t = time.perf_counter()
-            out = ddp.solve(x0[i : i + 1], u_init=u_init[i : i + 1], x_goal=x_goal[i : i + 1])
-            sync()
-            elapsed += time.perf_counter() - t
-            costs.append(out["cost"])
-            iters.append(out["iterations"])
-        return b1_solves / elapsed, torch.cat(costs), torch.cat(iters)
-    sync()
-    t = time.perf_counter()
-    out = ddp.solve(x0[:B], u_init=u_init[:B], x_goal=x_goal[:B])
-    sync()
-    return B / (time.perf_counter() - t), out["cost"], out["iterations"]
+    """``(trajectories per second, per CPU second, costs, iterations)``; B = 1 solves
+    ``b1_solves`` problems one at a time (latency), otherwise one batch of B. CPU seconds are
+    this process's, all torch threads together."""
+    n = b1_solves if B == 1 else 1
+    size = 1 if B == 1 else B
+    costs, iters, elapsed, cpu = [], [], 0.0, 0.0
+    for i in range(n):
+        sl = slice(i * size, (i + 1) * size)
+        sync()
+        t, c = time.perf_counter(), time.process_time()
+        out = ddp.solve(x0[sl], u_init=u_init[sl], x_goal=x_goal[sl])
+        sync()
+        elapsed += time.perf_counter() - t
+        cpu += time.process_time() - c
+        costs.append(out["cost"])
+        iters.append(out["iterations"])
+    return n * size / elapsed, n * size / cpu, torch.cat(costs), torch.cat(iters)
 
 
 def _summary(values):
@@ -190,6 +195,12 @@ def main() -> None:
     p.add_argument("--device", default="cpu")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--warm-start", choices=["gravity", "task"], default="task")
+    p.add_argument(
+        "--backward-dtype",
+        choices=["float32", "float64"],
+        default=None,
+        help="BoxDDP(backward_dtype=...): linearization and backward pass in this dtype",
+    )
     args = p.parse_args()
     if args.croc_problems < 64:
         p.error(
@@ -214,9 +225,11 @@ def main() -> None:
     else:
         u_init_all = task.initial_actions(x0_all, xg_all).double()
     cost = QuadraticCost(task.Q, task.R, task.Qf)
+    backward_dtype = None if args.backward_dtype is None else getattr(torch, args.backward_dtype)
     ddp = BoxDDP(
-        dyn, cost, args.horizon, max_iterations=args.max_iterations, tolerance=args.tolerance
-    )
+        dyn, cost, args.horizon, max_iterations=args.max_iterations, tolerance=args.tolerance,
+        backward_dtype=backward_dtype,
+    )  # fmt: skip
     x0, xg, u0 = (t.to(dtype=dtype, device=args.device) for t in (x0_all, xg_all, u_init_all))
     sync()
     t = time.perf_counter()
@@ -229,7 +242,8 @@ def main() -> None:
     except ImportError:
         crocoddyl = None
     print(
-        f"kuka7_reach (zero damping), T={args.horizon}, dt={task.dt}, ours in {args.dtype} on "
+        f"kuka7_reach (zero damping), T={args.horizon}, dt={task.dt}, ours in {args.dtype} "
+        f"(backward pass in {args.backward_dtype or args.dtype}) on "
         f"{args.device} with {torch.get_num_threads()} torch thread(s); Crocoddyl SolverBoxFDDP "
         f"(float64) in {args.threads} process(es) of 1 thread on {args.croc_problems} problems; "
         f"tolerance {args.tolerance}, warm start: {args.warm_start}, {args.repeats} interleaved "
@@ -248,24 +262,28 @@ def main() -> None:
         print("; Crocoddyl not installed: ours only")
     rates = {B: [] for B in args.batch_sizes}
     ratios = {B: [] for B in args.batch_sizes}
-    croc_rates, results = [], {}
+    cpu_ratios = {B: [] for B in args.batch_sizes}
+    croc_rates, croc_cpu, results = [], [], {}
     try:
         for rep in range(args.repeats):
             # Crocoddyl is timed between every two of our measurements: each ratio uses the
             # Crocoddyl runs just before and after (geometric mean), so load changes on a
             # shared machine hit both.
-            c_before = None
+            c_before = cc_before = None
             if pool is not None:
-                c_before, c_costs, c_iters = pool.solve()
+                c_before, cc_before, c_costs, c_iters = pool.solve()
                 croc_rates.append(c_before)
+                croc_cpu.append(cc_before)
             for B in args.batch_sizes:
-                rate, costs, iters = solve_ours(ddp, x0, u0, xg, B, args.b1_solves, sync)
+                rate, cpu_rate, costs, iters = solve_ours(ddp, x0, u0, xg, B, args.b1_solves, sync)
                 rates[B].append(rate)
                 if pool is not None:
-                    c_after, c_costs, c_iters = pool.solve()
+                    c_after, cc_after, c_costs, c_iters = pool.solve()
                     croc_rates.append(c_after)
+                    croc_cpu.append(cc_after)
                     ratios[B].append(rate / (c_before * c_after) ** 0.5)
-                    c_before = c_after
+                    cpu_ratios[B].append(cpu_rate / (cc_before * cc_after) ** 0.5)
+                    c_before, cc_before = c_after, cc_after
                 results[B] = (costs.double().cpu().numpy(), iters.cpu().numpy())
             line = " ".join(f"B={B}: {rates[B][-1]:.1f}" for B in args.batch_sizes)
             n_c = len(args.batch_sizes) + 1
@@ -281,16 +299,19 @@ def main() -> None:
     print(f"load average at end {' '.join(f'{v:.1f}' for v in _loadavg())}")
     if pool is not None:
         print(
-            f"Crocoddyl: {_summary(croc_rates)} trajectories/s (median [min, max] over repeats), "
-            f"mean {c_iters.mean():.2f} iterations (max {c_iters.max()})"
+            f"Crocoddyl: {_summary(croc_rates)} trajectories/s, {_summary(croc_cpu)} per CPU "
+            f"second (median [min, max] over its runs), mean {c_iters.mean():.2f} iterations "
+            f"(max {c_iters.max()})"
         )
-    header = f"{'B':>6} {'ours traj/s':>22} {'ratio to Crocoddyl':>24} {'iters mean/max':>15}"
+    header = f"{'B':>6} {'ours traj/s':>22} {'wall ratio':>24} {'CPU-time ratio':>24}"
+    header += f" {'iters mean/max':>15}"
     header += f" {'|ΔJ|/J median':>14} {'max':>9} {'≤1e-6':>9}" if pool is not None else ""
     print(header)
     for B in args.batch_sizes:
         costs, iters = results[B]
         row = f"{B:>6} {_summary(rates[B]):>22} "
         row += f"{_summary(ratios[B]) if ratios[B] else 'n/a':>24} "
+        row += f"{_summary(cpu_ratios[B]) if cpu_ratios[B] else 'n/a':>24} "
         row += f"{f'{iters.mean():.2f}/{iters.max()}':>15}"
         if pool is not None:
             m = min(costs.size, c_costs.size)
@@ -298,8 +319,10 @@ def main() -> None:
             row += f" {np.median(rel):>14.2e} {rel.max():>9.2e} {f'{(rel <= 1e-6).sum()}/{m}':>9}"
         print(row)
     print(
-        "ratio: ours / Crocoddyl timed just before and after; costs: the problems both solved "
-        "(the first min(B, croc problems); B=1: the b1 solves)."
+        "ratios: ours / Crocoddyl timed just before and after, in trajectories per wall second "
+        "and per CPU second (all threads or processes; less sensitive to other load on a "
+        "shared machine); costs: the problems both solved (the first min(B, croc problems); "
+        "B=1: the b1 solves)."
     )
 
 

@@ -148,6 +148,10 @@ class TeacherConfig:
         num_workers: Ray workers (shares) per solve with ``backend: ray``.
         ray_address: the Ray cluster to use when none is running in the process (``null``: a
             new local Ray; ``auto``: the cluster this machine is part of; ``ray://host:10001``).
+        multiple_shooting: ``BoxDDP(multiple_shooting=True)`` (FDDP, Crocoddyl's BoxFDDP):
+            after the first ADMM iteration the primal TO update starts from ADMM's ``X^PL``
+            as an infeasible state trajectory (with ``U^TO``), not from the rollout of
+            ``U^TO`` alone.
     """
 
     max_iterations: int = 100
@@ -160,6 +164,7 @@ class TeacherConfig:
     backend: str = "local"
     num_workers: int = 2
     ray_address: str | None = None
+    multiple_shooting: bool = False
 
 
 @dataclass

@@ -385,3 +385,43 @@ def test_dual_residual_value_hand_computed():
     _, other = _teacher(rho_x=rho_x, rho_u=rho_u)
     other.load_state_dict(teacher.state_dict())
     assert other.residuals()["dual"] == pytest.approx(want, rel=1e-10)
+
+
+def test_multiple_shooting_teacher_starts_the_to_update_from_x_pl():
+    """teacher.multiple_shooting: the recipe key reaches BoxDDP through make_solver, and the
+    primal TO update passes X^PL as FDDP's initial state trajectory; on this convex problem
+    (linear dynamics, box limits) it reaches the single-shooting optimum."""
+    from torchrl_veronica.config import load_config
+    from torchrl_veronica.teacher import make_solver
+
+    cfg = load_config(None, ["teacher.multiple_shooting=true", "teacher.tolerance=1e-10"])
+    task = ReachTask()
+    task.control_low, task.control_high = task.dynamics.control_low, task.dynamics.control_high
+    solver = make_solver(task, cfg.teacher)
+    assert (
+        solver.multiple_shooting
+        and not make_solver(task, load_config(None).teacher).multiple_shooting
+    )
+    with pytest.raises(ValueError, match=r"teacher\.multiple_shooting"):
+        load_config(None, ["teacher.multiple_shooting=3"])
+    _, single = _teacher()
+    _, fddp = _teacher()
+    fddp.solver = solver
+    solver.rho_x, solver.rho_u = fddp.rho_x, fddp.rho_u
+    seen = []
+    solve = solver.solve
+    solver.solve = lambda *a, **kw: (seen.append(kw.get("x_init")), solve(*a, **kw))[1]
+    policy = _linear_policy()
+    for teacher in (single, fddp):
+        teacher.primal_to_update()
+        teacher.primal_pl_update(policy)
+        teacher.dual_update()
+    x_pl = fddp.variables.get("state_pl").clone()
+    out_s, out_m = single.primal_to_update(), fddp.primal_to_update()
+    assert seen[0] is None  # the first TO solve has no X^PL yet
+    torch.testing.assert_close(seen[1], x_pl)
+    gaps = x_pl[:, 1:] - task.dynamics.step(x_pl[:, :-1], out_s["action"])
+    assert gaps.abs().max() > 1e-3  # X^PL is not a rollout: FDDP really starts gapped
+    assert out_m["converged"].all() and (out_m["gap"] == 0).all()
+    torch.testing.assert_close(out_m["cost"], out_s["cost"], rtol=1e-8, atol=0)
+    torch.testing.assert_close(out_m["action"], out_s["action"], rtol=0, atol=1e-5)

@@ -161,7 +161,11 @@ class ADMMTeacher:
 
     # ------------------------------------------------------------------ ADMM steps
     def primal_to_update(self) -> TensorDict:
-        """Eq. admm_to for all N trajectories (warm-started box-DDP); returns the solver output."""
+        """Eq. admm_to for all N trajectories (warm-started box-DDP); returns the solver output.
+
+        Warm start: the previous ``U^TO``; with a ``BoxDDP(multiple_shooting=True)`` solver also
+        the consensus states ``X^PL`` as its (infeasible) initial state trajectory (FDDP).
+        """
         self._require("primal_to_update()")
         x0 = self.initial.get(keys.STATE)
         x_goal = self.task.goal_state(self.initial.get(keys.GOAL)).to(x0)
@@ -169,6 +173,9 @@ class ADMMTeacher:
         step = self.chunk_size or n
         targets = None if self.variables is None else self.targets()
         u_init = None if self.variables is None else self.variables.get(ACTION_TO)
+        x_init = None
+        if self.variables is not None and getattr(self.solver, "multiple_shooting", False):
+            x_init = self.variables.get(keys.STATE_PL)
         parts = []
         for i in range(0, n, step):
             sl = slice(i, i + step)
@@ -178,6 +185,7 @@ class ADMMTeacher:
                     u_init=None if u_init is None else u_init[sl],
                     targets=None if targets is None else targets[sl],
                     x_goal=x_goal[sl],
+                    **({} if x_init is None else {"x_init": x_init[sl]}),
                 )
             )
         out = torch.cat(parts, 0) if len(parts) > 1 else parts[0]

@@ -12,6 +12,7 @@ costs the sum of its problems' iterations. ``multiple_shooting=True`` is FDDP (M
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Callable, Sequence
 
 import torch
@@ -68,6 +69,11 @@ class BoxDDP:
             optimum, box-QP gains freeze the feedback of clamped controls and the line search
             stalls at tiny steps. ``"always"``: box-QP gains from the first iteration (Tassa et
             al. 2014; best when the initial guess is already good).
+        backward_dtype: dtype of the linearization and the backward pass (e.g.
+            ``torch.float32`` for float64 dynamics); rollouts, costs, the line search and the
+            returned trajectories stay in the dynamics' dtype, so accepted steps are exact
+            rollouts and only the search direction is computed in lower precision. Default:
+            the dynamics' dtype. The dynamics is copied once with ``.to(backward_dtype)``.
         multiple_shooting: FDDP (Mastalli et al. 2020, as Crocoddyl's ``SolverBoxFDDP``):
             the states are decision variables too and the defects ("gaps")
             ``f̄_{t+1} = f(x_t, u_t) − x_{t+1}``, ``f̄_0 = x0 − x_0`` of a state trajectory
@@ -117,6 +123,7 @@ class BoxDDP:
         step_increase: float = 0.01,
         box_gains: str = "after_full_step",
         multiple_shooting: bool = False,
+        backward_dtype: torch.dtype | None = None,
         warm_start: Callable[[torch.Tensor, torch.Tensor | None], torch.Tensor] | None = None,
     ) -> None:
         low, high, self._ref = check_dynamics(dynamics, control_low, control_high)
@@ -160,6 +167,18 @@ class BoxDDP:
         if not isinstance(multiple_shooting, bool):
             raise ValueError(f"multiple_shooting must be a bool, got {multiple_shooting!r}")
         self.multiple_shooting = multiple_shooting
+        if backward_dtype is not None:
+            if not isinstance(backward_dtype, torch.dtype) or not backward_dtype.is_floating_point:
+                raise ValueError(
+                    f"backward_dtype must be a floating torch.dtype or None, got {backward_dtype!r}"
+                )
+            if not callable(getattr(dynamics, "to", None)):
+                raise ValueError(
+                    f"backward_dtype needs a dynamics with .to(dtype) (e.g. a torch Module), "
+                    f"{type(dynamics).__name__} has none"
+                )
+        self.backward_dtype = backward_dtype
+        self._dynamics_copy = None
         if warm_start is not None and not callable(warm_start):
             raise ValueError(
                 f"warm_start must be callable or None, got {type(warm_start).__name__}"
@@ -190,6 +209,16 @@ class BoxDDP:
     def _clamp(self, u):
         low, high = self._bounds()
         return torch.maximum(torch.minimum(u, high), low)
+
+    def _linearization_dynamics(self):
+        """The dynamics in ``backward_dtype`` (a cached copy), or the dynamics itself."""
+        dt = self.backward_dtype
+        if dt is None or dt == self.dtype:
+            return self.dynamics
+        key = (dt, self.dtype, self.device)
+        if self._dynamics_copy is None or self._dynamics_copy[0] != key:
+            self._dynamics_copy = (key, copy.deepcopy(self.dynamics).to(dtype=dt))
+        return self._dynamics_copy[1]
 
     def rollout(self, x0: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """Open-loop states ``[B, T+1, nx]`` from ``x0 [B, nx]`` and ``actions [B, T, nu]``."""
@@ -242,6 +271,15 @@ class BoxDDP:
         )
         xr_f = None if x_ref is None else x_ref[:, -1]
         Vx, Vxx = self.cost.terminal_derivatives(X[:, -1], goal, xr_f, rx)
+        # Working dtype: the linearization's (backward_dtype); the cost derivatives come from
+        # the full-precision trajectory, the gains go back to it.
+        wd, out_dt = fx.dtype, X.dtype
+        if wd != out_dt:
+            l_x, l_u, l_xx, l_uu, l_ux, Vx, Vxx = (
+                t.to(wd) for t in (l_x, l_u, l_xx, l_uu, l_ux, Vx, Vxx)
+            )
+            mu, k_warm = mu.to(wd), k_warm.to(wd)
+            gaps = None if gaps is None else gaps.to(wd)
         Vxx = Vxx.expand(b, nx, nx)
         if gaps is not None:
             ws = [(Vxx @ gaps[:, -1].unsqueeze(-1)).squeeze(-1)]
@@ -254,18 +292,18 @@ class BoxDDP:
         F = torch.cat([fx, fu], -1)  # [b, T, nx, nx + nu]
         Ft = F.transpose(-1, -2)
         low, high = self._bounds()
-        low, high = low - U, high - U  # bounds on δu, [b, T, nu]
+        low, high = (low - U).to(wd), (high - U).to(wd)  # bounds on δu, [b, T, nu]
         if not bool(boxed.all()):  # unconstrained gains: no bounds
-            inf = torch.tensor(float("inf"), dtype=U.dtype, device=U.device)
+            inf = torch.tensor(float("inf"), dtype=wd, device=U.device)
             low = torch.where(boxed.view(b, 1, 1), low, -inf)
             high = torch.where(boxed.view(b, 1, 1), high, inf)
         low, high = low.unbind(1), high.unbind(1)
         mu3 = mu.view(b, 1, 1)
         reg = self.regularization
         if reg != "state":
-            mu_u = mu3 * torch.eye(nu, dtype=U.dtype, device=U.device)
+            mu_u = mu3 * torch.eye(nu, dtype=wd, device=U.device)
         if reg == "both":
-            mu_x = mu3 * torch.eye(nx, dtype=U.dtype, device=U.device)
+            mu_x = mu3 * torch.eye(nx, dtype=wd, device=U.device)
         ks, Ks, qus, quus, oks = [], [], [], [], []
         for t in range(T - 1, -1, -1):
             Ft_t = Ft[:, t]
@@ -315,6 +353,10 @@ class BoxDDP:
         if gaps is not None:
             W = torch.stack(ws[::-1], 1)  # [b, T+1, nx]
             gap_terms = (gV, (W * gaps).sum((-1, -2)), W)
+        if wd != out_dt:
+            k, K, dV1, dV2 = (t.to(out_dt) for t in (k, K, dV1, dV2))
+            if gap_terms is not None:
+                gap_terms = tuple(t.to(out_dt) for t in gap_terms)
         return k, K, dV1, dV2, ok, gap_terms
 
     # ------------------------------------------------------------------ solve
@@ -428,6 +470,8 @@ class BoxDDP:
             )
 
         all_idx = torch.arange(B, device=self.device)
+        lin_dyn = self._linearization_dynamics()
+        lin_dt = self.dtype if lin_dyn is dyn else self.backward_dtype
         J = total(X, U, all_idx)
         mu = torch.full((B,), self.mu_init, dtype=self.dtype, device=self.device)
         k = torch.zeros_like(U)
@@ -447,7 +491,7 @@ class BoxDDP:
             iterations[idx] += 1
             Xa, Ua, Ja, mua = X[idx], U[idx], J[idx], mu[idx]
             with torch.enable_grad():
-                fx, fu = linearize(dyn, Xa[:, :-1], Ua)
+                fx, fu = linearize(lin_dyn, Xa[:, :-1].to(lin_dt), Ua.to(lin_dt))
             fx, fu = fx.detach(), fu.detach()
             ga, xra, ura = sub(goal, idx), sub(x_ref, idx), sub(u_ref, idx)
             boxa, feas_a, gapa = boxed[idx], feasible[idx], sub(gaps, idx)

@@ -26,6 +26,7 @@ class SolverSettings(Protocol):
     warm_start: bool
     # optional (default "local"): "ray" shards every solve over num_workers Ray workers
     # backend: str; num_workers: int; ray_address: str | None
+    multiple_shooting: bool  # optional: False when absent
 
 
 def make_solver(task, settings: SolverSettings) -> BoxDDP | ShardedSolver:
@@ -34,10 +35,11 @@ def make_solver(task, settings: SolverSettings) -> BoxDDP | ShardedSolver:
     Args:
         task: a ``Task`` (``tasks.make_task``).
         settings: ``max_iterations``, ``tolerance``, ``mu_init``, ``regularization``,
-            ``box_gains`` (passed to :class:`BoxDDP`) and ``warm_start``: seed solves without
-            ``u_init`` with the task's ``initial_actions`` heuristic when it has one;
-            optionally ``backend`` (``"ray"``: the box-DDP wrapped in a :class:`ShardedSolver`
-            with ``num_workers`` and ``ray_address``; default ``"local"``).
+            ``box_gains``, ``multiple_shooting`` (passed to :class:`BoxDDP`; the latter False
+            when absent) and ``warm_start``: seed solves without ``u_init`` with the task's
+            ``initial_actions`` heuristic when it has one; optionally ``backend`` (``"ray"``:
+            the box-DDP wrapped in a :class:`ShardedSolver` with ``num_workers`` and
+            ``ray_address``; default ``"local"``).
 
     Examples:
         >>> from types import SimpleNamespace
@@ -61,6 +63,7 @@ def make_solver(task, settings: SolverSettings) -> BoxDDP | ShardedSolver:
         mu_init=settings.mu_init,
         regularization=settings.regularization,
         box_gains=settings.box_gains,
+        multiple_shooting=getattr(settings, "multiple_shooting", False),
         warm_start=warm,
     )
     if getattr(settings, "backend", "local") == "ray":
