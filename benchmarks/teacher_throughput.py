@@ -284,6 +284,11 @@ def main() -> None:
                     ratios[B].append(rate / (c_before * c_after) ** 0.5)
                     cpu_ratios[B].append(cpu_rate / (cc_before * cc_after) ** 0.5)
                     c_before, cc_before = c_after, cc_after
+                    print(
+                        f"  B={B}: {rate:.3g} trajectories/s, {cpu_rate:.3g} per CPU second; "
+                        f"ratios {ratios[B][-1]:.3g} (wall), {cpu_ratios[B][-1]:.3g} (CPU)",
+                        flush=True,
+                    )
                 results[B] = (costs.double().cpu().numpy(), iters.cpu().numpy())
             line = " ".join(f"B={B}: {rates[B][-1]:.1f}" for B in args.batch_sizes)
             n_c = len(args.batch_sizes) + 1
