@@ -8,7 +8,7 @@ Each ``SPEC`` (``stage:n``) is one forked child process that runs ``veronica tra
 the stage's work is done in memory but none of it is saved. A last child resumes to the end.
 Stages: the ADMM teacher's ``to``, ``pl`` and ``dual`` updates, the initial demonstrations'
 ``dumps``, the pipeline's ``q_bc`` (right after a policy update), the TO ``baseline`` solve and
-the evaluation's ``rollout`` batches.
+the evaluation's ``rollout`` batches and a report's ``plot_controls`` (its second plot).
 The parent only imports (no torch work before ``fork``) and writes ``LOG.json``: for every
 child its wait status, the calls of every stage it made, its optimisation steps and, after it
 died, what the run folder held (``initial.pt``, ``baseline.pt``, ``evaluation.pt``,
@@ -27,6 +27,7 @@ from pathlib import Path
 import torch
 
 import torchrl_veronica.collectors as collectors
+import torchrl_veronica.evaluation.plots as plots
 import torchrl_veronica.learner as learner
 import torchrl_veronica.pipeline as pipeline
 from torchrl_veronica import cli
@@ -42,6 +43,7 @@ STAGES = {
     "q_bc": (pipeline, "q_bc"),
     "baseline": (collectors, "solve_baseline"),
     "rollout": (collectors, "rollout"),
+    "plot_controls": (plots, "plot_controls"),  # the second plot of a report
 }
 
 

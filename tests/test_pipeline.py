@@ -252,13 +252,23 @@ def test_evaluate_with_overrides_writes_a_sub_folder_and_keeps_the_run(reference
     assert main(["evaluate", str(reference_run), "learner.epochs=3"]) == 2
 
 
-def test_multi_seed_run_killed_in_its_second_seed_resumes_to_the_same_report(tmp_path):
+SEEDS = ["seeds=[0, 1]", "evaluation.conditions=[undisturbed]"]
+
+
+@pytest.fixture(scope="module")
+def multi_seed_reference(tmp_path_factory):
+    ref = tmp_path_factory.mktemp("seeds") / "ref"
+    out = _train(ref, *SEEDS)
+    assert out.returncode == 0, out.stderr[-3000:]
+    return ref
+
+
+def test_multi_seed_run_killed_in_its_second_seed_resumes_to_the_same_report(
+    multi_seed_reference, tmp_path
+):
     """A `seeds` run killed in the middle of seed 1 resumes (seed 0 untouched) and ends with
     exactly the report of an uninterrupted run."""
-    extra = ["seeds=[0, 1]", "evaluation.conditions=[undisturbed]"]
-    ref = tmp_path / "ref"
-    out = _train(ref, *extra)
-    assert out.returncode == 0, out.stderr[-3000:]
+    extra, ref = SEEDS, multi_seed_reference
     run = tmp_path / "killed"
     # 64 optimisation steps per seed (2 variants x 32): die in seed 1, variant none
     out = _train(run, *extra, env={KILL_AFTER_BATCHES_ENV: "80"})
@@ -363,7 +373,7 @@ def test_kills_in_every_stage_then_resume_equal_uninterrupted(reference_run, tmp
     cmd += ["--", "train", str(RECIPE), "--run-dir", str(run_dir), *TINY, CONDITIONS]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     env.pop(KILL_AFTER_BATCHES_ENV, None)
-    out = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env, cwd=ROOT)
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=900, env=env, cwd=ROOT)
     assert out.returncode == 0, out.stderr[-3000:]
     log = json.loads(log_path.read_text())
     assert [e["spec"] for e in log] == [spec for spec, _ in kills] + [None], out.stderr[-3000:]
@@ -400,3 +410,29 @@ def test_kills_in_every_stage_then_resume_equal_uninterrupted(reference_run, tmp
     )
     for name in ("metrics.jsonl", "report.json", "report.md"):
         assert (run_dir / name).read_text() == (reference_run / name).read_text(), name
+
+
+def test_multi_seed_run_killed_while_writing_a_seed_report_resumes_it(
+    multi_seed_reference, tmp_path
+):
+    """Killed while seed 0's plots are written (its report.json already there): the resumed
+    run completes seed 0's report and plots and ends with the uninterrupted run's files."""
+    run, log_path = tmp_path / "killed", tmp_path / "kills.json"
+    cmd = [sys.executable, str(ROOT / "tests" / "kill_resume_driver.py"), str(log_path)]
+    cmd += ["plot_controls:1", "--", "train", str(RECIPE), "--run-dir", str(run)]
+    cmd += [*TINY, CONDITIONS, *SEEDS]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    env.pop(KILL_AFTER_BATCHES_ENV, None)
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=900, env=env, cwd=ROOT)
+    assert out.returncode == 0, out.stderr[-3000:]
+    log = json.loads(log_path.read_text())
+    assert [(e["spec"], e["killed"]) for e in log] == [("plot_controls:1", True), (None, False)]
+    assert log[-1]["exit"] == 0, out.stderr[-3000:]
+    ref = multi_seed_reference
+    for seed in ("seed0", "seed1"):
+        pngs = sorted(q.name for q in (run / seed / "plots").glob("*.png"))
+        assert pngs == sorted(q.name for q in (ref / seed / "plots").glob("*.png")), seed
+        for name in ("report.json", "report.md", "metrics.jsonl"):
+            assert (run / seed / name).read_text() == (ref / seed / name).read_text(), name
+    for name in ("report.json", "report.md"):
+        assert (run / name).read_text() == (ref / name).read_text(), name

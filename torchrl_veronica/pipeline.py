@@ -759,7 +759,8 @@ def _admm_history(run_dir: Path, cfg: RecipeConfig) -> dict:
 
 
 def _write_run_report(cfg: RecipeConfig, results: dict, hist: dict, out_dir: Path) -> dict:
-    """``report.md``, ``report.json`` and ``plots/`` of one run's evaluation results."""
+    """``plots/``, ``report.md`` and ``report.json`` of one run's evaluation results
+    (``report.json`` last: a seed folder holding it is finished, see :func:`_run_seeds`)."""
     from .evaluation import build_report, make_plots, write_report
     from .evaluation.render import link_videos
 
@@ -769,8 +770,6 @@ def _write_run_report(cfg: RecipeConfig, results: dict, hist: dict, out_dir: Pat
         admm_history=hist,
         settings=report_settings(cfg),
     )
-    write_report(report, out_dir)
-    link_videos(out_dir)  # keep the links to `veronica render` GIFs
     make_plots(
         results,
         out_dir / "plots",
@@ -778,6 +777,8 @@ def _write_run_report(cfg: RecipeConfig, results: dict, hist: dict, out_dir: Pat
         unstable_factor=cfg.evaluation.unstable_factor,
         joint_index=cfg.evaluation.plot_joint,
     )
+    write_report(report, out_dir)
+    link_videos(out_dir)  # keep the links to `veronica render` GIFs
     return report
 
 

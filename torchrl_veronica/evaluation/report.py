@@ -157,11 +157,12 @@ def render_markdown(report: dict) -> str:
 
 
 def write_report(report: dict, run_dir: str | os.PathLike, *, render=None) -> tuple[Path, Path]:
-    """Write ``report.json`` and ``report.md`` (``render(report)``, default
-    :func:`render_markdown`) into ``run_dir`` (atomically)."""
+    """Write ``report.md`` (``render(report)``, default :func:`render_markdown`) and then
+    ``report.json`` into ``run_dir`` (each atomically): ``report.json`` comes last, so its
+    presence marks a complete report (a resumed multi-seed run skips such seeds)."""
     run_dir = Path(run_dir)
     text = json.dumps(report, indent=2)
-    js = atomic_write(run_dir / "report.json", lambda p: p.write_text(text))
     md_text = (render or render_markdown)(report)
     md = atomic_write(run_dir / "report.md", lambda p: p.write_text(md_text))
+    js = atomic_write(run_dir / "report.json", lambda p: p.write_text(text))
     return md, js
