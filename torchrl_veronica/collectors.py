@@ -12,7 +12,9 @@ Every policy variant is rolled out from the same held-out initial conditions, ba
 The TO baseline is the box-DDP solution from the same initial conditions, played in the
 undisturbed simulator with its own feedback gains (``TrackingPolicy``: the locally optimal
 policy DDP returns; replayed purely open loop, round-off alone makes an arm holding a pose
-drift away within a few seconds, e.g. 0.3 m on kuka3_reach over T = 300). The noise streams
+drift away within a few seconds, e.g. 0.3 m on kuka3_reach over T = 300); with
+``evaluation.baseline = "open_loop"`` (the paper's hopper experiment) its controls are replayed
+alone (``OpenLoopPolicy``). The noise streams
 are seeded per condition (identical draws for every variant) from the evaluation seed.
 """
 
@@ -141,7 +143,8 @@ def rollout_metrics(task, traj: TensorDict) -> dict[str, torch.Tensor]:
 
     Returns ``cost`` (Σ stage cost + terminal cost), ``task_error`` (at the final true state),
     ``total_variation`` and ``lipschitz`` (policy outputs vs the observations it saw), all
-    ``[B]``, plus ``states [B, T+1, nx]`` and ``actions [B, T, nu]``.
+    ``[B]``, plus ``states [B, T+1, nx]`` and ``actions [B, T, nu]``; for a task with an
+    ``upright(state)`` test (the hopper) also ``upright [B]`` (1.0 where the final state is).
     """
     stage = -traj.get(("next", REWARD))
     stage = stage.reshape(*traj.batch_size[:2])
@@ -150,7 +153,11 @@ def rollout_metrics(task, traj: TensorDict) -> dict[str, torch.Tensor]:
     final = states[:, -1]
     actions = traj.get(ACTION)
     cost = cumulative_cost(stage, task.terminal_cost(final, goal.to(final)))
+    extra = {}
+    if hasattr(task, "upright"):  # e.g. the hopper: still standing at the end?
+        extra["upright"] = task.upright(final).double()
     return {
+        **extra,
         "cost": cost.double(),
         "task_error": task.task_error(final, goal.to(final)).double(),
         "total_variation": total_variation(actions).double(),
@@ -158,6 +165,16 @@ def rollout_metrics(task, traj: TensorDict) -> dict[str, torch.Tensor]:
         "states": states,
         "actions": actions,
     }
+
+
+def _trace(task, m: dict, idx: int) -> dict:
+    """States and actions of rollout ``idx``; with the dynamics' ``contact_gaps`` (the hopper)
+    also the heights ``[T+1, contacts]`` (m) of its contact points (the contact phases)."""
+    trace = {"state": m["states"][idx], "action": m["actions"][idx]}
+    gaps = getattr(task.dynamics, "contact_gaps", None)
+    if gaps is not None:
+        trace["contact_gap"] = gaps(m["states"][idx].to(task.dtype)).double()
+    return trace
 
 
 def solve_baseline(task, initial: TensorDict, cfg: TeacherConfig) -> TensorDict:
@@ -209,20 +226,22 @@ def evaluate_policies(
     env = make_condition_env(task, num, "undisturbed", cfg, share)
     try:
         torch.manual_seed(derive_seed(cfg.seed, "baseline"))
-        if FEEDBACK_GAIN in baseline.keys() and STATE in baseline.keys():
+        open_loop = getattr(cfg, "baseline", "tracking") == "open_loop"
+        if not open_loop and FEEDBACK_GAIN in baseline.keys() and STATE in baseline.keys():
             pi = TrackingPolicy(
                 baseline.get(ACTION), baseline.get(STATE), baseline.get(FEEDBACK_GAIN),
                 task.control_low, task.control_high,
             )  # fmt: skip
-        else:  # controls only: replay them
+        else:  # controls only (or evaluation.baseline = "open_loop"): replay them
             pi = OpenLoopPolicy(baseline.get(ACTION))
         traj = rollout(env, pi, initial, steps)
         m = rollout_metrics(task, traj)
     finally:
         env.close()
     if traces:
-        results["traces"]["baseline"] = {"state": m["states"][idx], "action": m["actions"][idx]}
+        results["traces"]["baseline"] = _trace(task, m, idx)
     results["baseline"] = {k: v for k, v in m.items() if k not in ("states", "actions")}
+    results["baseline_mode"] = "open_loop" if open_loop else "tracking"
     results["baseline"]["ddp_cost"] = baseline.get("cost").double()
 
     for condition in cfg.conditions:
@@ -237,10 +256,7 @@ def evaluate_policies(
                 traj = rollout(env, policy, initial, steps)
                 m = rollout_metrics(task, traj)
                 if condition == "undisturbed" and traces:
-                    results["traces"][variant] = {
-                        "state": m["states"][idx],
-                        "action": m["actions"][idx],
-                    }
+                    results["traces"][variant] = _trace(task, m, idx)
                 results["rollouts"][condition][variant] = {
                     k: v for k, v in m.items() if k not in ("states", "actions")
                 }

@@ -30,6 +30,7 @@ from typing import Any
 import yaml
 
 __all__ = [
+    "BASELINE_MODES",
     "CONDITIONS",
     "VARIANTS",
     "VARIANT_LABELS",
@@ -58,6 +59,8 @@ VARIANT_LABELS = {
     "stackelberg": "VERONICA-SAR",
     "jacobian": "Jacobian",
 }
+#: How the TO baseline is played in the simulator (``evaluation.baseline``).
+BASELINE_MODES = ("tracking", "open_loop")
 #: Evaluation conditions (paper Section 4, "Policy Robustness").
 CONDITIONS = ("undisturbed", "sensor_noise", "transition_noise", "model_mismatch")
 
@@ -266,6 +269,9 @@ class EvaluationConfig:
         unstable_factor: a rollout is unstable when its cost exceeds this × the baseline max.
         plot_index: which initial condition the control plots show.
         plot_joint: state index used as the "joint angle" axis of the control plot.
+        baseline: how the TO baseline is played in the simulator: ``"tracking"`` (the DDP
+            solution with its feedback gains, ``TrackingPolicy``) or ``"open_loop"`` (its
+            controls replayed alone, as the paper's hopper experiment does).
     """
 
     num_initial_conditions: int = 100
@@ -277,6 +283,7 @@ class EvaluationConfig:
     unstable_factor: float = 2.0
     plot_index: int = 0
     plot_joint: int = 0
+    baseline: str = "tracking"
 
 
 @dataclass
@@ -544,6 +551,7 @@ def _validate(cfg: RecipeConfig) -> None:
         ev.plot_index,
     )
     _check(ev.plot_joint >= 0, "evaluation.plot_joint", "must be a state index >= 0", ev.plot_joint)
+    _choice(ev, "evaluation", "baseline", BASELINE_MODES)
 
 
 def _validate_task(cfg: RecipeConfig) -> None:

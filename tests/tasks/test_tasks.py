@@ -20,6 +20,7 @@ EXPECTED = {  # name: (nx, nu, ng, obs_dim, T)
     "kuka5_reach": (10, 5, 5, 15, 300),
     "kuka7_reach": (14, 7, 7, 21, 200),
     "kuka_pick_place": (7, 3, 3, 10, 300),
+    "hopper_hop": (10, 2, 1, 11, 80),
 }
 
 # Heights (m) of the iiwa joint origins along the straight-up arm (URDF joint <origin> z/y).

@@ -13,7 +13,13 @@ to integrate exactly the model of ``task.dynamics``:
 * default velocity motors disabled, pure torque control;
 * link linear/angular damping (PyBullet's default 0.04) set to zero;
 * PyBullet's joint-velocity clamp (100 rad/s) lifted;
-* the payload's mass is ``payload_mass`` while the grasp flag is 1 and 0 otherwise.
+* the payload's mass is ``payload_mass`` while the grasp flag is 1 and 0 otherwise;
+* tasks with ``task.bullet.ground_friction`` (the hopper) get pybullet_data's ``plane.urdf``
+  as the ground: the robots' collision shapes touch it (rigid contacts, PyBullet's LCP),
+  Coulomb friction ``ground_friction`` on the plane and every robot link, restitution 0; the
+  robots stand ``spacing`` apart and never touch each other;
+* ``task.bullet.substeps`` simulator steps of ``dt / substeps`` per env step, the torques
+  re-applied at each (the model's sub-steps).
 
 ``mass_offset`` adds to every robot link mass (``-0.25``: the paper's model mismatch, each
 link 0.25 kg lighter, as editing the URDF's ``<mass>``: inertias unchanged), floored at
@@ -101,7 +107,22 @@ class BulletTaskEnv(TaskEnvBase):
         self._client = pb.connect(pb.DIRECT)
         cid = self._client
         pb.setGravity(0.0, 0.0, GRAVITY, physicsClientId=cid)
-        pb.setPhysicsEngineParameter(fixedTimeStep=task.dt, numSubSteps=0, physicsClientId=cid)
+        self._substeps = int(info.substeps)
+        self._friction = info.ground_friction
+        pb.setPhysicsEngineParameter(
+            fixedTimeStep=task.dt / self._substeps, numSubSteps=0, physicsClientId=cid
+        )
+        self._ground = None
+        if self._friction is not None:
+            import pybullet_data
+
+            self._ground = pb.loadURDF(
+                os.path.join(pybullet_data.getDataPath(), "plane.urdf"), physicsClientId=cid
+            )
+            pb.changeDynamics(
+                self._ground, -1, lateralFriction=float(self._friction), restitution=0.0,
+                physicsClientId=cid,
+            )  # fmt: skip
         tmp = tempfile.mkdtemp(prefix="veronica_bullet_")
         try:
             urdf = write_simulator_urdf(
@@ -146,8 +167,12 @@ class BulletTaskEnv(TaskEnvBase):
         pb.setJointMotorControlArray(
             body, movable, pb.VELOCITY_CONTROL, forces=[0.0] * len(movable), physicsClientId=cid
         )
+        contact = {}
+        if self._friction is not None:
+            contact = {"lateralFriction": float(self._friction), "restitution": 0.0}
         for link in range(-1, n):
-            pb.setCollisionFilterGroupMask(body, link, 0, 0, physicsClientId=cid)
+            if self._friction is None:
+                pb.setCollisionFilterGroupMask(body, link, 0, 0, physicsClientId=cid)
             pb.changeDynamics(
                 body,
                 link,
@@ -155,6 +180,7 @@ class BulletTaskEnv(TaskEnvBase):
                 angularDamping=0.0,
                 maxJointVelocity=1e6,
                 physicsClientId=cid,
+                **contact,
             )
         return body
 
@@ -193,11 +219,14 @@ class BulletTaskEnv(TaskEnvBase):
     def _advance(self, state: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         cid, nq = self._client, len(self._joints)
         u = action.detach().to(torch.float64).cpu().numpy()
-        for k, body in enumerate(self._bodies):
-            pb.setJointMotorControlArray(
-                body, self._actuated, pb.TORQUE_CONTROL, forces=u[k].tolist(), physicsClientId=cid
-            )
-        pb.stepSimulation(physicsClientId=cid)
+        forces = [u[k].tolist() for k in range(len(self._bodies))]
+        for _ in range(self._substeps):
+            for k, body in enumerate(self._bodies):
+                pb.setJointMotorControlArray(
+                    body, self._actuated, pb.TORQUE_CONTROL, forces=forces[k],
+                    physicsClientId=cid,
+                )  # fmt: skip
+            pb.stepSimulation(physicsClientId=cid)
         out = np.empty((len(self._bodies), 2 * nq))
         for k, body in enumerate(self._bodies):
             js = pb.getJointStates(body, self._joints, physicsClientId=cid)

@@ -108,6 +108,37 @@ def plot_grasp_torques(grasp_traces: dict, path: str | os.PathLike) -> Path:
     return _save(fig, path)
 
 
+def plot_rollout(traces: dict, path: str | os.PathLike, *, height_index: int = 1) -> Path:
+    """One undisturbed rollout per policy (and the TO baseline): base height vs time step and
+    the contact phases (heel and toe touching the ground: contact gap < 0), for tasks whose
+    traces carry ``contact_gap [T+1, contacts]`` (the hopper)."""
+    names = [n for n, tr in traces.items() if "contact_gap" in tr]
+    fig, (ax_z, ax_c) = plt.subplots(
+        2, 1, figsize=(8, 3 + 0.45 * len(names)), sharex=True, height_ratios=[2, 1]
+    )
+    for row, name in enumerate(names):
+        tr = traces[name]
+        x = torch.as_tensor(tr["state"]).double()
+        style = "k--" if name == "baseline" else "-"
+        label = "TO baseline" if name == "baseline" else _label(name)
+        (line,) = ax_z.plot(x[:, height_index], style, label=label)
+        gaps = torch.as_tensor(tr["contact_gap"]).double()
+        for c, offset in zip(range(gaps.shape[-1]), (-0.15, 0.15), strict=False):
+            steps = torch.nonzero(gaps[:, c] < 0).flatten()
+            ax_c.scatter(
+                steps, torch.full_like(steps, row, dtype=torch.float64) + offset,
+                marker="|" if c == 0 else "_", color=line.get_color(), s=25,
+            )  # fmt: skip
+    ax_z.set_ylabel("base height (m)")
+    ax_z.legend(fontsize=7)
+    ax_c.set_yticks(range(len(names)))
+    ax_c.set_yticklabels(["TO baseline" if n == "baseline" else _label(n) for n in names])
+    ax_c.set_xlabel("time step")
+    ax_c.set_title("contact phases (| heel, _ toe in contact)", fontsize=9)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
 def plot_qbc(admm_history: dict, path: str | os.PathLike) -> Path:
     """Q_BC vs ADMM iteration, one line per variant (paper Appendix D)."""
     fig, ax = plt.subplots(figsize=(5, 3.5))
@@ -142,6 +173,8 @@ def make_plots(
         paths.append(
             plot_controls(results["traces"], plot_dir / "controls.png", joint_index=joint_index)
         )
+        if any("contact_gap" in tr for tr in results["traces"].values()):
+            paths.append(plot_rollout(results["traces"], plot_dir / "rollout.png"))
     if admm_history:
         paths.append(plot_qbc(admm_history, plot_dir / "q_bc.png"))
     if results.get("grasp_traces"):

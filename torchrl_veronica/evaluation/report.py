@@ -67,11 +67,14 @@ def build_report(
             "max_cost": baseline_max,
             "cost": summarize(torch.as_tensor(base["cost"])),
             "task_error": summarize(torch.as_tensor(base["task_error"])),
+            "mode": results.get("baseline_mode", "tracking"),
         },
         "conditions": list(results["rollouts"]),
         "variants": [],
         "results": {},
     }
+    if "upright" in base:
+        report["baseline"]["upright_percent"] = _percent(base["upright"])
     for cond, per_variant in results["rollouts"].items():
         report["results"][cond] = {}
         for variant, m in per_variant.items():
@@ -81,12 +84,18 @@ def build_report(
             unstable = unstable_mask(torch.as_tensor(m["cost"]), baseline_max, unstable_factor)
             entry["unstable_percent"] = 100.0 * unstable.double().mean().item()
             entry["num_rollouts"] = int(unstable.numel())
+            if "upright" in m:
+                entry["upright_percent"] = _percent(m["upright"])
             report["results"][cond][variant] = entry
     if admm_history:
         report["admm"] = admm_history
     if settings:
         report["settings"] = dict(settings)
     return report
+
+
+def _percent(flags) -> float:
+    return 100.0 * torch.as_tensor(flags).double().mean().item()
 
 
 def _table(report: dict, cell) -> list[str]:
@@ -105,10 +114,16 @@ def _table(report: dict, cell) -> list[str]:
 def render_markdown(report: dict) -> str:
     """Markdown: Table 1 (task error mean ± std), unstable %, cost and smoothness tables."""
     b = report["baseline"]
+    how = (
+        "DDP controls replayed open loop"
+        if b.get("mode") == "open_loop"
+        else "DDP solution with its feedback gains"
+    )
+    upright = f", ending upright {b['upright_percent']:.0f} %" if "upright_percent" in b else ""
     out = [
         "# VERONICA evaluation report",
         "",
-        f"TO baseline (DDP solution with its feedback gains, undisturbed): task error "
+        f"TO baseline ({how}, undisturbed){upright}: task error "
         f"{format_number(b['task_error']['mean'])} ± {format_number(b['task_error']['std'])}, "
         f"cost max {format_number(b['max_cost'])}. A rollout is unstable when its cost exceeds "
         f"{report['unstable_factor']:g} × the baseline maximum.",
@@ -132,6 +147,16 @@ def render_markdown(report: dict) -> str:
         "",
         *_table(report, lambda e: f"{e['unstable_percent']:.1f}"),
         "",
+        *(
+            [
+                "## Rollouts ending upright (%)",
+                "",
+                *_table(report, lambda e: f"{e.get('upright_percent', float('nan')):.1f}"),
+                "",
+            ]
+            if "upright_percent" in b
+            else []
+        ),
         "## Cumulative cost (median)",
         "",
         *_table(report, lambda e: format_number(e["cost"]["median"])),

@@ -1,4 +1,4 @@
-"""Planar single-leg hopper with heel and toe contacts (paper Sec. 5, hybrid locomotion).
+"""Planar single-leg hopper with heel and toe contacts (paper Sec. 4, hybrid locomotion).
 
 The URDF ``systems/assets/hopper.urdf`` (package data): a planar floating base as three joints
 from a fixed ``world`` link, ``slide_x`` and ``slide_z`` (prismatic, massless sliders) and
@@ -235,23 +235,73 @@ class PlanarHopper(Dynamics):
         d_qd = jt @ df_dqd
         return torch.cat([d_q, d_qd], -1).sum(-3)
 
+    def _link_vectors(self, q: torch.Tensor, qd: torch.Tensor | None):
+        """World link vectors ``r = R(φ) a`` of hip, knee, heel and toe offsets (``[..., 4]``
+        each for x and z) and the links' world angular rates ``ω [..., 4]`` (few ops: the
+        step's path)."""
+        ax, az, idx = self._offset_rows(q)
+        phi = torch.cumsum(q[..., 2:5], -1)[..., idx]  # φ_1, φ_2, φ_3, φ_3
+        c, s = torch.cos(phi), torch.sin(phi)
+        rx = c * ax + s * az
+        rz = c * az - s * ax
+        omega = None if qd is None else torch.cumsum(qd[..., 2:5], -1)[..., idx]
+        return rx, rz, omega
+
+    def _offset_rows(self, like: torch.Tensor):
+        key = (like.dtype, like.device)
+        rows = self._offset_cache.get(key) if hasattr(self, "_offset_cache") else None
+        if rows is None:
+            off = self._offsets
+            pts = [off["hip"], off["knee"], *off["contacts"]]
+            kw = {"dtype": like.dtype, "device": like.device}
+            rows = (
+                torch.tensor([a[0] for a in pts], **kw),
+                torch.tensor([a[1] for a in pts], **kw),
+                torch.tensor([0, 1, 2, 2], device=like.device),
+            )
+            if not hasattr(self, "_offset_cache"):
+                self._offset_cache = {}
+            self._offset_cache[key] = rows
+        return rows
+
+    def _contact_state(self, state: torch.Tensor):
+        """Gaps ``[..., 2]``, tangential and normal velocities ``[..., 2]`` and link vectors."""
+        q, qd = state[..., :5], state[..., 5:]
+        rx, rz, om = self._link_vectors(q, qd)
+        base_x = rx[..., 0] + rx[..., 1]
+        base_z = rz[..., 0] + rz[..., 1]
+        pz = q[..., 1:2] + base_z.unsqueeze(-1) + rz[..., 2:]
+        wx = (om * rz)[..., :2].sum(-1, keepdim=True)  # Σ ω r_z of hip and knee links
+        wz = (om * rx)[..., :2].sum(-1, keepdim=True)
+        vt = qd[..., 0:1] + wx + (om * rz)[..., 2:]
+        vn = qd[..., 1:2] - wz - (om * rx)[..., 2:]
+        del base_x
+        return pz - CONTACT_RADIUS, vt, vn, rx, rz
+
     def contact_gaps(self, state: torch.Tensor) -> torch.Tensor:
         """Heights ``φ [..., 2]`` (m) of the heel and toe sphere bottoms above the ground."""
-        p, _, _ = self.contact_kinematics(state[..., :5])
-        return p[..., 1] - CONTACT_RADIUS
+        q = state[..., :5]
+        _, rz, _ = self._link_vectors(q, None)
+        return q[..., 1:2] + (rz[..., 0] + rz[..., 1]).unsqueeze(-1) + rz[..., 2:] - CONTACT_RADIUS
 
     def contact_forces(self, state: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Ground forces on heel and toe: normal ``f_n [..., 2]`` and tangential ``f_t [..., 2]``
-        (N, world x / z)."""
-        p, v, _ = self.contact_kinematics(state[..., :5], state[..., 5:])
-        return self.contact.forces(p[..., 1] - CONTACT_RADIUS, v[..., 1], v[..., 0])
+        (N, world z / x)."""
+        gap, vt, vn, _, _ = self._contact_state(state)
+        return self.contact.forces(gap, vn, vt)
 
     def generalized_contact_forces(self, state: torch.Tensor) -> torch.Tensor:
-        """``τ_c = Σ_c J_cᵀ (f_t, f_n)_c`` ``[..., 5]``."""
-        p, v, j = self.contact_kinematics(state[..., :5], state[..., 5:])
-        fn, ft = self.contact.forces(p[..., 1] - CONTACT_RADIUS, v[..., 1], v[..., 0])
-        f = torch.stack([ft, fn], -1)  # [..., 2 contacts, (x, z)]
-        return (j * f.unsqueeze(-1)).sum((-3, -2))
+        """``τ_c = Σ_c J_cᵀ (f_t, f_n)_c`` ``[..., 5]``: the forces on the base coordinates, and
+        on joint ``k`` the moments ``Σ_c Σ_{i ≥ k−1} (r_iz f_x − r_ix f_z)`` of the links it
+        moves."""
+        gap, vt, vn, rx, rz = self._contact_state(state)
+        fn, ft = self.contact.forces(gap, vn, vt)
+        fx_tot, fz_tot = ft.sum(-1, keepdim=True), fn.sum(-1, keepdim=True)
+        m_contact = rz[..., 2:] * ft - rx[..., 2:] * fn  # [..., 2] the contact links' moments
+        m_knee = m_contact.sum(-1, keepdim=True)
+        m_hip = m_knee + rz[..., 1:2] * fx_tot - rx[..., 1:2] * fz_tot
+        m_pitch = m_hip + rz[..., 0:1] * fx_tot - rx[..., 0:1] * fz_tot
+        return torch.cat([fx_tot, fz_tot, m_pitch, m_hip, m_knee], -1)
 
     # ------------------------------------------------------------------ dynamics
     def joint_torques(self, u: torch.Tensor) -> torch.Tensor:

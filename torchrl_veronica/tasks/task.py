@@ -34,6 +34,11 @@ class BulletInfo:
             control order (``None``: all; the others get no torque, e.g. the cart-pole's pole).
         flag_index: index of the grasp flag in the state (``None``: no flag); the payload of
             ``model`` is simulated only while the flag is 1.
+        ground_friction: ``None`` (default): no ground, collisions off; a number: a ground
+            plane (pybullet_data ``plane.urdf``) that the robot's collision shapes touch, with
+            this Coulomb friction on it and on every robot link (the hopper).
+        substeps: simulator steps of ``dt / substeps`` per env step, the control held (the
+            model's sub-steps, e.g. the hopper's 4).
     """
 
     model: RigidBodyModel
@@ -42,6 +47,18 @@ class BulletInfo:
     locked_positions: Mapping[int, float] = field(default_factory=dict)
     actuated: tuple[int, ...] | None = None
     flag_index: int | None = None
+    ground_friction: float | None = None
+    substeps: int = 1
+
+    def __post_init__(self) -> None:
+        if (
+            isinstance(self.substeps, bool)
+            or int(self.substeps) != self.substeps
+            or (self.substeps < 1)
+        ):
+            raise ValueError(f"substeps must be a positive integer, got {self.substeps!r}")
+        if self.ground_friction is not None and not float(self.ground_friction) >= 0.0:
+            raise ValueError(f"ground_friction must be >= 0 or None, got {self.ground_friction!r}")
 
     @property
     def payload_mass(self) -> float:

@@ -1,0 +1,58 @@
+# The paper's hybrid-locomotion experiment (Sec. 4, Fig. "hopper"): the planar single-leg hopper
+# with heel and toe contacts hops forward to a target, the TO baseline replayed open loop in
+# PyBullet against the policies (cost-percentile plot over 100 held-out starts), at a scale this
+# 2-core CPU runs in about an hour.
+#   veronica train recipes/hopper.yaml [--run-dir DIR] [--resume] [key=value ...]
+#
+# Paper settings where stated: 3x24 MLP (App. C), AdamW lr 1e-3, SGD follower, K = 1, α = 1,
+# ε = 1e-2 (one of the paper's two), model averaging over the last quarter of the epochs.
+# Scaled down: N = 64 trajectories (T = 80 steps of 0.01 s, 4 contact sub-steps each), DDP from
+# the designed hop for at most 25 iterations (solutions kept even when the 1e-6 tolerance is not
+# met: they are hops that lowered the cost 5-15x), one ADMM iteration (no re-solve: one DDP solve
+# of 64 hops costs ~20 min here), 40 epochs.
+# The TO baseline is the DDP solution of every held-out start, its controls replayed open loop in
+# PyBullet (rigid contacts: the model gap of the soft-contact model), as the paper does.
+seed: 0
+task:
+  name: hopper_hop
+  num_initial_conditions: 64
+teacher:
+  max_iterations: 25
+  tolerance: 1.0e-6
+  warm_start: true
+  drop_unconverged: false
+admm:
+  rho_x: 10.0
+  rho_u: 1.0
+  max_iterations: 1
+  patience: 1
+policy:
+  kind: mlp
+  hidden: [24, 24, 24]
+  activation: tanh
+  normalize: true
+loss:
+  variants: [none, gaussian, adversarial, stackelberg]
+  alpha: 1.0
+  epsilon: 1.0e-2
+  num_steps: 1
+  step_size: 5.0e-3
+  init_std: 1.0e-3
+  follower: sgd
+learner:
+  epochs: 40
+  batch_size: 256
+  lr: 1.0e-3
+  weight_decay: 1.0e-2
+  grad_clip: null
+  averaging_fraction: 0.25
+  progress: false
+evaluation:
+  num_initial_conditions: 100
+  seed: 10000
+  conditions: [undisturbed, sensor_noise, transition_noise, model_mismatch]
+  sensor_noise_zeta: 0.01
+  transition_noise_zeta: 0.01
+  mass_offset: -0.25
+  baseline: open_loop
+  plot_joint: 1

@@ -1,0 +1,152 @@
+"""hopper_hop: sampler, costs and task error by hand, both envs (specs, PyBullet with the ground
+plane and the sub-steps against the model, mass mismatch, noise transforms), and the DDP from the
+designed hop (slow)."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from torchrl.envs import TransformedEnv
+from torchrl.envs.utils import check_env_specs, step_mdp
+
+from torchrl_veronica.envs import (
+    MIN_LINK_MASS,
+    BulletTaskEnv,
+    SensorNoise,
+    TorchTaskEnv,
+    TransitionNoise,
+)
+from torchrl_veronica.tasks import make_task
+from torchrl_veronica.teacher import BoxDDP, QuadraticCost
+
+
+@pytest.fixture(scope="module")
+def task():
+    t = make_task("hopper_hop")
+    t.dynamics.double()
+    return t
+
+
+def test_sampler_stands_inside_documented_boxes(task):
+    init = task.sample(300, generator=torch.Generator().manual_seed(0))
+    x, goal = init["state"].double(), init["goal"].double()
+    rest = task.rest_state
+    assert (x[:, 3:5] - rest[3:5]).abs().max() <= 0.05 + 1e-9
+    assert (x[:, 2] - rest[2]).abs().max() <= 0.03 + 1e-9
+    assert x[:, 0].abs().max() <= 0.02 + 1e-9 and x[:, 5:].abs().max() <= 0.05 + 1e-9
+    d = goal[:, 0] - x[:, 0]
+    assert d.min() >= 0.15 - 1e-9 and d.max() <= 0.35 + 1e-9 and d.max() - d.min() > 0.15
+    # standing on the lower of heel and toe at the rest penetration (about -1.4 mm)
+    gaps = task.dynamics.contact_gaps(x)
+    rest_gap = task.dynamics.contact_gaps(rest).min()
+    torch.testing.assert_close(gaps.min(-1).values, rest_gap.expand(300), atol=1e-9, rtol=0)
+    assert bool(task.upright(x).all())
+    again = task.sample(300, generator=torch.Generator().manual_seed(0))
+    assert torch.equal(again["state"], init["state"])
+
+
+def test_costs_task_error_and_upright_by_hand(task):
+    x = task.rest_state.clone().unsqueeze(0)
+    x[0, 0] = 0.1
+    x[0, 2] += 0.2
+    x[0, 6] = -1.0
+    goal = torch.tensor([[0.3]], dtype=torch.float64)
+    u = torch.tensor([[2.0, -3.0]], dtype=torch.float64)
+    # x̂ = (-0.2, 0, 0.2, 0, 0, 0, -1, 0, 0, 0): Q = (2, 1, 5, ..., ż: 0.01, ...), R = 1e-4
+    want = 2 * 0.04 + 5 * 0.04 + 0.01 * 1.0 + 1e-4 * 13
+    assert float(task.stage_cost(x, u, goal)) == pytest.approx(want, rel=1e-6)  # float32 Q
+    assert float(task.terminal_cost(x, goal)) == pytest.approx(
+        500 * 0.04 + 200 * 0.04 + 10 * 1.0, rel=1e-6
+    )
+    assert float(task.task_error(x, goal)) == pytest.approx(0.2)
+    fallen = x.clone()
+    fallen[0, 2] = 1.2
+    low = x.clone()
+    low[0, 1] = 0.3
+    assert task.upright(x).tolist() == [True]
+    assert task.upright(fallen).tolist() == [False] and task.upright(low).tolist() == [False]
+    with pytest.raises(ValueError, match="last dim 1"):
+        task.goal_state(torch.zeros(2, 3))
+
+
+@pytest.mark.parametrize("env_cls", [TorchTaskEnv, BulletTaskEnv])
+def test_check_env_specs(task, env_cls):
+    env = env_cls(task, 3, seed=0)
+    check_env_specs(env, seed=0)
+    td = env.reset()
+    assert td["observation"].shape == (3, 11)
+    env.close()
+
+
+def test_bullet_env_flight_equals_model_and_ground_carries_the_weight(task):
+    """In the air the PyBullet env (4 sub-steps per step) equals the model to 1e-10; standing
+    at rest with the holding torques, its plane carries the hopper (the base stays within 3 mm
+    of the model's rest height over 0.1 s)."""
+    n = 2
+    init = task.sample(n, generator=torch.Generator().manual_seed(5))
+    init["state"][:, 1] += 0.8  # high in the air
+    env = BulletTaskEnv(task, n)
+    td = env.reset(init.clone())
+    x = init["state"]
+    g = torch.Generator().manual_seed(6)
+    err = 0.0
+    for _ in range(10):
+        u = 5.0 * torch.randn(n, 2, generator=g, dtype=torch.float64)
+        td["action"] = u
+        td = env.step(td)
+        x = task.dynamics.step(x, u)
+        err = max(err, float((td["next", "state"] - x).abs().max()))
+        td = step_mdp(td)
+    assert err < 1e-10
+    rest = init.clone()
+    rest["state"] = task.rest_state.expand(n, 10).clone()
+    td = env.reset(rest)
+    for _ in range(10):
+        td["action"] = task.rest_controls.expand(n, 2).clone()
+        td = step_mdp(env.step(td))
+    assert (td["state"][:, 1] - task.rest_state[1]).abs().max() < 3e-3
+    env.close()
+
+
+def test_mass_mismatch_and_noise_transforms(task):
+    light = BulletTaskEnv(task, 2, mass_offset=-0.25, seed=0)
+    masses = light.link_masses()
+    # world, sliders, heel and toe are massless; torso, thigh, shank 0.25 kg lighter, the
+    # 0.2 kg foot floored at MIN_LINK_MASS
+    assert masses == pytest.approx([0, 0, 0, 2.75, 0.75, 0.35, MIN_LINK_MASS, 0, 0])
+    init = task.sample(2, generator=torch.Generator().manual_seed(1))
+    env = TransformedEnv(light, SensorNoise(0.01, seed=0))
+    td = env.reset(init.clone())
+    measured = td["observation"][:, :10]
+    assert 0 < float((measured - td["state"]).abs().max()) <= 0.01 + 1e-12
+    assert torch.equal(td["observation"][:, 10], init["goal"][:, 0])  # the goal is not noised
+    env.close()
+    tenv = TransformedEnv(TorchTaskEnv(task, 2, seed=0), TransitionNoise(0.01, seed=0))
+    out = tenv.rollout(3)
+    assert out["next", "state"].shape == (2, 3, 10)
+    tenv.close()
+
+
+@pytest.mark.slow
+def test_ddp_from_the_designed_hop_lowers_the_cost_and_flies(task):
+    """Box-DDP from the designed hop (float64, 2 problems, 20 iterations) lowers the task cost
+    and its solution leaves the ground (both contacts > 5 mm up) for several steps."""
+    init = task.sample(2, generator=torch.Generator().manual_seed(0))
+    goal = task.goal_state(init["goal"])
+    u0 = task.initial_actions(init["state"], goal)
+    cost0 = torch.zeros(2, dtype=torch.float64)
+    x = init["state"]
+    for t in range(task.horizon):
+        cost0 += task.stage_cost(x, u0[:, t], init["goal"])
+        x = task.dynamics.step(x, u0[:, t])
+    cost0 += task.terminal_cost(x, init["goal"])
+    ddp = BoxDDP(
+        task.dynamics, QuadraticCost(task.Q, task.R, task.Qf), task.horizon, max_iterations=20
+    )
+    sol = ddp.solve(init["state"], u_init=u0, x_goal=goal)
+    assert bool((sol["cost"] < 0.5 * cost0).all())
+    air = (task.dynamics.contact_gaps(sol["state"]) > 0.005).all(-1)
+    assert bool((air.sum(1) >= 5).all())
+    final = sol["state"][:, -1]
+    assert bool(task.upright(final).all())
+    assert bool((task.task_error(final, init["goal"]) < 0.05).all())
