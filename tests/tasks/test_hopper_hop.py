@@ -150,3 +150,48 @@ def test_ddp_from_the_designed_hop_lowers_the_cost_and_flies(task):
     final = sol["state"][:, -1]
     assert bool(task.upright(final).all())
     assert bool((task.task_error(final, init["goal"]) < 0.05).all())
+
+
+def test_open_loop_baseline_upright_metric_and_rollout_plot(task, tmp_path):
+    """``evaluation.baseline = "open_loop"`` replays the TO controls without their feedback
+    gains (huge gains here would change them), rollouts report ``upright``, the report has its
+    table and the plots the rollout figure (base height, contact phases)."""
+    from tensordict import TensorDict
+
+    from torchrl_veronica.collectors import evaluate_policies
+    from torchrl_veronica.config import EvaluationConfig, load_config
+    from torchrl_veronica.evaluation import build_report, make_plots, render_markdown
+
+    n, T = 2, task.horizon
+    init = task.sample(n, generator=torch.Generator().manual_seed(3))
+    actions = task.initial_actions(init["state"])
+    baseline = TensorDict(
+        {
+            "action": actions,
+            "state": torch.zeros(n, T + 1, 10, dtype=torch.float64),
+            "feedback_gain": torch.full((n, T, 2, 10), 1e3, dtype=torch.float64),
+            "cost": torch.ones(n, dtype=torch.float64),
+        },
+        batch_size=[n],
+    )
+
+    class Hold(torch.nn.Module):  # a "policy": the standing holding torques
+        def forward(self, td):
+            return td.set("action", task.rest_controls.expand(n, 2).clone())
+
+    cfg = EvaluationConfig(num_initial_conditions=n, conditions=("undisturbed",))
+    cfg.baseline = "open_loop"
+    res = evaluate_policies(task, {"none": Hold()}, init, cfg, baseline=baseline)
+    torch.testing.assert_close(res["traces"]["baseline"]["action"], actions[0], rtol=0, atol=0)
+    assert res["baseline_mode"] == "open_loop"
+    assert set(res["rollouts"]["undisturbed"]["none"]["upright"].tolist()) <= {0.0, 1.0}
+    gaps = res["traces"]["none"]["contact_gap"]
+    assert gaps.shape == (T + 1, 2) and bool((gaps[0] < 0.0).any())  # starts standing
+    report = build_report(res)
+    text = render_markdown(report)
+    assert "open loop" in text and "Rollouts ending upright (%)" in text
+    assert 0.0 <= report["results"]["undisturbed"]["none"]["upright_percent"] <= 100.0
+    paths = make_plots(res, tmp_path)
+    assert (tmp_path / "rollout.png") in paths
+    with pytest.raises(ValueError, match=r"evaluation\.baseline"):
+        load_config({"task": {"name": "hopper_hop"}, "evaluation": {"baseline": "bogus"}})
