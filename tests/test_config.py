@@ -191,8 +191,8 @@ BAD_VALUES = [
     ("task.num_initial_conditions=0", "task.num_initial_conditions must be >= 1, got 0"),
     (
         "task.name=moon_lander",
-        "task.name must be one of ['cartpole_swingup', 'kuka3_reach', 'kuka5_reach', "
-        "'kuka7_reach', 'kuka_pick_place'], got 'moon_lander'",
+        "task.name must be one of ['cartpole_swingup', 'hopper_hop', 'kuka3_reach', "
+        "'kuka5_reach', 'kuka7_reach', 'kuka_pick_place'], got 'moon_lander'",
     ),
     (
         "task.options={horizon: -5}",
