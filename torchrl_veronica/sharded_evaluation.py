@@ -81,4 +81,6 @@ def evaluate_policies_sharded(
     }
     if "grasp_traces" in owner:
         out["grasp_traces"] = owner["grasp_traces"]
+    if "baseline_mode" in owner:  # evaluation.baseline: "tracking" or "open_loop"
+        out["baseline_mode"] = owner["baseline_mode"]
     return out
