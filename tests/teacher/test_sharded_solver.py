@@ -143,3 +143,35 @@ def test_bad_arguments_and_worker_errors(kuka3, ray_session):
     # problems, whichever fails first), re-raised here as the ValueError it is
     with pytest.raises(ValueError, match=r"u_init must have shape \([34], 25, 3\)"):
         sharded.solve(x0, u_init=torch.zeros(N, task.horizon + 1, task.control_dim))
+
+
+def test_fddp_initial_states_travel_with_their_problems(kuka3, ray_session):
+    """BoxDDP(multiple_shooting=True): x_init (ADMM's X^PL) is split with the problems, and the
+    sharded solver says it is multiple shooting (so ADMMTeacher passes X^PL)."""
+    task, initial = kuka3
+    ddp = make_solver(task, _settings(warm_start=False, multiple_shooting=True))
+    x0, goal = initial["state"], task.goal_state(initial["goal"])
+    first = ddp.solve(x0, x_goal=goal)
+    g = torch.Generator().manual_seed(1)
+    X = first["state"]
+    x_init = X + 0.02 * torch.randn(X.shape, generator=g, dtype=X.dtype)  # gapped
+    ref = ddp.solve(x0, u_init=first["action"], x_goal=goal, x_init=x_init)
+    assert int(ref["iterations"].max()) > 1
+    sharded = ShardedSolver(ddp, num_workers=3)
+    assert sharded.multiple_shooting
+    out = sharded.solve(x0, u_init=first["action"], x_goal=goal, x_init=x_init)
+    _assert_same(out, ref)
+
+
+def test_one_share_passes_x_init_through_without_ray(kuka3):
+    task, initial = kuka3
+    ddp = make_solver(task, _settings(warm_start=False, multiple_shooting=True))
+    x0, goal = initial["state"][:2], task.goal_state(initial["goal"][:2])
+    first = ddp.solve(x0, x_goal=goal)
+    x_init = first["state"] + 0.02
+    ref = ddp.solve(x0, u_init=first["action"], x_goal=goal, x_init=x_init)
+    out = ShardedSolver(ddp, num_workers=1).solve(
+        x0, u_init=first["action"], x_goal=goal, x_init=x_init
+    )
+    _assert_same(out, ref)
+    assert not ShardedSolver(make_solver(task, _settings()), num_workers=1).multiple_shooting

@@ -86,8 +86,9 @@ def ray_map(fn, shares: list[tuple], *, num_cpus: int = 1, address: str | None =
         raise err.as_instanceof_cause() from None
 
 
-def _solve_share(solver, x0, u_init, targets, x_goal):
-    return solver.solve(x0, u_init=u_init, targets=targets, x_goal=x_goal)
+def _solve_share(solver, x0, u_init, targets, x_goal, x_init=None):
+    extra = {} if x_init is None else {"x_init": x_init}  # FDDP's initial states, when given
+    return solver.solve(x0, u_init=u_init, targets=targets, x_goal=x_goal, **extra)
 
 
 class ShardedSolver:
@@ -151,6 +152,7 @@ class ShardedSolver:
     device = property(lambda self: self.solver.device)
     dynamics = property(lambda self: self.solver.dynamics)
     cost = property(lambda self: self.solver.cost)
+    multiple_shooting = property(lambda self: getattr(self.solver, "multiple_shooting", False))
     rho_x = property(
         lambda self: self.solver.rho_x, lambda self, v: setattr(self.solver, "rho_x", v)
     )
@@ -164,11 +166,13 @@ class ShardedSolver:
         u_init: torch.Tensor | None = None,
         targets: TensorDict | None = None,
         x_goal: torch.Tensor | None = None,
+        x_init: torch.Tensor | None = None,
     ) -> TensorDict:
         """The wrapped solver's ``solve`` on ``x0 [B, nx]``, in contiguous shares.
 
-        ``u_init [B, T, nu]``, ``targets`` TensorDict[B] and a per-problem ``x_goal [B, nx]`` (or,
-        when ``x_goal`` is not given, a per-problem ``cost.x_goal [B, nx]``) are split with the
+        ``u_init [B, T, nu]``, ``x_init [B, T+1, nx]`` (FDDP's initial states), ``targets``
+        TensorDict[B] and a per-problem ``x_goal [B, nx]`` (or, when ``x_goal`` is not given,
+        a per-problem ``cost.x_goal [B, nx]``) are split with the
         problems; a shared goal ``[nx]`` goes to every share. Shapes are checked by the wrapped
         solver, and its errors are raised here.
         """
@@ -184,6 +188,7 @@ class ShardedSolver:
             x_goal = torch.as_tensor(x_goal)
         per_problem = {
             "u_init": u_init,
+            "x_init": x_init,
             "targets": targets,
             "x_goal": x_goal if x_goal is not None and x_goal.ndim == 2 else None,
         }
@@ -194,7 +199,7 @@ class ShardedSolver:
                 )
         shares = contiguous_shares(n, self.num_workers)
         if n == 0 or len(shares) == 1:
-            return self.solver.solve(x0, u_init=u_init, targets=targets, x_goal=x_goal)
+            return _solve_share(self.solver, x0, u_init, targets, x_goal, x_init)
 
         def part(value, rows):
             return None if value is None else value[rows]
@@ -208,6 +213,7 @@ class ShardedSolver:
                 part(u_init, rows),
                 part(targets, rows),
                 x_goal[rows] if goal_rows else x_goal,
+                part(x_init, rows),
             )
             for rows in shares
         ]
