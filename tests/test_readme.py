@@ -33,3 +33,4 @@ def test_readme_quickstart_commands_exist():
     assert (root / "recipes" / "quick.yaml").is_file()
     ci = (root / ".ci" / "run").read_text()
     assert "scripts/test.sh" in ci
+    assert "VERONICA_SLOW=1 bash scripts/test.sh" in ci  # CI runs the slow tests too
