@@ -32,6 +32,7 @@ import yaml
 __all__ = [
     "BASELINE_MODES",
     "CONDITIONS",
+    "METHODS",
     "VARIANTS",
     "VARIANT_LABELS",
     "AdmmConfig",
@@ -39,6 +40,7 @@ __all__ = [
     "LearnerConfig",
     "LossConfig",
     "PolicyConfig",
+    "PpoConfig",
     "RecipeConfig",
     "TaskConfig",
     "TeacherConfig",
@@ -58,9 +60,12 @@ VARIANT_LABELS = {
     "adversarial": "VERONICA-AR",
     "stackelberg": "VERONICA-SAR",
     "jacobian": "Jacobian",
+    "ppo": "PPO",
 }
 #: How the TO baseline is played in the simulator (``evaluation.baseline``).
 BASELINE_MODES = ("tracking", "open_loop")
+#: Everything ``loss.variants`` may name: the regularizers and the PPO baseline (no teacher).
+METHODS = (*VARIANTS, "ppo")
 #: Evaluation conditions (paper Section 4, "Policy Robustness").
 CONDITIONS = ("undisturbed", "sensor_noise", "transition_noise", "model_mismatch")
 
@@ -223,7 +228,8 @@ class LossConfig:
     """Smoothness regularizers compared in one run (eq. minmax-pl).
 
     Attributes:
-        variants: regularizers to train, each its own ADMM chain (see ``VARIANTS``).
+        variants: methods to train: regularizers (``VARIANTS``), each its own ADMM chain, and
+            ``"ppo"``, the PPO baseline trained by interaction (settings in ``ppo:``).
         alpha: regularization weight α.
         epsilon: perturbation bound ε (ℓ2 ball).
         num_steps: follower ascent steps K.
@@ -254,6 +260,51 @@ class LearnerConfig:
     logger: str = "csv"
     storage: str = "memory"
     progress: bool = True
+
+
+@dataclass
+class PpoConfig:
+    """The PPO baseline (``"ppo"`` in ``loss.variants``; :class:`~torchrl_veronica.ppo_baseline.
+    PPOTrainer`): TorchRL's Collector, GAE and ClipPPOLoss on ``TorchTaskEnv``, a policy of
+    ``policy.kind`` / ``policy.hidden`` (plus a critic of the same hidden sizes).
+
+    Attributes:
+        frames: environment-step budget (``frames // frames_per_batch`` batches are run).
+        num_envs: environments stepped together.
+        frames_per_batch: a multiple of ``num_envs × task horizon``; ``null``: one episode per
+            environment per batch.
+        minibatch_size, epochs: Adam steps per batch (``epochs`` passes over shuffled
+            minibatches); lr, max_grad_norm: Adam and gradient clipping.
+        clip_epsilon, entropy_coef, critic_coef, loss_critic_type: ``ClipPPOLoss``.
+        gamma, gae_lambda: ``GAE``.
+        init_std: initial (state-independent) pre-tanh std of the ``TanhNormal`` actor.
+        reward_scale: reward multiplier (``null``: 1 / std of the first batch's discounted
+            returns-to-go).
+        terminal_cost: add ``−ℓ_f(x_T)`` at the horizon (the return is then ``−J``).
+        divergence_cost, divergence_bound: a step whose next state is non-finite or beyond the
+            bound ends its episode with reward ``−divergence_cost``.
+        normalize_observations: standardize inputs with running statistics (fixed per batch).
+    """
+
+    frames: int = 1_000_000
+    num_envs: int = 64
+    frames_per_batch: int | None = None
+    minibatch_size: int = 512
+    epochs: int = 10
+    lr: float = 3e-4
+    max_grad_norm: float = 0.5
+    clip_epsilon: float = 0.2
+    entropy_coef: float = 0.0
+    critic_coef: float = 0.5
+    loss_critic_type: str = "l2"
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    init_std: float = 0.05
+    reward_scale: float | None = None
+    terminal_cost: bool = True
+    divergence_cost: float = 1e7
+    divergence_bound: float = 1e3
+    normalize_observations: bool = True
 
 
 @dataclass
@@ -302,6 +353,7 @@ class RecipeConfig:
     policy: PolicyConfig = field(default_factory=PolicyConfig)
     loss: LossConfig = field(default_factory=LossConfig)
     learner: LearnerConfig = field(default_factory=LearnerConfig)
+    ppo: PpoConfig = field(default_factory=PpoConfig)
     evaluation: EvaluationConfig = field(default_factory=EvaluationConfig)
 
     def __post_init__(self) -> None:
@@ -519,7 +571,7 @@ def _validate(cfg: RecipeConfig) -> None:
     _choice(p, "policy", "activation", sorted(ACTIVATIONS))
 
     lo = cfg.loss
-    _entries("loss.variants", lo.variants, VARIANTS)
+    _entries("loss.variants", lo.variants, METHODS)
     for name in ("alpha", "epsilon", "step_size", "init_std"):
         _number(lo, "loss", name, low=0, strict=False)
     _count(lo, "loss", "num_steps")
@@ -535,6 +587,8 @@ def _validate(cfg: RecipeConfig) -> None:
     _number(le, "learner", "averaging_fraction", low=0, strict=False, high=1)
     _choice(le, "learner", "logger", _LOGGERS)
     _choice(le, "learner", "storage", _STORAGES)
+
+    _validate_ppo(cfg.ppo)
 
     ev = cfg.evaluation
     _count(ev, "evaluation", "num_initial_conditions")
@@ -572,6 +626,25 @@ def _validate_task(cfg: RecipeConfig) -> None:
         f"must be a state index in [0, {nx}) for task {name!r}",
         cfg.evaluation.plot_joint,
     )
+
+
+def _validate_ppo(pp: PpoConfig) -> None:
+    """Ranges of the ``ppo:`` settings (the multiple-of-the-horizon rule of ``frames_per_batch``
+    needs the task and is checked by ``PPOTrainer``)."""
+    for name in ("frames", "num_envs", "minibatch_size", "epochs"):
+        _count(pp, "ppo", name)
+    if pp.frames_per_batch is not None:
+        _count(pp, "ppo", "frames_per_batch")
+    for name in ("lr", "max_grad_norm", "critic_coef", "init_std", "divergence_cost"):
+        _number(pp, "ppo", name, low=0, strict=True)
+    _number(pp, "ppo", "divergence_bound", low=0, strict=True)
+    _number(pp, "ppo", "entropy_coef", low=0)
+    _number(pp, "ppo", "gae_lambda", low=0, high=1)
+    _number(pp, "ppo", "gamma", low=0, strict=True, high=1)
+    _check(0 < pp.clip_epsilon < 1, "ppo.clip_epsilon", "must be in (0, 1)", pp.clip_epsilon)
+    if pp.reward_scale is not None:
+        _number(pp, "ppo", "reward_scale", low=0, strict=True)
+    _choice(pp, "ppo", "loss_critic_type", ("l2", "l1", "smooth_l1"))
 
 
 def config_to_dict(cfg: RecipeConfig) -> dict:

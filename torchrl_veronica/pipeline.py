@@ -9,6 +9,8 @@
    update (eq. xr_update_main), dual update (eq. dual_updates), then primal TO (eq. admm_to,
    warm-started) for the next iteration, until Q_BC has not decreased for ``admm.patience``
    iterations or ``admm.max_iterations`` is reached. The policy of the best Q_BC is kept.
+   The ``ppo`` method instead trains by interaction (:class:`~torchrl_veronica.ppo_baseline.
+   PPOTrainer`, settings in ``ppo:``): no demonstrations, no ADMM.
 3. Every variant and the TO baseline (DDP with its gains) are evaluated in PyBullet under the
    disturbance conditions; ``report.md``, ``report.json`` and ``plots/*.png`` are written.
 
@@ -57,10 +59,36 @@ __all__ = [
     "report_settings",
     "run_recipe",
     "stage_timings",
+    "training_cost",
 ]
 
 
 _START = time.monotonic()
+
+
+class _ModelSteps:
+    """Counts transitions of the task's torch model (``dynamics.step`` calls, per sample;
+    derivatives are not steps) for the report's training cost; :meth:`lap` gives the count
+    since the previous lap."""
+
+    def __init__(self, task) -> None:
+        self.total, self._last, dynamics = 0, 0, task.dynamics
+        inner = dynamics.step
+
+        def step(x, u):
+            self.total += x[..., 0].numel()
+            return inner(x, u)
+
+        dynamics.step = step
+
+    def lap(self) -> int:
+        out, self._last = self.total - self._last, self.total
+        return out
+
+
+def _add_steps(record: dict, steps: _ModelSteps | None) -> None:
+    if steps is not None:
+        record["model_steps"] = record.get("model_steps", 0) + steps.lap()
 
 
 def _log(msg: str) -> None:
@@ -253,7 +281,7 @@ def _write_metrics(run_dir: Path, histories: dict[str, list[dict]]) -> None:
     atomic_write(run_dir / "metrics.jsonl", lambda p: p.write_text(text))
 
 
-def _initial_stage(cfg: RecipeConfig, task, run_dir: Path) -> dict:
+def _initial_stage(cfg: RecipeConfig, task, run_dir: Path, steps=None) -> dict:
     """Training initial conditions + the first primal TO update, computed once for all variants."""
     path = run_dir / "checkpoints" / "initial.pt"
     if path.is_file():
@@ -265,6 +293,8 @@ def _initial_stage(cfg: RecipeConfig, task, run_dir: Path) -> dict:
     teacher = _make_teacher(cfg, task)
     teacher.reset(initial)
     started = time.perf_counter()
+    if steps is not None:
+        steps.lap()
     solution = teacher.primal_to_update()
     _record_time(run_dir, started, "first_solve")
     demos, dropped = converged_demonstrations(cfg, teacher)
@@ -278,6 +308,7 @@ def _initial_stage(cfg: RecipeConfig, task, run_dir: Path) -> dict:
         f"teacher: {int(solution.get('converged').sum())}/{solution.batch_size[0]} converged"
         + (f", {dropped} left out of the demonstrations" if dropped else "")
     )
+    _add_steps(state, steps)
     buffer = _make_buffer(cfg, demos, task.dtype)
     buffer.dumps(str(run_dir / "demonstrations" / "initial"))
     atomic_torch_save(state, path)
@@ -402,7 +433,9 @@ def converged_demonstrations(cfg: RecipeConfig, teacher) -> tuple[TensorDict, in
     return demos[ok], int((~ok).sum())
 
 
-def _run_variant(cfg, task, run_dir: Path, variant: str, shared: dict, progress: bool) -> dict:
+def _run_variant(
+    cfg, task, run_dir: Path, variant: str, shared: dict, progress: bool, steps=None
+) -> dict:
     """One ADMM chain (Algorithm 2) for ``variant``; resumable stage by stage."""
     vdir = run_dir / "checkpoints" / variant
     final_path = vdir / "final.pt"
@@ -440,7 +473,11 @@ def _run_variant(cfg, task, run_dir: Path, variant: str, shared: dict, progress:
         seed=derive_seed(cfg.seed, variant),
     )
 
+    if steps is not None:
+        steps.lap()  # count the chain's own model steps from here
+
     def save(stage: str, started: float | None = None, **extra) -> None:
+        _add_steps(chain, steps)
         if started is not None:  # wall seconds of the stage just finished
             _record_time(run_dir, started, variant, str(chain["iteration"]), _STAGE_NAMES[stage])
         chain.update(stage=stage, **extra)
@@ -511,10 +548,12 @@ def _run_variant(cfg, task, run_dir: Path, variant: str, shared: dict, progress:
             _record_time(run_dir, started, variant, str(p), "dual")
             stop = chain["since_best"] >= cfg.admm.patience or p >= cfg.admm.max_iterations
             if stop:
+                _add_steps(chain, steps)
                 final = {
                     "policy": chain["best"]["policy"],
                     "best_iteration": chain["best"]["iteration"],
                     "history": chain["history"],
+                    **({"model_steps": chain["model_steps"]} if "model_steps" in chain else {}),
                 }
                 atomic_torch_save(final, final_path)
                 return final
@@ -570,6 +609,43 @@ def stage_timings(run_dir: str | os.PathLike) -> dict:
     return out
 
 
+def _run_ppo(cfg, task, run_dir: Path, progress: bool) -> dict:
+    """The PPO baseline (``ppo`` in ``loss.variants``); resumable batch by batch."""
+    import dataclasses
+
+    from .ppo_baseline import PPOTrainer
+
+    vdir = run_dir / "checkpoints" / "ppo"
+    final_path = vdir / "final.pt"
+    if final_path.is_file():
+        return _load(final_path)
+    trainer = PPOTrainer(
+        task,
+        **dataclasses.asdict(cfg.ppo),
+        kind=cfg.policy.kind,
+        hidden=tuple(cfg.policy.hidden),
+        activation=cfg.policy.activation,
+        seed=derive_seed(cfg.seed, "ppo"),
+        checkpoint_path=vdir / "trainer.pt",
+        logger=_make_logger(cfg, run_dir, "ppo"),
+        progress=progress,
+    )
+    out = trainer.fit()
+    final = {
+        "policy": out["policy"],
+        "history": [{"variant": "ppo", **h} for h in out["history"]],
+        "env_steps": out["env_steps"],
+        "model_steps": out["env_steps"],  # one torch-model transition per env step
+        "wall_time_s": out["wall_time_s"],  # of the kept batches (a killed batch is redone)
+    }
+    _log(
+        f"ppo: {out['env_steps']} env steps in {out['wall_time_s']:.0f} s, last batch's mean "
+        f"episode cost {final['history'][-1]['episode_cost']:.4g}"
+    )
+    atomic_torch_save(final, final_path)
+    return final
+
+
 def _relabel(cfg, task, teacher, policy, variant: str, p: int, extra, demo_states):
     """DAgger stage: relabel policy-visited states with box-DDP; returns the grown extra set
     (``demo_states [N, T, nx]``: the ADMM demonstrations' states, for the covariate shift)."""
@@ -612,6 +688,14 @@ def load_policies(run_dir: str | os.PathLike, cfg: RecipeConfig | None = None, t
         if not path.is_file():
             raise FileNotFoundError(f"no trained policy for {variant!r}: {str(path)!r} is missing")
         state = _load(path)["policy"]
+        if variant == "ppo":
+            from .ppo_baseline import make_ppo_policy
+
+            p = cfg.policy
+            policy = make_ppo_policy(task, kind=p.kind, hidden=p.hidden, activation=p.activation)
+            policy.load_state_dict(state)
+            policies[variant] = policy
+            continue
         built = cfg
         if cfg.policy.normalize and not any(k.endswith(".scale") for k in state):
             # a run from before `policy.normalize` existed (its config.yaml lacks the key)
@@ -713,7 +797,8 @@ def evaluate_run(
     if overrides:
         dump_config(cfg, out_dir / "config.yaml")
         atomic_torch_save(results, out_dir / "evaluation.pt")
-        _write_run_report(cfg, results, _admm_history(run_dir, cfg), out_dir)
+        hist, training = _admm_history(run_dir, cfg), training_cost(run_dir, cfg)
+        _write_run_report(cfg, results, hist, out_dir, training, run_dir)
     else:
         atomic_torch_save(results, run_dir / "evaluation.pt")
     return results
@@ -755,29 +840,82 @@ def _admm_history(run_dir: Path, cfg: RecipeConfig) -> dict:
     return {
         v: [{"iteration": h["iteration"], "q_bc": h["q_bc"]} for h in hs]
         for v, hs in _histories(run_dir, cfg).items()
+        if v != "ppo"  # no ADMM
     }
 
 
-def _write_run_report(cfg: RecipeConfig, results: dict, hist: dict, out_dir: Path) -> dict:
+def training_cost(run_dir: str | os.PathLike, cfg: RecipeConfig | None = None) -> dict:
+    """What each method's training took, ``{"teacher": {...}, method: {...}}``.
+
+    ``wall_time_s``: ADMM variants, the sum of their stages in ``timings.json`` (primal TO,
+    policy update, primal PL, dual); ``teacher``, the first box-DDP solve that every ADMM
+    variant shares (not in their own entries); PPO, its kept batches. ``model_steps``:
+    transitions of the task's torch model (DDP rollouts and line-search trials, DAgger
+    rollouts), where the run counted them. ``env_steps``: PPO's environment steps.
+    """
+    run_dir = Path(run_dir)
+    cfg = cfg or load_config(run_dir / "config.yaml")
+    timings = stage_timings(run_dir)
+    out: dict = {}
+    initial = run_dir / "checkpoints" / "initial.pt"
+    if initial.is_file() and any(v != "ppo" for v in cfg.loss.variants):
+        state = _load(initial)
+        out["teacher"] = {"wall_time_s": timings.get("first_solve")}
+        if "model_steps" in state:
+            out["teacher"]["model_steps"] = state["model_steps"]
+    for variant in cfg.loss.variants:
+        path = run_dir / "checkpoints" / variant / "final.pt"
+        if not path.is_file():
+            continue
+        final = _load(path)
+        entry = {k: final[k] for k in ("wall_time_s", "env_steps", "model_steps") if k in final}
+        if variant != "ppo" and isinstance(timings.get(variant), dict):
+            stages = ("primal_to", "policy", "primal_pl", "dual")
+            entry["wall_time_s"] = sum(timings[variant].get(k, 0.0) for k in stages)
+        out[variant] = entry
+    return out
+
+
+def _write_run_report(
+    cfg: RecipeConfig,
+    results: dict,
+    hist: dict,
+    out_dir: Path,
+    training: dict | None = None,
+    run_dir: Path | None = None,
+) -> dict:
     """``plots/``, ``report.md`` and ``report.json`` of one run's evaluation results
-    (``report.json`` last: a seed folder holding it is finished, see :func:`_run_seeds`)."""
-    from .evaluation import build_report, make_plots, write_report
+    (``report.json`` last: a seed folder holding it is finished, see :func:`_run_seeds`).
+
+    ``training`` (:func:`training_cost`): its step counts go to both files, its wall times only
+    to ``report.md`` (a resumed run's ``report.json`` stays equal to an uninterrupted run's).
+    """
+    from .evaluation import build_report, make_plots, render_markdown, write_report
     from .evaluation.render import link_videos
 
+    counts = None
+    if training:
+        counts = {
+            m: {k: v for k, v in e.items() if k != "wall_time_s"} for m, e in training.items()
+        }
     report = build_report(
         results,
         unstable_factor=cfg.evaluation.unstable_factor,
         admm_history=hist,
         settings=report_settings(cfg),
+        training=counts,
     )
+    ppo = run_dir / "checkpoints" / "ppo" / "final.pt" if run_dir is not None else None
     make_plots(
         results,
         out_dir / "plots",
         admm_history=hist,
         unstable_factor=cfg.evaluation.unstable_factor,
         joint_index=cfg.evaluation.plot_joint,
+        ppo_history=_load(ppo)["history"] if ppo is not None and ppo.is_file() else None,
     )
-    write_report(report, out_dir)
+    render = (lambda r: render_markdown({**r, "training": training})) if training else None
+    write_report(report, out_dir, render=render)
     link_videos(out_dir)  # keep the links to `veronica render` GIFs
     return report
 
@@ -814,7 +952,8 @@ def report_run(run_dir: str | os.PathLike, *, rebuild_seeds: bool = True) -> dic
     ev_path = run_dir / "evaluation.pt"
     if not ev_path.is_file():
         raise FileNotFoundError(f"{str(ev_path)!r} is missing; run `veronica evaluate` first")
-    return _write_run_report(cfg, _load(ev_path), _admm_history(run_dir, cfg), run_dir)
+    hist, training = _admm_history(run_dir, cfg), training_cost(run_dir, cfg)
+    return _write_run_report(cfg, _load(ev_path), hist, run_dir, training, run_dir)
 
 
 def _seed_config(cfg: RecipeConfig, seed: int) -> RecipeConfig:
@@ -901,11 +1040,22 @@ def run_recipe(
         return _run_seeds(cfg, run_dir, resume, progress, share_from)
     adopt_stages(cfg, run_dir, share_from)
     seed_everything(cfg.seed)
-    shared = _initial_stage(cfg, task, run_dir)
+    steps = _ModelSteps(task)
+    admm = [v for v in cfg.loss.variants if v != "ppo"]
+    shared = _initial_stage(cfg, task, run_dir, steps) if admm else None
     histories = {}
     for variant in cfg.loss.variants:
-        _log(f"variant {variant}: ADMM chain")
-        histories[variant] = _run_variant(cfg, task, run_dir, variant, shared, progress)["history"]
+        if variant == "ppo":
+            _log(f"ppo: {cfg.ppo.frames} env-step budget in TorchTaskEnv")
+            started = time.perf_counter()
+            done = (run_dir / "checkpoints" / "ppo" / "final.pt").is_file()
+            histories[variant] = _run_ppo(cfg, task, run_dir, progress)["history"]
+            if not done:
+                _record_time(run_dir, started, "ppo")
+        else:
+            _log(f"variant {variant}: ADMM chain")
+            out = _run_variant(cfg, task, run_dir, variant, shared, progress, steps)
+            histories[variant] = out["history"]
         _write_metrics(run_dir, histories)
     if not (run_dir / "evaluation.pt").is_file():
         evaluate_run(run_dir, progress=progress)

@@ -22,6 +22,7 @@ __all__ = [
     "plot_controls",
     "plot_cost_percentiles",
     "plot_grasp_torques",
+    "plot_ppo_training",
     "plot_qbc",
 ]
 
@@ -154,6 +155,18 @@ def plot_qbc(admm_history: dict, path: str | os.PathLike) -> Path:
     return _save(fig, path)
 
 
+def plot_ppo_training(history: list[dict], path: str | os.PathLike) -> Path:
+    """PPO's mean training-episode cost (stochastic policy, torch model) vs env steps."""
+    fig, ax = plt.subplots(figsize=(5, 3.5))
+    ax.plot([h["frames"] for h in history], [h["episode_cost"] for h in history], "-")
+    ax.set_xlabel("env steps")
+    ax.set_ylabel("mean episode cost (training)")
+    ax.set_yscale("log")
+    ax.set_title(_label("ppo"))
+    fig.tight_layout()
+    return _save(fig, path)
+
+
 def make_plots(
     results: dict,
     plot_dir: str | os.PathLike,
@@ -161,8 +174,10 @@ def make_plots(
     admm_history: dict | None = None,
     unstable_factor: float = 2.0,
     joint_index: int = 0,
+    ppo_history: list[dict] | None = None,
 ) -> list[Path]:
-    """Write every plot into ``plot_dir``; return their paths."""
+    """Write every plot into ``plot_dir``; return their paths (``ppo_history``: PPO's
+    per-batch records, for ``ppo_training.png``)."""
     plot_dir = Path(plot_dir)
     paths = [
         plot_cost_percentiles(
@@ -179,4 +194,6 @@ def make_plots(
         paths.append(plot_qbc(admm_history, plot_dir / "q_bc.png"))
     if results.get("grasp_traces"):
         paths.append(plot_grasp_torques(results["grasp_traces"], plot_dir / "grasp_torques.png"))
+    if ppo_history:
+        paths.append(plot_ppo_training(ppo_history, plot_dir / "ppo_training.png"))
     return paths

@@ -46,6 +46,7 @@ def build_report(
     unstable_factor: float = 2.0,
     admm_history: dict | None = None,
     settings: dict | None = None,
+    training: dict | None = None,
 ) -> dict:
     """Aggregate evaluation results into the JSON-able report dict.
 
@@ -56,6 +57,9 @@ def build_report(
         settings: optional ``{name: value}`` of what the numbers depend on (ζ, mass offset,
             the evaluation starts' seed and count, ε, σ and their units, the Gaussian
             baseline's definition); copied to the report and listed first in ``report.md``.
+        training: optional ``{method: {"wall_time_s", "model_steps", "env_steps"}}`` (and
+            ``"teacher"``: the shared first TO solve), what each method's training took
+            (``pipeline.training_cost``); a table of ``report.md``.
     """
     if "baseline" not in results or "rollouts" not in results:
         raise KeyError("results must hold 'baseline' and 'rollouts'")
@@ -91,11 +95,34 @@ def build_report(
         report["admm"] = admm_history
     if settings:
         report["settings"] = dict(settings)
+    if training:
+        report["training"] = {k: dict(v) for k, v in training.items()}
     return report
 
 
 def _percent(flags) -> float:
     return 100.0 * torch.as_tensor(flags).double().mean().item()
+
+
+def _training_table(training: dict) -> list[str]:
+    """Wall time, torch-model steps and env steps per method (``—``: not recorded)."""
+
+    def cell(entry: dict, key: str, fmt) -> str:
+        value = entry.get(key)
+        return "—" if value is None else fmt(value)
+
+    lines = [
+        "| | wall time (s) | torch-model steps | env steps |",
+        "|---|---|---|---|",
+    ]
+    for name, entry in training.items():
+        label = "Teacher: first box-DDP solve (shared)" if name == "teacher" else _label(name)
+        lines.append(
+            f"| {label} | {cell(entry, 'wall_time_s', lambda v: f'{v:.1f}')} | "
+            f"{cell(entry, 'model_steps', lambda v: f'{int(v):,}')} | "
+            f"{cell(entry, 'env_steps', lambda v: f'{int(v):,}')} |"
+        )
+    return lines
 
 
 def _table(report: dict, cell) -> list[str]:
@@ -172,6 +199,18 @@ def render_markdown(report: dict) -> str:
             "## Smoothness: local Lipschitz constant along the rollout (median)",
             "",
             *_table(report, lambda e: format_number(e["lipschitz"]["median"])),
+        ]
+    if report.get("training"):
+        out += [
+            "",
+            "## Training cost",
+            "",
+            "Wall time on this machine; torch-model steps: transitions of the task's torch model "
+            "(DDP rollouts incl. line-search trials, DAgger rollouts; PPO: its env steps); env "
+            "steps: interaction with a training environment (PPO only; the ADMM variants learn "
+            "from the teacher's solutions). ADMM variants exclude the shared first solve.",
+            "",
+            *_training_table(report["training"]),
         ]
     if report.get("admm"):
         out += ["", "## ADMM: Q_BC per iteration", ""]
