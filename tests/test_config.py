@@ -242,12 +242,12 @@ BAD_VALUES = [
     (
         "loss.variants=[]",
         "loss.variants must list at least one of "
-        "['none', 'gaussian', 'adversarial', 'stackelberg', 'jacobian'], got ()",
+        "['none', 'gaussian', 'adversarial', 'stackelberg', 'jacobian', 'ppo'], got ()",
     ),
     (
         "loss.variants=[none, sar]",
         "loss.variants[1] must be one of "
-        "['none', 'gaussian', 'adversarial', 'stackelberg', 'jacobian'], got 'sar'",
+        "['none', 'gaussian', 'adversarial', 'stackelberg', 'jacobian', 'ppo'], got 'sar'",
     ),
     (
         "loss.variants=[none, gaussian, none]",
