@@ -279,6 +279,9 @@ def test_pipeline_reports_ppo_beside_the_admm_variant(ppo_run):
     md = (d / "report.md").read_text()
     assert "| | No perturbation | PPO |" in md
     ppo_row = next(line for line in md.splitlines() if line.startswith("| PPO |"))
+    assert [c.strip() for c in ppo_row.strip("|").split("|")][1:] == ["2,400", "2,400"]
+    cost_md = (d / "training_cost.md").read_text()
+    ppo_row = next(line for line in cost_md.splitlines() if line.startswith("| PPO |"))
     cells = [c.strip() for c in ppo_row.strip("|").split("|")]
     assert cells[2:] == ["2,400", "2,400"] and float(cells[1]) > 0
     lines = [json.loads(x) for x in (d / "metrics.jsonl").read_text().splitlines()]

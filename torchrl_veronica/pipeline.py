@@ -887,10 +887,11 @@ def _write_run_report(
     """``plots/``, ``report.md`` and ``report.json`` of one run's evaluation results
     (``report.json`` last: a seed folder holding it is finished, see :func:`_run_seeds`).
 
-    ``training`` (:func:`training_cost`): its step counts go to both files, its wall times only
-    to ``report.md`` (a resumed run's ``report.json`` stays equal to an uninterrupted run's).
+    ``training`` (:func:`training_cost`): its step counts go to both files, the whole of it
+    with the wall times to ``training_cost.md`` (so that a resumed run's report stays equal to
+    an uninterrupted run's).
     """
-    from .evaluation import build_report, make_plots, render_markdown, write_report
+    from .evaluation import build_report, make_plots, write_report
     from .evaluation.render import link_videos
 
     counts = None
@@ -914,8 +915,12 @@ def _write_run_report(
         joint_index=cfg.evaluation.plot_joint,
         ppo_history=_load(ppo)["history"] if ppo is not None and ppo.is_file() else None,
     )
-    render = (lambda r: render_markdown({**r, "training": training})) if training else None
-    write_report(report, out_dir, render=render)
+    if training:  # with the wall times, which a resumed run's report must not depend on
+        from .evaluation.report import render_training_cost
+
+        text = render_training_cost(training)
+        atomic_write(out_dir / "training_cost.md", lambda q: q.write_text(text))
+    write_report(report, out_dir)
     link_videos(out_dir)  # keep the links to `veronica render` GIFs
     return report
 

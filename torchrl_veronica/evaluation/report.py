@@ -111,18 +111,25 @@ def _training_table(training: dict) -> list[str]:
         value = entry.get(key)
         return "—" if value is None else fmt(value)
 
+    walls = any("wall_time_s" in e for e in training.values())
     lines = [
-        "| | wall time (s) | torch-model steps | env steps |",
-        "|---|---|---|---|",
+        "| |" + (" wall time (s) |" if walls else "") + " torch-model steps | env steps |",
+        "|---|" + ("---|" if walls else "") + "---|---|",
     ]
     for name, entry in training.items():
         label = "Teacher: first box-DDP solve (shared)" if name == "teacher" else _label(name)
+        wall = f" {cell(entry, 'wall_time_s', lambda v: f'{v:.1f}')} |" if walls else ""
         lines.append(
-            f"| {label} | {cell(entry, 'wall_time_s', lambda v: f'{v:.1f}')} | "
+            f"| {label} |{wall} "
             f"{cell(entry, 'model_steps', lambda v: f'{int(v):,}')} | "
             f"{cell(entry, 'env_steps', lambda v: f'{int(v):,}')} |"
         )
     return lines
+
+
+def render_training_cost(training: dict) -> str:
+    """``training_cost.md``: wall time, torch-model steps and env steps per method."""
+    return "\n".join(["# Training cost", "", *_training_table(training)]) + "\n"
 
 
 def _table(report: dict, cell) -> list[str]:
@@ -205,7 +212,9 @@ def render_markdown(report: dict) -> str:
             "",
             "## Training cost",
             "",
-            "Wall time on this machine; torch-model steps: transitions of the task's torch model "
+            "Wall times: `training_cost.md` (machine-dependent, kept out of this file so that "
+            "a resumed run's report equals an uninterrupted one's). Torch-model steps: "
+            "transitions of the task's torch model "
             "(DDP rollouts incl. line-search trials, DAgger rollouts; PPO: its env steps); env "
             "steps: interaction with a training environment (PPO only; the ADMM variants learn "
             "from the teacher's solutions). ADMM variants exclude the shared first solve.",
