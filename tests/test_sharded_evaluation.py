@@ -49,8 +49,13 @@ def test_sharded_evaluation_equals_in_process(setup, ray_session, plot_index):
     )  # fmt: skip
     ref = evaluate_policies(task, policies, initial, cfg, baseline=baseline)
     out = evaluate_policies_sharded(task, policies, initial, cfg, baseline=baseline, num_workers=2)
-    assert set(out) == set(ref) == {"rollouts", "traces", "baseline", "grasp_traces"}
-    _nest_close(out, ref)
+    assert set(out) == set(ref)
+    assert {"rollouts", "traces", "baseline", "grasp_traces", "baseline_mode"} <= set(ref)
+    assert out["baseline_mode"] == ref["baseline_mode"]
+    _nest_close(
+        {k: v for k, v in out.items() if k != "baseline_mode"},
+        {k: v for k, v in ref.items() if k != "baseline_mode"},
+    )
     # the noise conditions really changed the rollouts (so equal noise draws were needed)
     clean = ref["rollouts"]["undisturbed"]["a"]["cost"]
     for condition in ("sensor_noise", "transition_noise", "model_mismatch"):
