@@ -5,6 +5,7 @@ finite-horizon LQR (numpy Riccati), and errors that name what is missing."""
 import numpy as np
 import pytest
 import torch
+from test_box_ddp import _riccati_rollout
 
 from torchrl_veronica.teacher import BoxDDP, QuadraticCost
 from torchrl_veronica.teacher.dynamics_contract import linearize
@@ -34,19 +35,6 @@ def _system():
     return A, B
 
 
-def _riccati(A, B, Q, R, Qf, x0):
-    P, gains = Qf, []
-    for _ in range(T):
-        K = np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
-        P = Q + A.T @ P @ A - A.T @ P @ B @ K
-        gains.append(K)
-    xs, us = [x0], []
-    for K in gains[::-1]:
-        us.append(-K @ xs[-1])
-        xs.append(A @ xs[-1] + B @ us[-1])
-    return np.array(xs), np.array(us)
-
-
 def test_plain_linear_system_equals_riccati_lqr():
     A, B = _system()
     Q, R, Qf = np.diag([1.0, 0.5, 2.0]), np.diag([0.1, 0.3]), np.diag([5.0, 5.0, 5.0])
@@ -58,7 +46,7 @@ def test_plain_linear_system_equals_riccati_lqr():
     out = ddp.solve(torch.tensor(x0))
     assert out["converged"].all()
     for i in range(3):
-        xs, us = _riccati(A, B, Q, R, Qf, x0[i])
+        xs, us, _ = _riccati_rollout(A, B, Q, R, Qf, x0[i], T)
         np.testing.assert_allclose(out["action"][i].numpy(), us, atol=1e-9)
         np.testing.assert_allclose(out["state"][i].numpy(), xs, atol=1e-9)
 

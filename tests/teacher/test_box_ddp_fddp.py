@@ -5,22 +5,10 @@ import numpy as np
 import pytest
 import torch
 from teacher_linear_system import double_integrator
+from test_box_ddp import _riccati_rollout
 
 from torchrl_veronica.tasks import make_task
 from torchrl_veronica.teacher import BoxDDP, QuadraticCost
-
-
-def _riccati(A, B, Q, R, Qf, x0, T):
-    P, gains = Qf, []
-    for _ in range(T):
-        K = np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
-        P = Q + A.T @ P @ A - A.T @ P @ B @ K
-        gains.append(K)
-    xs, us = [x0], []
-    for K in gains[::-1]:
-        us.append(-K @ xs[-1])
-        xs.append(A @ xs[-1] + B @ us[-1])
-    return np.array(xs), np.array(us)
 
 
 def test_infeasible_start_on_a_linear_system_reaches_lqr():
@@ -38,7 +26,7 @@ def test_infeasible_start_on_a_linear_system_reaches_lqr():
     assert out["converged"].all() and (out["gap"] == 0).all()
     A, Bm = dyn.A.numpy(), dyn.B.numpy()
     for i in range(3):
-        xs, us = _riccati(A, Bm, Q, R, Qf, x0[i].numpy(), T)
+        xs, us, _ = _riccati_rollout(A, Bm, Q, R, Qf, x0[i].numpy(), T)
         np.testing.assert_allclose(out["action"][i].numpy(), us, atol=1e-8)
         np.testing.assert_allclose(out["state"][i].numpy(), xs, atol=1e-8)
     # Without x_init it is a rollout start (zero gaps): same optimum.
