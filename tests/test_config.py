@@ -221,6 +221,12 @@ BAD_VALUES = [
     ("admm.patience=0", "admm.patience must be >= 1, got 0"),
     ("admm.pl_max_iterations=-1", "admm.pl_max_iterations must be >= 0, got -1"),
     ("admm.relabel_states=-2", "admm.relabel_states must be >= 0, got -2"),
+    (
+        "admm.relabel_warm_start=expert",
+        "admm.relabel_warm_start must be 'task' or 'policy', got 'expert'",
+    ),
+    ("admm.relabel_noise=-0.1", "admm.relabel_noise must be a finite number >= 0, got -0.1"),
+    ("admm.select=best", "admm.select must be 'q_bc' or 'last', got 'best'"),
     ("policy.kind=transformer", "policy.kind must be 'mlp' or 'residual_mlp', got 'transformer'"),
     ("policy.hidden=[8, 0]", "policy.hidden[1] must be a layer size >= 1, got 0"),
     (

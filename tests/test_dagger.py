@@ -1,6 +1,7 @@
 """DAgger relabelling: visited states vs a hand rollout, labels vs an independent solve."""
 
 import numpy as np
+import pytest
 import torch
 from tensordict.nn import TensorDictModule
 
@@ -64,3 +65,49 @@ def test_relabel_drops_unconverged_solutions():
     demos, stats = DaggerRelabeler(task, make_solver(task, cfg)).relabel(policy, init)
     assert demos.batch_size[0] == stats["relabeled"] == 2 - stats["unconverged"]
     assert stats["unconverged"] >= 1
+
+
+def test_policy_warm_start_solves_from_the_policys_continuation():
+    """``warm_start="policy"``: each relabel solve starts from the controls the policy applies
+    from that state (zero force for the zero policy), not the task's energy-pumping guess;
+    reference: the solver called by hand with ``u_init = 0``."""
+    task = make_task("cartpole_swingup", horizon=12)
+    cfg = TeacherConfig(max_iterations=3, warm_start=True, regularization="control", mu_init=1e-2)
+    init = task.sample(2, generator=torch.Generator().manual_seed(1))
+    policy = TensorDictModule(_Zero(1).to(task.dtype), ["observation"], ["action"])
+    kw = dict(states_per_trajectory=1, drop_unconverged=False)
+    ours = DaggerRelabeler(task, make_solver(task, cfg), warm_start="policy", **kw)
+    x0_of = DaggerRelabeler(task, make_solver(task, cfg), **kw)
+    states = x0_of.rollout_states(policy, init)
+    times = torch.randint(1, task.horizon, (2, 1), generator=torch.Generator().manual_seed(3))
+    x0 = states[torch.arange(2).unsqueeze(1), times].reshape(2, 4)
+    goal = init["goal"]
+    torch.testing.assert_close(ours.continuation(policy, x0, goal), torch.zeros(2, 12, 1).to(x0))
+    demos, _ = ours.relabel(policy, init, generator=torch.Generator().manual_seed(3))
+    solver = make_solver(task, cfg)
+    ref = solver.solve(x0, u_init=torch.zeros(2, 12, 1).to(x0), x_goal=task.goal_state(goal))
+    torch.testing.assert_close(demos["action"], ref["action"].to(demos["action"].dtype))
+    task_ws, _ = x0_of.relabel(policy, init, generator=torch.Generator().manual_seed(3))
+    assert (task_ws["action"] - demos["action"]).abs().max() > 1e-3  # the warm start mattered
+
+
+def test_rollout_noise_moves_each_transition_within_its_radius():
+    """``rollout_noise = ζ``: every visited transition is the model's step plus a nonzero
+    perturbation of at most ζ per entry (ℓ∞), the noise-free rollout exactly the model's."""
+    task = make_task("cartpole_swingup", horizon=8)
+    cfg = TeacherConfig(max_iterations=1)
+    init = task.sample(3, generator=torch.Generator().manual_seed(0))
+    policy = TensorDictModule(_Zero(1).to(task.dtype), ["observation"], ["action"])
+    relabeler = DaggerRelabeler(task, make_solver(task, cfg), rollout_noise=0.01)
+    torch.manual_seed(0)
+    states = relabeler.rollout_states(policy, init)
+    clean = task.dynamics.step(states[:, :-1].reshape(-1, 4), torch.zeros(24, 1).to(states))
+    jump = (states[:, 1:].reshape(-1, 4) - clean).abs()
+    assert float(jump.max()) <= 0.01 + 1e-12 and float(jump.amax(-1).min()) > 0
+    plain = relabeler.rollout_states(policy, init, noise=0.0)
+    step = task.dynamics.step(plain[:, :-1].reshape(-1, 4), torch.zeros(24, 1).to(plain))
+    torch.testing.assert_close(plain[:, 1:].reshape(-1, 4), step)
+    with pytest.raises(ValueError, match="warm_start must be one of"):
+        DaggerRelabeler(task, make_solver(task, cfg), warm_start="expert")
+    with pytest.raises(ValueError, match="rollout_noise must be a number >= 0, got -1"):
+        DaggerRelabeler(task, make_solver(task, cfg), rollout_noise=-1)

@@ -37,10 +37,10 @@ OVERRIDES = [
 ]
 
 
-@pytest.fixture(scope="module")
-def scripted_run(tmp_path_factory):
-    """A run whose Q_BC values are scripted; records the policy each value was given for."""
-    seen = {v: [] for v in SCRIPT}
+def _scripted(run_dir: Path, script: dict, overrides: list[str]) -> dict:
+    """Run the recipe with Q_BC scripted per variant; returns the policy each value was given
+    for."""
+    seen = {v: [] for v in script}
     current = []  # the variant whose ADMM chain runs
     real_run_variant = pipeline._run_variant
     mp = pytest.MonkeyPatch()
@@ -52,16 +52,36 @@ def scripted_run(tmp_path_factory):
     def scripted_q_bc(policy, demos, **kw):
         variant = current[-1]
         seen[variant].append(copy.deepcopy(policy.state_dict()))
-        return SCRIPT[variant][len(seen[variant]) - 1]
+        return script[variant][len(seen[variant]) - 1]
 
     mp.setattr(pipeline, "q_bc", scripted_q_bc)
     mp.setattr(pipeline, "_run_variant", run_variant)
-    run_dir = tmp_path_factory.mktemp("stop") / "run"
     try:
-        pipeline.run_recipe(RECIPE, run_dir=run_dir, overrides=OVERRIDES, progress=False)
+        pipeline.run_recipe(RECIPE, run_dir=run_dir, overrides=overrides, progress=False)
     finally:
         mp.undo()
-    return run_dir, seen
+    return seen
+
+
+@pytest.fixture(scope="module")
+def scripted_run(tmp_path_factory):
+    """A run whose Q_BC values are scripted; records the policy each value was given for."""
+    run_dir = tmp_path_factory.mktemp("stop") / "run"
+    return run_dir, _scripted(run_dir, SCRIPT, OVERRIDES)
+
+
+def test_select_last_runs_every_iteration_and_keeps_the_last_policy(tmp_path):
+    """``admm.select: last``: Q_BC rising after iteration 1 neither stops the chain (patience 2
+    would after iteration 3) nor picks iteration 1's policy."""
+    over = [o for o in OVERRIDES if not o.startswith(("loss.variants", "admm.max_iterations"))]
+    over += ["loss.variants=[none]", "admm.max_iterations=4", "admm.select=last"]
+    seen = _scripted(tmp_path / "run", {"none": [1.0, 2.0, 3.0, 4.0, 5.0]}, over)
+    final = torch.load(tmp_path / "run" / "checkpoints" / "none" / "final.pt", weights_only=False)
+    assert [h["q_bc"] for h in final["history"]] == [1.0, 2.0, 3.0, 4.0]
+    assert final["best_iteration"] == 4 and len(seen["none"]) == 4
+    for k, t in final["policy"].items():
+        assert torch.equal(t, seen["none"][3][k]), k
+    assert any(not torch.equal(t, seen["none"][0][k]) for k, t in final["policy"].items())
 
 
 def test_patience_stops_and_the_best_policy_is_kept(scripted_run):

@@ -194,6 +194,15 @@ class AdmmConfig:
             policy update, this many states per training trajectory that the policy visits in
             the torch model are solved by box-DDP and added to the demonstrations
             (:class:`~torchrl_veronica.dagger.DaggerRelabeler`).
+        relabel_warm_start: ``"task"`` (the relabel solves start from the task's warm start)
+            or ``"policy"`` (from the policy's own continuation in the model).
+        relabel_noise: ζ of uniform transition noise on the rollouts whose states are
+            relabeled (0: noise-free), so the expert also labels the states a disturbance
+            pushes the policy to.
+        select: which policy a chain keeps: ``"q_bc"`` (the paper: the iteration of the lowest
+            Q_BC, and ``patience`` stops the chain) or ``"last"`` (the last iteration's, the
+            chain runs ``max_iterations``; for DAgger, whose aggregated data make Q_BC on the
+            ADMM demonstrations no measure of progress).
     """
 
     rho_x: float = 1.0
@@ -205,6 +214,13 @@ class AdmmConfig:
     pl_tolerance: float = 1e-5
     pl_max_iterations: int = 50
     relabel_states: int = 0
+    relabel_warm_start: str = "task"
+    relabel_noise: float = 0.0
+    select: str = "q_bc"
+
+
+#: ``admm.select`` values (:class:`AdmmConfig`).
+ADMM_SELECT = ("q_bc", "last")
 
 
 @dataclass
@@ -553,6 +569,11 @@ def _validate(cfg: RecipeConfig) -> None:
     _count(a, "admm", "patience")
     for name in ("pl_steps", "pl_max_iterations", "relabel_states"):
         _count(a, "admm", name, low=0)
+    from .dagger import WARM_STARTS
+
+    _choice(a, "admm", "relabel_warm_start", WARM_STARTS)
+    _number(a, "admm", "relabel_noise", low=0)
+    _choice(a, "admm", "select", ADMM_SELECT)
 
     p = cfg.policy
     _choice(p, "policy", "kind", _POLICY_KINDS)

@@ -4,9 +4,14 @@ Behaviour cloning on TO trajectories sees only the expert's state distribution; 
 drifts off it meets states it never saw (covariate shift, Ross et al. 2011).
 :class:`DaggerRelabeler`
 rolls the current policy out in the teacher's own torch model from the training initial
-conditions (batched, ``TorchTaskEnv``), measures how far its states are from the demonstration
-states, picks ``states_per_trajectory`` visited states per rollout at uniformly drawn times, and
-solves a full-horizon box-DDP problem from each (same goal, the task's warm start). The converged
+conditions (batched, ``TorchTaskEnv``; optionally under uniform transition noise, so that it
+also visits the states a disturbance pushes it to), measures how far its states are from the
+demonstration states, picks ``states_per_trajectory`` visited states per rollout at uniformly
+drawn times, and solves a full-horizon box-DDP problem from each (same goal). The DDP starts from
+the task's warm start (``warm_start="task"``) or from the policy's own continuation
+(``warm_start="policy"``: the controls the policy applies when rolled out from that state in the
+model, so the expert corrects what the learner does; for tasks whose warm start is a designed
+manoeuvre, e.g. the hopper's hop, that is wrong from a mid-manoeuvre state). The converged
 solutions are new demonstrations ``[M, T]`` that the learner aggregates with the ADMM ones: the
 time-invariant policy then imitates the receding-horizon expert on its own state distribution.
 """
@@ -22,7 +27,10 @@ from .envs import TorchTaskEnv
 from .modules import standardization_stats
 from .teacher.demonstrations import trajectory_demonstrations
 
-__all__ = ["DaggerRelabeler", "covariate_shift"]
+__all__ = ["WARM_STARTS", "DaggerRelabeler", "covariate_shift"]
+
+#: Warm starts of the relabel solves (:class:`DaggerRelabeler`).
+WARM_STARTS = ("task", "policy")
 
 
 def covariate_shift(visited: torch.Tensor, demo: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
@@ -54,32 +62,72 @@ class DaggerRelabeler:
             passed: the expert is the plain TO of eq. TO).
         states_per_trajectory: visited states relabeled per training rollout.
         drop_unconverged: keep only converged DDP solutions.
+        warm_start: ``"task"`` (the solver's own warm start) or ``"policy"`` (the policy's
+            closed-loop continuation from each relabeled state, rolled out in the model).
+        rollout_noise: radius ζ of uniform ℓ∞ transition noise on the visiting rollouts (0: none;
+            :class:`~torchrl_veronica.envs.TransitionNoise`, drawn from torch's global RNG).
 
     Examples:
         See ``tests/test_dagger.py``.
     """
 
-    def __init__(self, task, solver, *, states_per_trajectory: int = 1, drop_unconverged=True):
+    def __init__(
+        self,
+        task,
+        solver,
+        *,
+        states_per_trajectory: int = 1,
+        drop_unconverged=True,
+        warm_start: str = "task",
+        rollout_noise: float = 0.0,
+    ):
         if int(states_per_trajectory) != states_per_trajectory or states_per_trajectory < 1:
             raise ValueError(
                 f"states_per_trajectory must be an integer >= 1, got {states_per_trajectory!r}"
             )
+        if warm_start not in WARM_STARTS:
+            raise ValueError(f"warm_start must be one of {list(WARM_STARTS)}, got {warm_start!r}")
+        if not float(rollout_noise) >= 0.0:
+            raise ValueError(f"rollout_noise must be a number >= 0, got {rollout_noise!r}")
+        self.warm_start = warm_start
+        self.rollout_noise = float(rollout_noise)
         self.task = task
         self.solver = solver
         self.states_per_trajectory = int(states_per_trajectory)
         self.drop_unconverged = bool(drop_unconverged)
 
-    def rollout_states(self, policy, initial: TensorDict) -> torch.Tensor:
-        """``[N, T+1, nx]`` states of the policy rolled out in the torch model from ``initial``."""
+    def rollout_states(
+        self, policy, initial: TensorDict, *, noise: float | None = None
+    ) -> torch.Tensor:
+        """``[N, T+1, nx]`` states of the policy rolled out in the torch model from ``initial``
+        (under transition noise of radius ``noise``, by default the relabeler's
+        ``rollout_noise``)."""
+        return self._rollout(policy, initial, self.rollout_noise if noise is None else noise)[0]
+
+    def continuation(self, policy, x0: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
+        """``U [M, T, nu]``: the controls ``policy`` applies over the horizon from the states
+        ``x0 [M, nx]`` towards ``goal [M, ng]`` in the noise-free model (the ``"policy"`` warm
+        start)."""
+        start = TensorDict({keys.STATE: x0, keys.GOAL: goal}, batch_size=[x0.shape[0]])
+        return self._rollout(policy, start, 0.0)[1]
+
+    def _rollout(self, policy, initial: TensorDict, noise: float):
         n = initial.batch_size[0]
         env = TorchTaskEnv(self.task, n)
+        if noise > 0:
+            from torchrl.envs import TransformedEnv
+
+            from .envs import TransitionNoise
+
+            env = TransformedEnv(env, TransitionNoise(noise))
         was_training = policy.training
         policy.eval()
         try:
             traj = rollout(env, policy, initial, self.task.horizon)
         finally:
             policy.train(was_training)
-        return torch.cat([traj.get(keys.STATE)[:, :1], traj.get(("next", keys.STATE))], dim=1)
+        states = torch.cat([traj.get(keys.STATE)[:, :1], traj.get(("next", keys.STATE))], dim=1)
+        return states, traj.get(keys.ACTION)
 
     def relabel(
         self,
@@ -123,8 +171,12 @@ class DaggerRelabeler:
         finite = torch.isfinite(x0).all(-1)
         x0, goal = x0[finite], goal[finite]
         s = self.solver
+        u_init = None
+        if self.warm_start == "policy" and x0.shape[0]:
+            u_init = self.continuation(policy, x0, goal).to(dtype=s.dtype, device=s.device)
         sol = s.solve(
             x0.to(dtype=s.dtype, device=s.device),
+            u_init=u_init,
             x_goal=task.goal_state(goal.to(dtype=s.dtype, device=s.device)),
         )
         keep = (

@@ -8,7 +8,8 @@
    own ADMM chain from that solve: policy update (eq. admm_pl, :class:`PolicyLearner`), primal PL
    update (eq. xr_update_main), dual update (eq. dual_updates), then primal TO (eq. admm_to,
    warm-started) for the next iteration, until Q_BC has not decreased for ``admm.patience``
-   iterations or ``admm.max_iterations`` is reached. The policy of the best Q_BC is kept.
+   iterations or ``admm.max_iterations`` is reached. The policy of the best Q_BC is kept
+   (``admm.select: last``: the chain runs ``max_iterations`` and keeps the last policy).
    The ``ppo`` method instead trains by interaction (:class:`~torchrl_veronica.ppo_baseline.
    PPOTrainer`, settings in ``ppo:``): no demonstrations, no ADMM.
 3. Every variant and the TO baseline (DDP with its gains) are evaluated in PyBullet under the
@@ -531,7 +532,7 @@ def _run_variant(
             }
             chain["history"].append(record)
             best = chain["best"]
-            if best is None or record["q_bc"] < best["q_bc"]:
+            if best is None or record["q_bc"] < best["q_bc"] or cfg.admm.select == "last":
                 chain["best"] = {
                     "iteration": p,
                     "q_bc": record["q_bc"],
@@ -546,7 +547,9 @@ def _run_variant(
                 f"dual={record.get('residual_dual', float('nan')):.3e}"
             )
             _record_time(run_dir, started, variant, str(p), "dual")
-            stop = chain["since_best"] >= cfg.admm.patience or p >= cfg.admm.max_iterations
+            stop = p >= cfg.admm.max_iterations or (
+                cfg.admm.select == "q_bc" and chain["since_best"] >= cfg.admm.patience
+            )
             if stop:
                 _add_steps(chain, steps)
                 final = {
@@ -657,6 +660,8 @@ def _relabel(cfg, task, teacher, policy, variant: str, p: int, extra, demo_state
         make_solver(task, cfg.teacher),
         states_per_trajectory=cfg.admm.relabel_states,
         drop_unconverged=cfg.teacher.drop_unconverged,
+        warm_start=cfg.admm.relabel_warm_start,
+        rollout_noise=cfg.admm.relabel_noise,
     )
     gen = torch.Generator().manual_seed(derive_seed(cfg.seed, variant, p, "relabel"))
     torch.manual_seed(derive_seed(cfg.seed, variant, p, "relabel_solve"))
@@ -816,10 +821,12 @@ def report_settings(cfg: RecipeConfig) -> dict:
             f"{cfg.learner.epochs} epochs x at most {cfg.admm.max_iterations} ADMM iterations, "
             f"batch {cfg.learner.batch_size}"
             + (
-                f", DAgger {cfg.admm.relabel_states} state(s)/trajectory"
+                f", DAgger {cfg.admm.relabel_states} state(s)/trajectory (warm start: "
+                f"{cfg.admm.relabel_warm_start}, rollout noise ζ = {cfg.admm.relabel_noise:g})"
                 if cfg.admm.relabel_states
                 else ""
             )
+            + (", the last ADMM iteration's policy kept" if cfg.admm.select == "last" else "")
         ),
         "evaluation starts": f"{ev.num_initial_conditions} held-out, seed {ev.seed}",
         "disturbances": (
