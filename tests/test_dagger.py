@@ -111,3 +111,29 @@ def test_rollout_noise_moves_each_transition_within_its_radius():
         DaggerRelabeler(task, make_solver(task, cfg), warm_start="expert")
     with pytest.raises(ValueError, match="rollout_noise must be a number >= 0, got -1"):
         DaggerRelabeler(task, make_solver(task, cfg), rollout_noise=-1)
+
+
+def test_non_finite_solutions_are_never_labels():
+    """A solution with NaN states (its warm start diverged, DDP returned it as rolled out) is
+    dropped even with ``drop_unconverged=False``; the finite ones are kept as solved."""
+    task = make_task("cartpole_swingup", horizon=6)
+    init = task.sample(3, generator=torch.Generator().manual_seed(0))
+    policy = TensorDictModule(_Zero(1).to(task.dtype), ["observation"], ["action"])
+    real = make_solver(task, TeacherConfig(max_iterations=2))
+
+    class _Diverging:
+        dtype, device = real.dtype, real.device
+
+        def solve(self, x0, **kw):
+            sol = real.solve(x0, **kw)
+            sol["state"][0, 3:] = float("nan")
+            sol["converged"][:] = False
+            self.sol = sol
+            return sol
+
+    solver = _Diverging()
+    relabeler = DaggerRelabeler(task, solver, drop_unconverged=False)
+    demos, stats = relabeler.relabel(policy, init, generator=torch.Generator().manual_seed(0))
+    assert stats["nonfinite"] == 1 and stats["relabeled"] == 2 and stats["unconverged"] == 3
+    assert torch.isfinite(demos["observation"]).all()
+    torch.testing.assert_close(demos["action"], solver.sol["action"][1:].to(demos["action"]))

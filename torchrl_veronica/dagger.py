@@ -151,7 +151,8 @@ class DaggerRelabeler:
         Returns:
             ``(demos [M, T], stats)`` with the demonstration keys (``observation``, ``action``,
             ``goal``, ``state``, ``trajectory_id``, ``time_index``, ``cost``) and stats
-            ``relabeled`` (M), ``unconverged`` (dropped), ``shift_median``/``shift_p90``
+            ``relabeled`` (M), ``unconverged`` (not converged, or not finite), ``nonfinite``
+            (solutions with NaN/Inf, always dropped), ``shift_median``/``shift_p90``
             (covariate shift, when ``demo_states`` is given).
         """
         task, T = self.task, self.task.horizon
@@ -179,12 +180,14 @@ class DaggerRelabeler:
             u_init=u_init,
             x_goal=task.goal_state(goal.to(dtype=s.dtype, device=s.device)),
         )
-        keep = (
-            sol.get(keys.CONVERGED)
-            if self.drop_unconverged
-            else torch.ones_like(sol.get(keys.CONVERGED))
-        )
-        stats["unconverged"] = float((~sol.get(keys.CONVERGED)).sum()) + float((~finite).sum())
+        # a non-finite solution (its warm start's rollout diverged, so DDP returned it as it
+        # was) is never a label; it counts as unconverged
+        ok = torch.isfinite(sol.get(keys.STATE)).flatten(1).all(-1)
+        ok &= torch.isfinite(sol.get(keys.ACTION)).flatten(1).all(-1)
+        converged = sol.get(keys.CONVERGED) & ok
+        keep = converged if self.drop_unconverged else ok
+        stats["unconverged"] = float((~converged).sum()) + float((~finite).sum())
+        stats["nonfinite"] = float((~ok).sum())
         sol, goal = sol[keep], goal[keep.to(goal.device)]
         stats["relabeled"] = float(sol.batch_size[0])
         demos = trajectory_demonstrations(
