@@ -160,6 +160,12 @@ class TeacherConfig:
             after the first ADMM iteration the primal TO update starts from ADMM's ``X^PL``
             as an infeasible state trajectory (with ``U^TO``), not from the rollout of
             ``U^TO`` alone.
+        neighbour_seeds: ``0`` (off) or the number of problems the first teacher solve and the
+            TO baseline solve first; every other problem then starts from the best of
+            ``neighbour_candidates`` nearest solved seeds' local policies (standardized
+            ``(x0, x_goal)`` space) and the plain warm start
+            (:class:`~torchrl_veronica.teacher.NeighbourWarmStart`).
+        neighbour_candidates: nearest seeds tried per problem with ``neighbour_seeds``.
     """
 
     max_iterations: int = 100
@@ -173,6 +179,8 @@ class TeacherConfig:
     num_workers: int = 2
     ray_address: str | None = None
     multiple_shooting: bool = False
+    neighbour_seeds: int = 0
+    neighbour_candidates: int = 4
 
 
 @dataclass
@@ -545,6 +553,13 @@ def _validate(cfg: RecipeConfig) -> None:
     _choice(te, "teacher", "box_gains", _BOX_GAINS)
     _choice(te, "teacher", "backend", _BACKENDS)
     _count(te, "teacher", "num_workers")
+    _check(
+        te.neighbour_seeds >= 0,
+        "teacher.neighbour_seeds",
+        "must be 0 (off) or a number of seed problems >= 1",
+        te.neighbour_seeds,
+    )
+    _count(te, "teacher", "neighbour_candidates")
     if te.ray_address is not None:
         _check(
             te.ray_address.strip() != "",

@@ -30,6 +30,7 @@ from .. import keys
 from .._utils import check_nonnegative, check_positive
 from .box_ddp import BoxDDP
 from .demonstrations import trajectory_demonstrations
+from .neighbour_warm_start import NeighbourWarmStart
 from .sharded_solver import ShardedSolver
 
 __all__ = ["ADMMTeacher"]
@@ -58,7 +59,8 @@ class ADMMTeacher:
 
     Args:
         task: a ``Task`` (``goal_state``, ``observation``, ``horizon``).
-        solver: a :class:`BoxDDP` for the task (or a :class:`ShardedSolver` of one); its
+        solver: a :class:`BoxDDP` for the task (or a :class:`ShardedSolver` or a
+            :class:`NeighbourWarmStart` of one); its
             ``rho_x``/``rho_u`` are set to these.
         rho_x, rho_u: ADMM penalties (paper: ρx ∈ {1, 10, 50}, ρu = 1).
         bc_scale: weight ``w`` of the behaviour-cloning term in the primal PL update:
@@ -91,9 +93,10 @@ class ADMMTeacher:
         chunk_size: int | None = None,
     ) -> None:
         del pl_steps, pl_lr  # deprecated: the PL update is an exact solve (primal_pl_update)
-        if not isinstance(solver, (BoxDDP, ShardedSolver)):
+        if not isinstance(solver, (BoxDDP, ShardedSolver, NeighbourWarmStart)):
             raise ValueError(
-                f"solver must be a BoxDDP or a ShardedSolver, got {type(solver).__name__}"
+                "solver must be a BoxDDP, a ShardedSolver or a NeighbourWarmStart, got "
+                f"{type(solver).__name__}"
             )
         if solver.horizon != task.horizon:
             raise ValueError(f"solver horizon {solver.horizon} != task horizon {task.horizon}")

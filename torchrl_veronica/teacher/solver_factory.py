@@ -9,6 +9,7 @@ from __future__ import annotations
 from typing import Protocol
 
 from .box_ddp import BoxDDP
+from .neighbour_warm_start import NeighbourWarmStart
 from .quadratic_cost import QuadraticCost
 from .sharded_solver import ShardedSolver
 
@@ -27,9 +28,10 @@ class SolverSettings(Protocol):
     # optional (default "local"): "ray" shards every solve over num_workers Ray workers
     # backend: str; num_workers: int; ray_address: str | None
     multiple_shooting: bool  # optional: False when absent
+    # optional (default 0: off): neighbour_seeds: int; neighbour_candidates: int (default 4)
 
 
-def make_solver(task, settings: SolverSettings) -> BoxDDP | ShardedSolver:
+def make_solver(task, settings: SolverSettings) -> BoxDDP | ShardedSolver | NeighbourWarmStart:
     """The box-DDP for ``task`` (its dynamics, ``Q, R, Qf``, horizon and control limits).
 
     Args:
@@ -39,7 +41,9 @@ def make_solver(task, settings: SolverSettings) -> BoxDDP | ShardedSolver:
             when absent) and ``warm_start``: seed solves without ``u_init`` with the task's
             ``initial_actions`` heuristic when it has one; optionally ``backend`` (``"ray"``:
             the box-DDP wrapped in a :class:`ShardedSolver` with ``num_workers`` and
-            ``ray_address``; default ``"local"``).
+            ``ray_address``; default ``"local"``) and ``neighbour_seeds`` (``> 0``: that
+            solver wrapped in a :class:`NeighbourWarmStart` with ``neighbour_candidates``;
+            default 0).
 
     Examples:
         >>> from types import SimpleNamespace
@@ -66,6 +70,11 @@ def make_solver(task, settings: SolverSettings) -> BoxDDP | ShardedSolver:
         multiple_shooting=getattr(settings, "multiple_shooting", False),
         warm_start=warm,
     )
+    solver = ddp
     if getattr(settings, "backend", "local") == "ray":
-        return ShardedSolver(ddp, settings.num_workers, settings.ray_address)
-    return ddp
+        solver = ShardedSolver(ddp, settings.num_workers, settings.ray_address)
+    seeds = getattr(settings, "neighbour_seeds", 0)
+    if seeds:
+        candidates = getattr(settings, "neighbour_candidates", 4)
+        solver = NeighbourWarmStart(solver, seeds, candidates=candidates)
+    return solver
