@@ -8,7 +8,8 @@ the plain guess) for each candidate count. Prints iterations, wall times and the
 sources of the chosen guesses and the per-problem final-cost agreement with the plain solve.
 
 Run: ``OMP_NUM_THREADS=1 .venv/bin/python benchmarks/teacher_neighbour_warm_start.py
-recipes/kuka7_reach.yaml --n 1024 --seeds 256 --candidates 1,4``
+recipes/kuka7_reach.yaml --n 2048 --seeds 512 --candidates 4`` (recipe overrides after it, e.g.
+``teacher.warm_start=false``)
 """
 
 from __future__ import annotations
@@ -46,9 +47,10 @@ def main() -> None:
     p.add_argument("--n", type=int, default=1024)
     p.add_argument("--seeds", type=int, default=256)
     p.add_argument("--candidates", default="1,4")
-    args = p.parse_args()
+    p.add_argument("overrides", nargs="*", help="recipe overrides, e.g. teacher.warm_start=false")
+    args = p.parse_intermixed_args()
     torch.set_num_threads(1)
-    cfg = load_config(args.recipe)
+    cfg = load_config(args.recipe, args.overrides)
     task = make_task(cfg.task.name, **cfg.task.options)
     gen = torch.Generator().manual_seed(derive_seed(cfg.seed, "train_initial_conditions"))
     initial = task.sample(args.n, generator=gen)
