@@ -10,7 +10,8 @@ import pytest
 import torch
 
 from torchrl_veronica import keys
-from torchrl_veronica.config import load_config
+from torchrl_veronica.collectors import solve_baseline
+from torchrl_veronica.config import TeacherConfig, load_config
 from torchrl_veronica.tasks import make_task
 from torchrl_veronica.teacher import (
     ADMMTeacher,
@@ -112,6 +113,12 @@ def test_factory_and_admm_teacher_use_it_for_cold_solves_only(kuka3):
     teacher.dual_update()
     teacher.primal_to_update()  # with ADMM targets and U^TO: the wrapped solver's own solve
     assert solver.last_sources is None
+    # the TO baseline solve: the same costs as its plain solve; off by default
+    on = solve_baseline(task, initial[:10], TeacherConfig(warm_start=True, neighbour_seeds=3))
+    off = solve_baseline(task, initial[:10], TeacherConfig(warm_start=True))
+    assert isinstance(make_solver(task, TeacherConfig()), BoxDDP)
+    assert on[keys.CONVERGED].all() and off[keys.CONVERGED].all()
+    torch.testing.assert_close(on[keys.COST], off[keys.COST], rtol=1e-6, atol=0)
 
 
 def test_bad_arguments_raise_clear_errors(kuka3):
