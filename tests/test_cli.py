@@ -80,3 +80,17 @@ def test_out_of_range_value_fails_before_the_teacher_solve(tmp_path, capsys):
     err = capsys.readouterr().err
     assert err == "veronica train: error: loss.epsilon must be a finite number >= 0, got -1.0\n"
     assert not run.exists()  # nothing was solved or written
+
+
+def test_train_share_from_reaches_run_recipe(monkeypatch):
+    """``--share-from`` (repeatable) hands its folders to ``run_recipe(share_from=)``, whose
+    stage adoption ``tests/test_sweep.py`` checks (the sweep shares stages the same way)."""
+    import torchrl_veronica.pipeline as pipeline
+
+    seen = {}
+    monkeypatch.setattr(pipeline, "run_recipe", lambda recipe, **kw: seen.update(kw))
+    recipe = str(ROOT / "recipes" / "quick.yaml")
+    argv = ["train", recipe, "seed=1", "--share-from", "runs/a", "--share-from", "runs/b"]
+    assert main(argv) == 0
+    assert seen["share_from"] == ["runs/a", "runs/b"] and seen["overrides"] == ["seed=1"]
+    assert main(["train", recipe]) == 0 and seen["share_from"] == []

@@ -48,6 +48,15 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument(
         "--resume", action="store_true", help="continue the interrupted run in --run-dir"
     )
+    train.add_argument(
+        "--share-from",
+        action="append",
+        default=[],
+        metavar="RUN_DIR",
+        help="an earlier run folder whose finished first solve, TO baseline and variant chains "
+        "computed under the same settings this run reuses (e.g. variants trained in parallel "
+        "in other folders); repeat for several",
+    )
     train.add_argument("--no-progress", action="store_true", help="hide progress bars")
     ev = sub.add_parser(
         "evaluate",
@@ -136,6 +145,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 resume=args.resume,
                 overrides=args.overrides,
                 progress=False if args.no_progress else None,
+                share_from=args.share_from,
             )
         elif args.command == "sweep":
             from .sweep import run_sweep

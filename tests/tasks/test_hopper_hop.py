@@ -52,8 +52,8 @@ def test_costs_task_error_and_upright_by_hand(task):
     x[0, 6] = -1.0
     goal = torch.tensor([[0.3]], dtype=torch.float64)
     u = torch.tensor([[2.0, -3.0]], dtype=torch.float64)
-    # x̂ = (-0.2, 0, 0.2, 0, 0, 0, -1, 0, 0, 0): Q = (2, 1, 5, ..., ż: 0.01, ...), R = 1e-4
-    want = 2 * 0.04 + 5 * 0.04 + 0.01 * 1.0 + 1e-4 * 13
+    # x̂ = (-0.2, 0, 0.2, 0, 0, 0, -1, 0, 0, 0): Q = (2, 1, 5, ..., ż: 0.01, ...), R = 1e-2
+    want = 2 * 0.04 + 5 * 0.04 + 0.01 * 1.0 + 1e-2 * 13
     assert float(task.stage_cost(x, u, goal)) == pytest.approx(want, rel=1e-6)  # float32 Q
     assert float(task.terminal_cost(x, goal)) == pytest.approx(
         500 * 0.04 + 200 * 0.04 + 10 * 1.0, rel=1e-6

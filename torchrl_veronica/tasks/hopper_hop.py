@@ -146,7 +146,7 @@ def hopper_hop(
     substeps: int = 4,
     torque_limit: float = 60.0,
     Q=(2.0, 1.0, 5.0, 0.5, 0.5, 0.01, 0.01, 0.05, 0.01, 0.01),
-    R=1e-4,
+    R=1e-2,
     Qf=(500.0, 500.0, 200.0, 20.0, 20.0, 10.0, 10.0, 10.0, 1.0, 1.0),
     distance=(0.15, 0.35),
     joint_offset=0.05,
@@ -165,9 +165,14 @@ def hopper_hop(
 
     Cost (state order ``[x, z, θ, q_hip, q_knee, ẋ, ż, θ̇, q̇_hip, q̇_knee]``, ``x̂ = x −
     x_goal`` with ``x_goal`` the rest state at ``x*``): ``Q = diag(2, 1, 5, 0.5, 0.5, 0.01,
-    0.01, 0.05, 0.01, 0.01)``, ``R = 1e-4·I`` (N m), ``Qf = diag(500, 500, 200, 20, 20, 10,
+    0.01, 0.05, 0.01, 0.01)``, ``R = 1e-2·I`` (N m), ``Qf = diag(500, 500, 200, 20, 20, 10,
     10, 10, 1, 1)``: be at the target, standing still, at the end; the small running weights
-    leave the crouch and the flight cheap. Warm start: the designed hop
+    leave the crouch and the flight cheap. ``R = 1e-2`` rather than a nearly free ``1e-4``: with
+    ``1e-4`` the DDP finds knife-edge hops (feedback gains up to ~3e3 N m per unit, its own
+    local policy ``U + K (x − X)`` upright on only 28 % of 32 starts under ζ = 0.003 transition
+    noise in the torch model, 19 % in PyBullet); with ``1e-2`` that local policy stays upright on
+    all 32 in both, so the demonstrations are hops a feedback policy can reproduce
+    (``docs/reproduction.md`` §11). Warm start: the designed hop
     (:meth:`HopperHopTask.initial_actions`).
     """
     dyn = PlanarHopper(check_positive("dt", dt), substeps=substeps, torque_limit=torque_limit).to(
