@@ -205,7 +205,7 @@ class NeighbourWarmStart:
             Uc = Uc.view(n, k, *Uc.shape[1:])
             # the solver's own guess (its warm start, else zeros) competes too
             own = ddp.warm_start(xq, gq) if ddp.warm_start is not None else None
-            own = torch.zeros_like(Uc[:, 0]) if own is None else ddp._clamp(own.to(xq))
+            own = torch.zeros_like(Uc[:, 0]) if own is None else own.to(xq).clamp(low, high)
             J = torch.cat([J, ddp.cost.total(ddp.rollout(xq, own), own, gq).unsqueeze(1)], 1)
             Uc = torch.cat([Uc, own.unsqueeze(1)], 1)
             src = torch.cat([nb, torch.full_like(nb[:, :1], -2)], 1)
