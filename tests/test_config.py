@@ -213,6 +213,10 @@ BAD_VALUES = [
     ("teacher.backend=dask", "teacher.backend must be 'local' or 'ray', got 'dask'"),
     ("teacher.num_workers=0", "teacher.num_workers must be >= 1, got 0"),
     ("teacher.ray_address=' '", "teacher.ray_address must be null or a Ray address, got ' '"),
+    (
+        "teacher.chunk_size=0",
+        "teacher.chunk_size must be null (one batch) or a batch size >= 1, got 0",
+    ),
     ("admm.rho_x=0", "admm.rho_x must be a finite number > 0, got 0.0"),
     ("admm.rho_u=.inf", "admm.rho_u must be a finite number > 0, got inf"),
     ("admm.pl_lr=-0.01", "admm.pl_lr must be a finite number > 0, got -0.01"),

@@ -436,3 +436,24 @@ def test_multi_seed_run_killed_while_writing_a_seed_report_resumes_it(
             assert (run / seed / name).read_text() == (ref / seed / name).read_text(), name
     for name in ("report.json", "report.md"):
         assert (run / name).read_text() == (ref / name).read_text(), name
+
+
+def test_teacher_chunk_size_chunks_the_first_solve_with_the_same_result():
+    from torchrl_veronica.config import load_config
+    from torchrl_veronica.pipeline import _make_task, _make_teacher
+
+    over = ["task.name=kuka3_reach", "task.options={horizon: 20}", "teacher.warm_start=true"]
+    cfg = load_config(None, over)
+    task = _make_task(cfg)
+    initial = task.sample(7, generator=torch.Generator().manual_seed(1))
+    whole, chunked = (
+        _make_teacher(cfg, task),
+        _make_teacher(load_config(None, [*over, "teacher.chunk_size=3"]), task),
+    )
+    assert (whole.chunk_size, chunked.chunk_size) == (None, 3)
+    outs = []
+    for teacher in (whole, chunked):
+        teacher.reset(initial)
+        outs.append(teacher.primal_to_update())
+    torch.testing.assert_close(outs[1]["cost"], outs[0]["cost"], rtol=1e-4, atol=0)
+    assert torch.equal(outs[1]["converged"], outs[0]["converged"])

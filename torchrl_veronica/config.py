@@ -166,6 +166,10 @@ class TeacherConfig:
             ``(x0, x_goal)`` space) and the plain warm start
             (:class:`~torchrl_veronica.teacher.NeighbourWarmStart`).
         neighbour_candidates: nearest seeds tried per problem with ``neighbour_seeds``.
+        chunk_size: ``null`` (all N problems in one batch) or the batch size in which the ADMM
+            teacher solves its TO problems and its PL problems (``ADMMTeacher(chunk_size=)``):
+            bounds the memory of large N (kuka7 at T = 200 peaked at about 5 GB for a batch of
+            4096); with ``neighbour_seeds`` each chunk solves its own seeds.
     """
 
     max_iterations: int = 100
@@ -181,6 +185,7 @@ class TeacherConfig:
     multiple_shooting: bool = False
     neighbour_seeds: int = 0
     neighbour_candidates: int = 4
+    chunk_size: int | None = None
 
 
 @dataclass
@@ -560,6 +565,13 @@ def _validate(cfg: RecipeConfig) -> None:
         te.neighbour_seeds,
     )
     _count(te, "teacher", "neighbour_candidates")
+    if te.chunk_size is not None:
+        _check(
+            te.chunk_size >= 1,
+            "teacher.chunk_size",
+            "must be null (one batch) or a batch size >= 1",
+            te.chunk_size,
+        )
     if te.ray_address is not None:
         _check(
             te.ray_address.strip() != "",

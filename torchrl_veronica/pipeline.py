@@ -222,6 +222,7 @@ def _make_teacher(cfg: RecipeConfig, task):
         rho_u=cfg.admm.rho_u,
         pl_tolerance=cfg.admm.pl_tolerance,
         pl_max_iterations=cfg.admm.pl_max_iterations,
+        chunk_size=cfg.teacher.chunk_size,
     )
 
 
