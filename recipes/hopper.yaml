@@ -8,14 +8,22 @@
 # ε = 1e-2 (one of the paper's two), model averaging over the last quarter of the epochs.
 # Scaled down: N = 64 trajectories (T = 80 steps of 0.01 s, 4 contact sub-steps each), DDP from
 # the designed hop for at most 25 iterations (solutions kept even when the 1e-6 tolerance is not
-# met: they are hops that lowered the cost 5-15x), one ADMM iteration (no re-solve: one DDP solve
-# of 64 hops costs ~20 min here), 40 epochs.
+# met: they are hops that lowered the cost 5-15x), 5 ADMM iterations of 150 epochs each.
+# Beyond the paper: DAgger with the DDP expert (behaviour cloning alone compounds its errors on
+# this unstable manoeuvre: trained to Q_BC = 0.08 the policy stays upright on 16 % of its own
+# training starts in the torch model): after each policy update 2 states per trajectory that the
+# policy visits in the torch model are re-solved by the DDP, warm-started from the policy's own
+# continuation, and added to the data; the last ADMM iteration's policy is kept (Q_BC on the
+# ADMM demonstrations is no measure of progress once the data grow). R = 1e-2 (the task's
+# default, written out so that runs of this recipe share stages): with R = 1e-4 the DDP's hops
+# are knife-edge (docs/reproduction.md section 11).
 # The TO baseline is the DDP solution of every held-out start, its controls replayed open loop in
 # PyBullet (rigid contacts: the model gap of the soft-contact model), as the paper does.
 seed: 0
 task:
   name: hopper_hop
   num_initial_conditions: 64
+  options: {R: 1.0e-2}
 teacher:
   max_iterations: 25
   tolerance: 1.0e-6
@@ -24,8 +32,11 @@ teacher:
 admm:
   rho_x: 10.0
   rho_u: 1.0
-  max_iterations: 1
+  max_iterations: 5
   patience: 1
+  relabel_states: 2
+  relabel_warm_start: policy
+  select: last
 policy:
   kind: mlp
   hidden: [24, 24, 24]
@@ -40,7 +51,7 @@ loss:
   init_std: 1.0e-3
   follower: sgd
 learner:
-  epochs: 40
+  epochs: 150
   batch_size: 256
   lr: 1.0e-3
   weight_decay: 1.0e-2
