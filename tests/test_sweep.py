@@ -149,6 +149,8 @@ def test_stage_settings_name_what_each_shared_stage_depends_on():
     assert changed("learner.epochs=3") == every_variant
     assert changed("learner.progress=false", "learner.logger=none") == []
     assert changed("seed=5") == ["first_solve", *every_variant]
+    assert changed("teacher.chunk_size=7") == ["first_solve", *every_variant]
+    assert changed("teacher.neighbour_seeds=7") == ["baseline", "first_solve", *every_variant]
 
 
 @pytest.mark.slow

@@ -160,8 +160,9 @@ class TeacherConfig:
             after the first ADMM iteration the primal TO update starts from ADMM's ``X^PL``
             as an infeasible state trajectory (with ``U^TO``), not from the rollout of
             ``U^TO`` alone.
-        neighbour_seeds: ``0`` (off) or the number of problems the first teacher solve and the
-            TO baseline solve first; every other problem then starts from the best of
+        neighbour_seeds: ``0`` (off) or the number of problems every cold solve (the first
+            teacher solve, the TO baseline, DAgger relabels from the task's warm start) solves
+            first; every other problem then starts from the best of
             ``neighbour_candidates`` nearest solved seeds' local policies (standardized
             ``(x0, x_goal)`` space) and the plain warm start
             (:class:`~torchrl_veronica.teacher.NeighbourWarmStart`).

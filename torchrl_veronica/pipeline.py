@@ -340,7 +340,10 @@ def stage_settings(cfg: RecipeConfig) -> dict[str, dict | None]:
         },
         "baseline": {
             "task": {k: d["task"][k] for k in ("name", "options")},
-            "teacher": {k: v for k, v in teacher.items() if k != "drop_unconverged"},
+            # the baseline is one make_solver solve: the ADMM teacher's chunking does not enter
+            "teacher": {
+                k: v for k, v in teacher.items() if k not in ("drop_unconverged", "chunk_size")
+            },
             "evaluation": {k: d["evaluation"][k] for k in ("seed", "num_initial_conditions")},
         },
     }
