@@ -195,3 +195,17 @@ def test_open_loop_baseline_upright_metric_and_rollout_plot(task, tmp_path):
     assert (tmp_path / "rollout.png") in paths
     with pytest.raises(ValueError, match=r"evaluation\.baseline"):
         load_config({"task": {"name": "hopper_hop"}, "evaluation": {"baseline": "bogus"}})
+
+
+def test_designed_hop_controller_as_a_policy_replays_the_warm_start(task):
+    """``DesignedHopController`` rolled out as a TensorDict policy in ``TorchTaskEnv`` applies
+    exactly the warm start's controls over the crouch, push and take-off (both close the same
+    loop on the same model), within the torque limits."""
+    from torchrl_veronica.collectors import rollout
+    from torchrl_veronica.tasks.hopper_hop import DesignedHopController
+
+    init = task.sample(2, generator=torch.Generator().manual_seed(4))
+    warm = task.initial_actions(init["state"])
+    traj = rollout(TorchTaskEnv(task, batch_size=2), DesignedHopController(task), init, 30)
+    torch.testing.assert_close(traj["action"], warm[:, :30].to(traj["action"]))
+    assert float(warm.abs().max()) <= 60.0

@@ -10,6 +10,7 @@ poorly").
 from __future__ import annotations
 
 import torch
+from tensordict import TensorDictBase
 
 from .._utils import check_positive
 from ..systems import PlanarHopper
@@ -107,35 +108,59 @@ class HopperHopTask(Task):
         state = torch.as_tensor(state).to(self.dtype)
         if state.ndim != 2 or state.shape[-1] != 10:
             raise ValueError(f"state must have shape [B, 10], got {tuple(state.shape)}")
-        p = DESIGNED_HOP
-        dyn = self.dynamics
-        u_rest = self.rest_controls.to(state)
-        stand = self.rest_state[3:5].to(state)
-        crouch = torch.tensor(p["crouch"]).to(state)
-        flight = torch.tensor(p["flight"]).to(state)
-        push = torch.tensor(p["push"]).to(state)
-        low, high = self.control_low.to(state), self.control_high.to(state)
-        n = state.shape[0]
-        airborne = torch.zeros(n, dtype=torch.long, device=state.device)
-        landed = torch.zeros(n, dtype=torch.bool, device=state.device)
+        controller = DesignedHopController(self)
         x, us = state, []
         with torch.no_grad():
-            for t in range(self.horizon):
-                time = t * self.dt
-                air = (dyn.contact_gaps(x) > 0.01).all(-1)
-                airborne = airborne + air.long()
-                landed = landed | ((airborne > 3) & ~air)
-                if time < p["t_crouch"]:
-                    ref = crouch.expand(n, 2)
-                else:
-                    ref = torch.where(landed.unsqueeze(-1), stand, flight)
-                u = u_rest + p["kp"] * (ref - x[:, 3:5]) - p["kd"] * x[:, 8:10]
-                if p["t_crouch"] <= time < p["t_crouch"] + p["t_push"]:
-                    u = push.expand(n, 2)
-                u = torch.maximum(torch.minimum(u, high), low)
-                us.append(u)
-                x = dyn.step(x, u)
+            for _ in range(self.horizon):
+                us.append(controller.control(x))
+                x = self.dynamics.step(x, us[-1])
         return torch.stack(us, 1)
+
+
+class DesignedHopController:
+    """The designed hop (:data:`DESIGNED_HOP`) as a batched feedback law, one step per call.
+
+    Joint PD around the phase's reference posture (crouch until ``t_crouch``, then the flight
+    posture until the feet have been clear of the ground for 4 steps and touch it again, then
+    the standing posture), with the ``push`` torques for ``t_push`` s after ``t_crouch``; the
+    phase of each hop follows its own contact gaps. :meth:`HopperHopTask.initial_actions` rolls
+    it out on the model (the DDP warm start); ``scripts/hopper_expert_robustness.py`` runs it
+    in PyBullet for scale. :meth:`control` maps ``x [B, 10]`` → ``u [B, 2]`` (clipped to the
+    limits); called on a TensorDict it is a policy.
+    """
+
+    def __init__(self, task: HopperHopTask) -> None:
+        self.task = task
+        self.t = 0
+        self.airborne: torch.Tensor | None = None
+        self.landed: torch.Tensor | None = None
+
+    def __call__(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """As a policy: reads ``"state"``, writes ``"action"``."""
+        state = tensordict.get("state")
+        return tensordict.set("action", self.control(state).to(state))
+
+    def control(self, x: torch.Tensor) -> torch.Tensor:
+        """``u [B, 2]`` for the states ``x [B, 10]`` of this call's step."""
+        task, p = self.task, DESIGNED_HOP
+        x = x.to(task.dtype)
+        n = x.shape[0]
+        if self.airborne is None:
+            self.airborne = torch.zeros(n, dtype=torch.long, device=x.device)
+            self.landed = torch.zeros(n, dtype=torch.bool, device=x.device)
+        time, self.t = self.t * task.dt, self.t + 1
+        air = (task.dynamics.contact_gaps(x) > 0.01).all(-1)
+        self.airborne = self.airborne + air.long()
+        self.landed = self.landed | ((self.airborne > 3) & ~air)
+        stand = task.rest_state[3:5].to(x)
+        if time < p["t_crouch"]:
+            ref = torch.tensor(p["crouch"]).to(x).expand(n, 2)
+        else:
+            ref = torch.where(self.landed.unsqueeze(-1), stand, torch.tensor(p["flight"]).to(x))
+        u = task.rest_controls.to(x) + p["kp"] * (ref - x[:, 3:5]) - p["kd"] * x[:, 8:10]
+        if p["t_crouch"] <= time < p["t_crouch"] + p["t_push"]:
+            u = torch.tensor(p["push"]).to(x).expand(n, 2)
+        return torch.maximum(torch.minimum(u, task.control_high.to(x)), task.control_low.to(x))
 
 
 @register("hopper_hop")

@@ -1,0 +1,111 @@
+"""How robust are the hopper's DDP demonstrations? (evidence for ``hopper_hop``'s ``R``)
+
+Solves ``--n`` held-out hops of ``hopper_hop`` (task options from ``--options``, e.g.
+``'{"R": 1e-4}'``) with the recipe's box-DDP, then rolls out, batched over the hops:
+
+* the DDP controls open loop in the torch model (the solution itself) and in PyBullet (the
+  paper's TO baseline);
+* the DDP's own local policy ``u = clip(U_t + K_t (x − X_t))`` (``TrackingPolicy``) in the torch
+  model under uniform transition noise ζ = ``--noise`` and undisturbed in PyBullet: if even the
+  expert's own feedback falls, a policy cloned from it cannot be expected to stand;
+* the designed hop of the warm start as a closed-loop joint PD (``DesignedHopController``),
+  for scale.
+
+Prints the median cost, the share ending upright and the mean task error of each, the median
+over hops of the largest feedback gain, and the median sliding speed of loaded contacts
+(``f_n > 5`` N) along the DDP solutions.
+
+    python scripts/hopper_expert_robustness.py --options '{"R": 1e-4}' --n 32 --seed 77
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import torch
+from torchrl.envs import TransformedEnv
+
+from torchrl_veronica import pipeline
+from torchrl_veronica.collectors import (
+    OpenLoopPolicy,
+    TrackingPolicy,
+    make_condition_env,
+    rollout,
+    rollout_metrics,
+    solve_baseline,
+)
+from torchrl_veronica.config import load_config
+from torchrl_veronica.envs import TorchTaskEnv, TransitionNoise
+from torchrl_veronica.tasks.hopper_hop import DesignedHopController
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--recipe", default="recipes/hopper.yaml")
+    ap.add_argument("--options", default="{}", help="hopper_hop options as JSON")
+    ap.add_argument("--n", type=int, default=32, help="held-out hops")
+    ap.add_argument("--seed", type=int, default=77, help="seed of their starts")
+    ap.add_argument("--noise", type=float, default=0.003, help="ζ of the torch-model noise")
+    args = ap.parse_args(argv)
+    torch.set_num_threads(1)
+    opts = json.loads(args.options)
+    cfg = load_config(args.recipe, [f"task.options={json.dumps(opts)}"])
+    task = pipeline._make_task(cfg)
+    start = task.sample(args.n, generator=torch.Generator().manual_seed(args.seed))
+    T, n = task.horizon, args.n
+
+    began = time.perf_counter()
+    sol = solve_baseline(task, start, cfg.teacher)
+    print(
+        f"task options {opts}: DDP of {n} hops {time.perf_counter() - began:.0f} s, "
+        f"{int(sol['converged'].sum())} within tolerance, median model cost "
+        f"{float(sol['task_cost'].median()):.3g}; largest |K| (median over hops) "
+        f"{float(sol['feedback_gain'].abs().amax(dim=(1, 2, 3)).median()):.3g}"
+    )
+
+    def show(name: str, env, policy) -> None:
+        m = rollout_metrics(task, rollout(env, policy, start, T))
+        print(
+            f"  {name:38s} median cost {float(m['cost'].median()):9.3g}   upright "
+            f"{100 * float(m['upright'].mean()):3.0f} %   task error "
+            f"{float(m['task_error'].mean()):.3f} m"
+        )
+
+    def tracking():
+        return TrackingPolicy(
+            sol["action"], sol["state"], sol["feedback_gain"], task.control_low,
+            task.control_high,
+        )  # fmt: skip
+
+    def bullet():
+        return make_condition_env(task, n, "undisturbed", cfg.evaluation)
+
+    def noisy_model():
+        return TransformedEnv(TorchTaskEnv(task, batch_size=n), TransitionNoise(args.noise))
+
+    show(
+        "DDP open loop, torch model",
+        TorchTaskEnv(task, batch_size=n),
+        OpenLoopPolicy(sol["action"]),
+    )
+    show("DDP open loop, PyBullet (TO baseline)", bullet(), OpenLoopPolicy(sol["action"]))
+    torch.manual_seed(0)
+    show(f"DDP local policy, torch model, ζ={args.noise:g}", noisy_model(), tracking())
+    show("DDP local policy, PyBullet", bullet(), tracking())
+    show(
+        "designed hop PD, torch model",
+        TorchTaskEnv(task, batch_size=n),
+        DesignedHopController(task),
+    )
+    show("designed hop PD, PyBullet", bullet(), DesignedHopController(task))
+    X = sol["state"].to(task.dtype)
+    _, vt, _, _, _ = task.dynamics._contact_state(X)
+    fn, _ = task.dynamics.contact_forces(X)
+    loaded = fn > 5.0
+    print(f"  median sliding speed of loaded contacts: {float(vt.abs()[loaded].median()):.3f} m/s")
+
+
+if __name__ == "__main__":
+    main()
