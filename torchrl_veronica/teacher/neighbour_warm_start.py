@@ -22,6 +22,7 @@ from tensordict import TensorDict
 from .. import keys
 from .box_ddp import BoxDDP
 from .sharded_solver import ShardedSolver
+from .solver_wrapper import SolverWrapper
 
 __all__ = [
     "NeighbourWarmStart",
@@ -122,7 +123,7 @@ def _check_int(name: str, value, low: int) -> int:
     return int(value)
 
 
-class NeighbourWarmStart:
+class NeighbourWarmStart(SolverWrapper):
     """A solver whose cold solves start from the solutions of nearest neighbours.
 
     ``solve(x0, x_goal=...)`` without ``u_init``, ``targets`` or ``x_init`` (the first solve of
@@ -164,20 +165,6 @@ class NeighbourWarmStart:
         self.chunk = _check_int("chunk", chunk, 1)
         self.last_sources: torch.Tensor | None = None
         self.last_timings: dict[str, float] = {}
-
-    # The wrapped solver's attributes that its users (ADMMTeacher, DAgger) read.
-    horizon = property(lambda self: self.solver.horizon)
-    dtype = property(lambda self: self.solver.dtype)
-    device = property(lambda self: self.solver.device)
-    dynamics = property(lambda self: self.solver.dynamics)
-    cost = property(lambda self: self.solver.cost)
-    multiple_shooting = property(lambda self: getattr(self.solver, "multiple_shooting", False))
-    rho_x = property(
-        lambda self: self.solver.rho_x, lambda self, v: setattr(self.solver, "rho_x", v)
-    )
-    rho_u = property(
-        lambda self: self.solver.rho_u, lambda self, v: setattr(self.solver, "rho_u", v)
-    )
 
     def guesses(self, x0, goal, seed_x0, seed_goal, seed_solution) -> tuple[torch.Tensor, ...]:
         """Best guesses ``U [B, T, nu]`` for the problems ``(x0 [B, nx], goal [B, nx] or None)``

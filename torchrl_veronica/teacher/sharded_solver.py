@@ -20,6 +20,8 @@ import numbers
 import torch
 from tensordict import TensorDict
 
+from .solver_wrapper import SolverWrapper
+
 __all__ = ["ShardedSolver", "contiguous_shares", "init_ray", "ray_map"]
 
 
@@ -91,7 +93,7 @@ def _solve_share(solver, x0, u_init, targets, x_goal, x_init=None):
     return solver.solve(x0, u_init=u_init, targets=targets, x_goal=x_goal, **extra)
 
 
-class ShardedSolver:
+class ShardedSolver(SolverWrapper):
     """Solve a batch with ``num_workers`` Ray workers, each a contiguous share (same results).
 
     ``solve`` takes what the wrapped solver's ``solve`` takes and returns the same
@@ -145,20 +147,6 @@ class ShardedSolver:
         self.num_workers = int(num_workers)
         self.address = address
         self.num_cpus_per_worker = int(num_cpus_per_worker)
-
-    # The wrapped solver's attributes that its users (ADMMTeacher, DAgger) read.
-    horizon = property(lambda self: self.solver.horizon)
-    dtype = property(lambda self: self.solver.dtype)
-    device = property(lambda self: self.solver.device)
-    dynamics = property(lambda self: self.solver.dynamics)
-    cost = property(lambda self: self.solver.cost)
-    multiple_shooting = property(lambda self: getattr(self.solver, "multiple_shooting", False))
-    rho_x = property(
-        lambda self: self.solver.rho_x, lambda self, v: setattr(self.solver, "rho_x", v)
-    )
-    rho_u = property(
-        lambda self: self.solver.rho_u, lambda self, v: setattr(self.solver, "rho_u", v)
-    )
 
     def solve(
         self,
