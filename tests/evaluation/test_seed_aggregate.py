@@ -117,8 +117,9 @@ def test_aggregate_matches_hand_computation(raws, reports, tmp_path):
     for cond in CONDITIONS:
         for variant in VARIANTS:
             cell = agg["results"][cond][variant]
-            assert set(cell) == set(SEED_STATS)
-            for stat in SEED_STATS:
+            stats = set(SEED_STATS) - {"upright_percent"}  # no upright test in these reports
+            assert set(cell) == stats
+            for stat in stats:
                 per_seed = [
                     _hand_stat(raws[s]["rollouts"][cond][variant], stat, base_max[s]) for s in SEEDS
                 ]
@@ -286,3 +287,38 @@ def test_unstable_factor_mismatch(reports):
 def test_no_reports():
     with pytest.raises(ValueError, match="no per-seed reports"):
         aggregate_seed_reports({})
+
+
+def test_upright_share_and_open_loop_baseline_across_seeds(raws):
+    """A hopper-like run (an ``upright`` flag per rollout, the baseline replayed open loop):
+    the share ending upright is aggregated per cell and for the baseline, by hand; the header
+    names the open-loop replay; seeds replayed in different modes are refused."""
+    reports, up = {}, {}
+    for s in SEEDS:
+        r = copy.deepcopy(raws[s])
+        r["baseline_mode"] = "open_loop"
+        r["baseline"]["upright"] = torch.tensor([1.0, 0, 0, 0, 0], dtype=torch.float64)
+        for cond, per in r["rollouts"].items():
+            for k, (variant, m) in enumerate(per.items()):
+                m["upright"] = (torch.arange(5) < (s + k) % 6).double()  # 0..5 of 5 upright
+                up[s, cond, variant] = 100.0 * ((s + k) % 6) / 5
+        reports[s] = build_report(r, unstable_factor=1.5)
+    agg = aggregate_seed_reports(reports)
+    assert agg["baseline"]["mode"] == "open_loop"
+    _check(agg["baseline"]["upright_percent"], [20.0] * len(SEEDS))
+    for cond in CONDITIONS:
+        for variant in VARIANTS:
+            _check(
+                agg["results"][cond][variant]["upright_percent"],
+                [up[s, cond, variant] for s in SEEDS],
+            )
+    md = render_seed_markdown(agg)
+    assert "TO baseline (DDP controls replayed open loop, undisturbed)" in md
+    assert "ending upright 20.0 ± 0.0 %" in md
+    row = _row(md, "Rollouts ending upright (%)", "undisturbed")
+    cells = [f"{np.mean([up[s, 'undisturbed', v] for s in SEEDS]):.1f}" for v in VARIANTS]
+    assert [c.split(" ± ")[0] for c in row[1:]] == cells
+    other = copy.deepcopy(reports[1])
+    other["baseline"]["mode"] = "tracking"
+    with pytest.raises(ValueError, match="baseline mode mismatch across seeds"):
+        aggregate_seed_reports({0: reports[0], 1: other})

@@ -43,9 +43,9 @@ COMPARED_STATS = (
     "lipschitz.median",
 )
 
-#: Per-seed statistics aggregated across seeds, as ``"metric.stat"`` (``unstable_percent`` is
-#: a scalar of the per-seed report). ``total_variation``/``lipschitz`` ones are skipped when no
-#: seed's report holds that metric.
+#: Per-seed statistics aggregated across seeds, as ``"metric.stat"`` (``unstable_percent`` and
+#: ``upright_percent`` are scalars of the per-seed report). Those no seed's report holds (e.g.
+#: ``upright_percent`` but for the hopper) are skipped.
 SEED_STATS = (
     "task_error.mean",
     "task_error.std",
@@ -57,9 +57,10 @@ SEED_STATS = (
     "unstable_percent",
     "total_variation.mean",
     "lipschitz.median",
+    "upright_percent",
 )
-#: Baseline statistics aggregated across seeds.
-BASELINE_STATS = ("task_error.mean", "cost.median", "max_cost")
+#: Baseline statistics aggregated across seeds (``upright_percent``: tasks with an upright test).
+BASELINE_STATS = ("task_error.mean", "cost.median", "max_cost", "upright_percent")
 #: Pairs (A, B) compared on task error: A's error should be below B's.
 _ROBUST = ("adversarial", "stackelberg")
 _REFERENCE = ("none", "gaussian")
@@ -131,12 +132,14 @@ def aggregate_seed_reports(reports: Mapping[int, dict]) -> dict:
 
     Returns a JSON-able dict with ``seeds`` (sorted), ``unstable_factor``, ``conditions``,
     ``variants`` (first seed's order), ``baseline`` (``{stat: across-seed dict}`` for
-    :data:`BASELINE_STATS`), ``results[cond][variant][stat]`` (across-seed dicts for
+    :data:`BASELINE_STATS`, and ``mode``: how it was replayed, ``"open_loop"`` or
+    ``"tracking"``), ``results[cond][variant][stat]`` (across-seed dicts for
     :data:`SEED_STATS`; a cell absent in every seed is left out) and ``comparisons``.
 
     Raises:
         ValueError: no reports; reports differing in ``unstable_factor``, conditions or variants;
-            a condition × variant cell or statistic present in some seeds but not in others.
+            a condition × variant cell or statistic present in some seeds but not in others;
+            baselines replayed in different modes.
     """
     if not reports:
         raise ValueError("no per-seed reports to aggregate")
@@ -149,6 +152,10 @@ def aggregate_seed_reports(reports: Mapping[int, dict]) -> dict:
         vals = _stat_values(seeds, "baseline", {s: reports[s]["baseline"] for s in seeds}, stat)
         if vals is not None:
             baseline[stat] = _across(vals)
+    modes = {s: reports[s]["baseline"].get("mode", "tracking") for s in seeds}
+    if len(set(modes.values())) > 1:
+        raise ValueError(f"baseline mode mismatch across seeds: {modes}")
+    baseline["mode"] = modes[seeds[0]]
 
     results: dict = {}
     for cond in conditions:
@@ -249,9 +256,16 @@ def render_seed_markdown(aggregate: dict) -> str:
         parts.append(f"cost (median) {_pm(b['cost.median'])}")
     if "max_cost" in b:
         parts.append(f"cost max {_pm(b['max_cost'])}")
+    if "upright_percent" in b:
+        parts.append(f"ending upright {_pm(b['upright_percent'], _pct)} %")
+    how = (
+        "DDP controls replayed open loop"
+        if b.get("mode") == "open_loop"
+        else "DDP solution with its feedback gains"
+    )
     out += [
         "",
-        "TO baseline (DDP solution with its feedback gains, undisturbed): "
+        f"TO baseline ({how}, undisturbed): "
         + ", ".join(parts)
         + f". A rollout is unstable when its cost exceeds {aggregate['unstable_factor']:g} × "
         "its seed's baseline maximum.",
@@ -262,7 +276,9 @@ def render_seed_markdown(aggregate: dict) -> str:
         ("Task error (mean)", "task_error.mean", format_number),
         ("Task error (median)", "task_error.median", format_number),
         ("Unstable rollouts (%)", "unstable_percent", _pct),
+        ("Rollouts ending upright (%)", "upright_percent", _pct),
         ("Cumulative cost (median)", "cost.median", format_number),
+        ("Cumulative cost (mean)", "cost.mean", format_number),
         ("Smoothness: control total variation (mean)", "total_variation.mean", format_number),
         (
             "Smoothness: local Lipschitz constant along the rollout (median)",
