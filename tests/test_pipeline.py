@@ -457,3 +457,45 @@ def test_teacher_chunk_size_chunks_the_first_solve_with_the_same_result():
         outs.append(teacher.primal_to_update())
     torch.testing.assert_close(outs[1]["cost"], outs[0]["cost"], rtol=1e-4, atol=0)
     assert torch.equal(outs[1]["converged"], outs[0]["converged"])
+
+
+def test_policies_in_model_script_matches_a_hand_rollout(reference_run):
+    """``scripts/policies_in_model.py``: each variant's cost and task error from the run's
+    held-out starts in the torch model equal a hand loop of ``task.dynamics.step`` with the
+    clipped policy output and the task's stage and terminal costs."""
+    import importlib.util
+
+    from tensordict import TensorDict
+
+    from torchrl_veronica import pipeline
+    from torchrl_veronica.config import load_config
+
+    spec = importlib.util.spec_from_file_location(
+        "policies_in_model", ROOT / "scripts" / "policies_in_model.py"
+    )
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    got = script.model_rollouts(reference_run)
+    cfg = load_config(reference_run / "config.yaml")
+    task = pipeline._make_task(cfg)
+    ev = cfg.evaluation
+    start = task.sample(ev.num_initial_conditions, generator=torch.Generator().manual_seed(ev.seed))
+    assert sorted(got) == sorted(cfg.loss.variants)
+    for variant, policy in pipeline.load_policies(reference_run, cfg, task).items():
+        policy.eval()
+        x, goal = start["state"], start["goal"]
+        cost = torch.zeros(x.shape[0], dtype=torch.float64)
+        with torch.no_grad():
+            for _ in range(task.horizon):
+                obs = task.observation(x, goal)
+                td = TensorDict({"observation": obs}, batch_size=[x.shape[0]])
+                u = policy(td)["action"].to(x)
+                u = torch.maximum(torch.minimum(u, task.control_high.to(x)), task.control_low.to(x))
+                cost += task.stage_cost(x, u, goal).double()
+                x = task.dynamics.step(x, u)
+            cost += task.terminal_cost(x, goal).double()
+        assert got[variant]["cost_median"] == pytest.approx(float(cost.median()), rel=1e-4)
+        assert got[variant]["cost_mean"] == pytest.approx(float(cost.mean()), rel=1e-4)
+        err = float(task.task_error(x, goal).double().mean())
+        assert got[variant]["task_error_mean"] == pytest.approx(err, rel=1e-4, abs=1e-9)
+        assert "upright_percent" not in got[variant]  # the cart-pole has no upright test
