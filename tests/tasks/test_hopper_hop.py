@@ -209,3 +209,25 @@ def test_designed_hop_controller_as_a_policy_replays_the_warm_start(task):
     traj = rollout(TorchTaskEnv(task, batch_size=2), DesignedHopController(task), init, 30)
     torch.testing.assert_close(traj["action"], warm[:, :30].to(traj["action"]))
     assert float(warm.abs().max()) <= 60.0
+
+
+def test_bullet_rollout_does_not_depend_on_what_ran_before(task):
+    """A PyBullet rollout with contacts equals the same rollout in a fresh env after another
+    policy has run in this one (a full reset restores the contact-free world: no contact
+    cache of the earlier rollout warm-starts the solver)."""
+    from torchrl_veronica.collectors import OpenLoopPolicy, rollout
+    from torchrl_veronica.tasks.hopper_hop import DesignedHopController
+
+    init = task.sample(3, generator=torch.Generator().manual_seed(8))
+    hold = OpenLoopPolicy(task.rest_controls.expand(3, 40, 2).clone())
+    used = BulletTaskEnv(task, 3, seed=0)
+    fresh = BulletTaskEnv(task, 3, seed=0)
+    try:
+        rollout(used, DesignedHopController(task), init, 40)  # hops: contacts made and broken
+        after = rollout(used, hold, init, 40)
+        hold.t = 0
+        alone = rollout(fresh, hold, init, 40)
+    finally:
+        used.close()
+        fresh.close()
+    assert torch.equal(after["next", "state"], alone["next", "state"])

@@ -104,11 +104,30 @@ class BulletTaskEnv(TaskEnvBase):
             )
         self._flag_index = info.flag_index
         self._payload = info.payload_mass
-        self._client = pb.connect(pb.DIRECT)
-        cid = self._client
-        pb.setGravity(0.0, 0.0, GRAVITY, physicsClientId=cid)
         self._substeps = int(info.substeps)
         self._friction = info.ground_friction
+        self._spacing = spacing
+        self._client = pb.connect(pb.DIRECT)
+        tmp = tempfile.mkdtemp(prefix="veronica_bullet_")
+        try:
+            path = write_simulator_urdf(
+                info.model,
+                os.path.join(tmp, "robot.urdf"),
+                mass_offset=mass_offset,
+                min_mass=MIN_LINK_MASS,
+            )
+            with open(path) as f:
+                self._urdf_text = f.read()
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+        self._build_world()
+
+    def _build_world(self) -> None:
+        """(Re)create the simulated world: gravity, time step, the ground (contact tasks) and
+        the robots, as loaded; the payload bookkeeping as written in the URDF."""
+        cid, task = self._client, self.task
+        pb.resetSimulation(physicsClientId=cid)
+        pb.setGravity(0.0, 0.0, GRAVITY, physicsClientId=cid)
         pb.setPhysicsEngineParameter(
             fixedTimeStep=task.dt / self._substeps, numSubSteps=0, physicsClientId=cid
         )
@@ -125,13 +144,11 @@ class BulletTaskEnv(TaskEnvBase):
             )  # fmt: skip
         tmp = tempfile.mkdtemp(prefix="veronica_bullet_")
         try:
-            urdf = write_simulator_urdf(
-                info.model,
-                os.path.join(tmp, "robot.urdf"),
-                mass_offset=mass_offset,
-                min_mass=MIN_LINK_MASS,
-            )
-            self._bodies = [self._load_robot(urdf, k, spacing) for k in range(num_envs)]
+            urdf = os.path.join(tmp, "robot.urdf")
+            with open(urdf, "w") as f:
+                f.write(self._urdf_text)
+            n = self.batch_size[0]
+            self._bodies = [self._load_robot(urdf, k, self._spacing) for k in range(n)]
         finally:
             shutil.rmtree(tmp, ignore_errors=True)
         self._payload_index = None
@@ -139,7 +156,21 @@ class BulletTaskEnv(TaskEnvBase):
             names = self._link_names(self._bodies[0])
             self._payload_index = names.index(PAYLOAD_LINK_NAME)
         # Payload mass currently on (the URDF is written with it on)?
-        self._loaded = np.full(num_envs, self._payload_index is not None)
+        self._loaded = np.full(self.batch_size[0], self._payload_index is not None)
+        self._pristine = True
+
+    def _reset(self, tensordict=None, **kwargs):
+        reset = None if tensordict is None else tensordict.get("_reset", None)
+        everyone = reset is None or bool(reset.all())
+        if self._friction is not None and everyone and not self._pristine:
+            # With contacts, PyBullet keeps contact caches (the solver's warm start) across
+            # resetJointState: a rollout would depend on what ran before it in this env. A
+            # reset of every robot therefore rebuilds the world (resetSimulation + load, the
+            # deterministic path), so each rollout starts as in a fresh env.
+            self._build_world()
+        out = super()._reset(tensordict, **kwargs)
+        self._pristine = False
+        return out
 
     # ------------------------------------------------------------------ setup
     def _link_names(self, body: int) -> list[str]:
