@@ -39,7 +39,7 @@ import torch
 
 from ..systems import PAYLOAD_LINK_NAME, write_simulator_urdf
 from ..tasks import Task
-from .task_env_base import TaskEnvBase, batch_size_arg
+from .task_env_base import _RESET, TaskEnvBase, batch_size_arg
 
 MIN_LINK_MASS = 1e-3
 """Smallest link mass (kg) ``mass_offset`` may leave in the simulator."""
@@ -160,7 +160,7 @@ class BulletTaskEnv(TaskEnvBase):
         self._pristine = True
 
     def _reset(self, tensordict=None, **kwargs):
-        reset = None if tensordict is None else tensordict.get("_reset", None)
+        reset = None if tensordict is None else tensordict.get(_RESET, None)
         everyone = reset is None or bool(reset.all())
         if self._friction is not None and everyone and not self._pristine:
             # With contacts, PyBullet keeps contact caches (the solver's warm start) across
