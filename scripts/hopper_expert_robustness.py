@@ -11,9 +11,9 @@ Solves ``--n`` held-out hops of ``hopper_hop`` (task options from ``--options``,
 * the designed hop of the warm start as a closed-loop joint PD (``DesignedHopController``),
   for scale.
 
-Prints the median cost, the share ending upright and the mean task error of each, the median
-over hops of the largest feedback gain, and the median sliding speed of loaded contacts
-(``f_n > 5`` N) along the DDP solutions.
+Prints the median cost, the shares ending upright and upright at the target and the mean task
+error of each, the median over hops of the largest feedback gain, and the median sliding speed
+of loaded contacts (``f_n > 5`` N) along the DDP solutions.
 
     python scripts/hopper_expert_robustness.py --options '{"R": 1e-4}' --n 32 --seed 77
 """
@@ -69,7 +69,8 @@ def main(argv: list[str] | None = None) -> None:
         m = rollout_metrics(task, rollout(env, policy, start, T))
         print(
             f"  {name:38s} median cost {float(m['cost'].median()):9.3g}   upright "
-            f"{100 * float(m['upright'].mean()):3.0f} %   task error "
+            f"{100 * float(m['upright'].mean()):3.0f} %   at the target "
+            f"{100 * float(m['reached'].mean()):3.0f} %   task error "
             f"{float(m['task_error'].mean()):.3f} m"
         )
 

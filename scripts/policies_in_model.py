@@ -6,7 +6,8 @@ the same held-out starts (``evaluation.seed``, ``evaluation.num_initial_conditio
 the policy fails to learn (bad in both) from what fails to transfer (good here, bad in PyBullet).
 
 Prints per variant the median and mean cost, the mean task error and, for tasks with an upright
-test (the hopper), the share ending upright. A multi-seed run is read seed folder by seed folder.
+test (the hopper), the shares ending upright and ending upright at the target. A multi-seed run
+is read seed folder by seed folder.
 
     python scripts/policies_in_model.py runs/hopper_2seeds
 """
@@ -25,7 +26,8 @@ from torchrl_veronica.envs import TorchTaskEnv
 
 
 def model_rollouts(run_dir: Path) -> dict[str, dict[str, float]]:
-    """``{variant: {"cost_median", "cost_mean", "task_error_mean"[, "upright_percent"]}}`` of
+    """``{variant: {"cost_median", "cost_mean", "task_error_mean"[, "upright_percent",
+    "reached_percent"]}}`` of
     the finished run in ``run_dir`` (its ``config.yaml`` and final checkpoints)."""
     cfg = load_config(run_dir / "config.yaml")
     task = pipeline._make_task(cfg)
@@ -43,8 +45,9 @@ def model_rollouts(run_dir: Path) -> dict[str, dict[str, float]]:
             "cost_mean": float(m["cost"].mean()),
             "task_error_mean": float(m["task_error"].mean()),
         }
-        if "upright" in m:
-            out[variant]["upright_percent"] = 100.0 * float(m["upright"].mean())
+        for flag in ("upright", "reached"):
+            if flag in m:
+                out[variant][f"{flag}_percent"] = 100.0 * float(m[flag].mean())
     return out
 
 
@@ -58,6 +61,8 @@ def main(argv: list[str] | None = None) -> None:
         print(f"{run}: the policies in the torch model")
         for variant, m in model_rollouts(run).items():
             upright = f", upright {m['upright_percent']:.0f} %" if "upright_percent" in m else ""
+            if "reached_percent" in m:
+                upright += f", upright at the target {m['reached_percent']:.0f} %"
             print(
                 f"  {variant:12s} median cost {m['cost_median']:.3g}, mean {m['cost_mean']:.3g}, "
                 f"task error {m['task_error_mean']:.3g}{upright}"

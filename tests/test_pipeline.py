@@ -499,3 +499,4 @@ def test_policies_in_model_script_matches_a_hand_rollout(reference_run):
         err = float(task.task_error(x, goal).double().mean())
         assert got[variant]["task_error_mean"] == pytest.approx(err, rel=1e-4, abs=1e-9)
         assert "upright_percent" not in got[variant]  # the cart-pole has no upright test
+        assert "reached_percent" not in got[variant]

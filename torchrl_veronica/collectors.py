@@ -144,7 +144,9 @@ def rollout_metrics(task, traj: TensorDict) -> dict[str, torch.Tensor]:
     Returns ``cost`` (Σ stage cost + terminal cost), ``task_error`` (at the final true state),
     ``total_variation`` and ``lipschitz`` (policy outputs vs the observations it saw), all
     ``[B]``, plus ``states [B, T+1, nx]`` and ``actions [B, T, nu]``; for a task with an
-    ``upright(state)`` test (the hopper) also ``upright [B]`` (1.0 where the final state is).
+    ``upright(state)`` test (the hopper) also ``upright [B]`` (1.0 where the final state is),
+    and for one with a ``reached(state, goal)`` test also ``reached [B]`` (1.0 where the final
+    state succeeded: the hopper standing at its target).
     """
     stage = -traj.get(("next", REWARD))
     stage = stage.reshape(*traj.batch_size[:2])
@@ -156,6 +158,8 @@ def rollout_metrics(task, traj: TensorDict) -> dict[str, torch.Tensor]:
     extra = {}
     if hasattr(task, "upright"):  # e.g. the hopper: still standing at the end?
         extra["upright"] = task.upright(final).double()
+    if hasattr(task, "reached"):  # e.g. the hopper: standing at the target at the end?
+        extra["reached"] = task.reached(final, goal.to(final)).double()
     return {
         **extra,
         "cost": cost.double(),

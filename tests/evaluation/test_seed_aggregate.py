@@ -117,7 +117,8 @@ def test_aggregate_matches_hand_computation(raws, reports, tmp_path):
     for cond in CONDITIONS:
         for variant in VARIANTS:
             cell = agg["results"][cond][variant]
-            stats = set(SEED_STATS) - {"upright_percent"}  # no upright test in these reports
+            # no upright or reached test in these reports
+            stats = set(SEED_STATS) - {"upright_percent", "reached_percent"}
             assert set(cell) == stats
             for stat in stats:
                 per_seed = [
@@ -290,33 +291,46 @@ def test_no_reports():
 
 
 def test_upright_share_and_open_loop_baseline_across_seeds(raws):
-    """A hopper-like run (an ``upright`` flag per rollout, the baseline replayed open loop):
-    the share ending upright is aggregated per cell and for the baseline, by hand; the header
-    names the open-loop replay; seeds replayed in different modes are refused."""
-    reports, up = {}, {}
+    """A hopper-like run (``upright`` and ``reached`` flags per rollout, the baseline replayed
+    open loop): the shares ending upright and at the target are aggregated per cell and for the
+    baseline, by hand; the header names the open-loop replay; seeds replayed in different modes
+    are refused."""
+    reports, up, at = {}, {}, {}
     for s in SEEDS:
         r = copy.deepcopy(raws[s])
         r["baseline_mode"] = "open_loop"
         r["baseline"]["upright"] = torch.tensor([1.0, 0, 0, 0, 0], dtype=torch.float64)
+        r["baseline"]["reached"] = torch.zeros(5, dtype=torch.float64)
         for cond, per in r["rollouts"].items():
             for k, (variant, m) in enumerate(per.items()):
                 m["upright"] = (torch.arange(5) < (s + k) % 6).double()  # 0..5 of 5 upright
+                m["reached"] = (torch.arange(5) < ((s + k) % 6) // 2).double()  # half of those
                 up[s, cond, variant] = 100.0 * ((s + k) % 6) / 5
+                at[s, cond, variant] = 100.0 * (((s + k) % 6) // 2) / 5
         reports[s] = build_report(r, unstable_factor=1.5)
     agg = aggregate_seed_reports(reports)
     assert agg["baseline"]["mode"] == "open_loop"
     _check(agg["baseline"]["upright_percent"], [20.0] * len(SEEDS))
+    _check(agg["baseline"]["reached_percent"], [0.0] * len(SEEDS))
     for cond in CONDITIONS:
         for variant in VARIANTS:
             _check(
                 agg["results"][cond][variant]["upright_percent"],
                 [up[s, cond, variant] for s in SEEDS],
             )
+            _check(
+                agg["results"][cond][variant]["reached_percent"],
+                [at[s, cond, variant] for s in SEEDS],
+            )
     md = render_seed_markdown(agg)
     assert "TO baseline (DDP controls replayed open loop, undisturbed)" in md
     assert "ending upright 20.0 ± 0.0 %" in md
     row = _row(md, "Rollouts ending upright (%)", "undisturbed")
     cells = [f"{np.mean([up[s, 'undisturbed', v] for s in SEEDS]):.1f}" for v in VARIANTS]
+    assert [c.split(" ± ")[0] for c in row[1:]] == cells
+    assert "standing at the target 0.0 ± 0.0 %" in md
+    row = _row(md, "Rollouts ending upright at the target (%)", "sensor_noise")
+    cells = [f"{np.mean([at[s, 'sensor_noise', v] for s in SEEDS]):.1f}" for v in VARIANTS]
     assert [c.split(" ± ")[0] for c in row[1:]] == cells
     other = copy.deepcopy(reports[1])
     other["baseline"]["mode"] = "tracking"

@@ -65,6 +65,13 @@ def test_costs_task_error_and_upright_by_hand(task):
     low[0, 1] = 0.3
     assert task.upright(x).tolist() == [True]
     assert task.upright(fallen).tolist() == [False] and task.upright(low).tolist() == [False]
+    # reached: upright and |x − x*| <= 0.05 m (x is 0.2 m short of the target here)
+    near = x.expand(4, 10).clone()
+    near[:, 0] = torch.tensor([0.3, 0.25, 0.249, 0.36])  # errors 0, 0.05, 0.051, 0.06
+    assert task.reached(near, goal).tolist() == [True, True, False, False]
+    assert task.reached(x, goal).tolist() == [False]  # standing, but where it started
+    fallen[0, 0] = 0.3
+    assert task.reached(fallen, goal).tolist() == [False]  # at the target, lying down
     with pytest.raises(ValueError, match="last dim 1"):
         task.goal_state(torch.zeros(2, 3))
 
@@ -190,7 +197,14 @@ def test_open_loop_baseline_upright_metric_and_rollout_plot(task, tmp_path):
     report = build_report(res)
     text = render_markdown(report)
     assert "open loop" in text and "Rollouts ending upright (%)" in text
+    assert "Rollouts ending upright at the target (%)" in text
     assert 0.0 <= report["results"]["undisturbed"]["none"]["upright_percent"] <= 100.0
+    m = res["rollouts"]["undisturbed"]["none"]
+    want = m["upright"].bool() & (m["task_error"] <= task.target_tolerance)
+    assert m["reached"].bool().tolist() == want.tolist()
+    assert report["results"]["undisturbed"]["none"]["reached_percent"] == pytest.approx(
+        100.0 * float(m["reached"].mean())
+    )
     paths = make_plots(res, tmp_path)
     assert (tmp_path / "rollout.png") in paths
     with pytest.raises(ValueError, match=r"evaluation\.baseline"):

@@ -25,6 +25,8 @@ from .metrics import summarize, unstable_mask
 __all__ = ["build_report", "format_number", "render_markdown", "write_report"]
 
 _METRICS = ("task_error", "cost", "total_variation", "lipschitz")
+#: Per-rollout 0/1 outcomes of tasks that test them (the hopper): reported as shares (%).
+_FLAGS = ("upright", "reached")
 
 
 def format_number(x: float) -> str:
@@ -77,8 +79,9 @@ def build_report(
         "variants": [],
         "results": {},
     }
-    if "upright" in base:
-        report["baseline"]["upright_percent"] = _percent(base["upright"])
+    for flag in _FLAGS:
+        if flag in base:
+            report["baseline"][f"{flag}_percent"] = _percent(base[flag])
     for cond, per_variant in results["rollouts"].items():
         report["results"][cond] = {}
         for variant, m in per_variant.items():
@@ -88,8 +91,9 @@ def build_report(
             unstable = unstable_mask(torch.as_tensor(m["cost"]), baseline_max, unstable_factor)
             entry["unstable_percent"] = 100.0 * unstable.double().mean().item()
             entry["num_rollouts"] = int(unstable.numel())
-            if "upright" in m:
-                entry["upright_percent"] = _percent(m["upright"])
+            for flag in _FLAGS:
+                if flag in m:
+                    entry[f"{flag}_percent"] = _percent(m[flag])
             report["results"][cond][variant] = entry
     if admm_history:
         report["admm"] = admm_history
@@ -154,6 +158,8 @@ def render_markdown(report: dict) -> str:
         else "DDP solution with its feedback gains"
     )
     upright = f", ending upright {b['upright_percent']:.0f} %" if "upright_percent" in b else ""
+    if "reached_percent" in b:
+        upright += f", standing at the target {b['reached_percent']:.0f} %"
     out = [
         "# VERONICA evaluation report",
         "",
@@ -189,6 +195,16 @@ def render_markdown(report: dict) -> str:
                 "",
             ]
             if "upright_percent" in b
+            else []
+        ),
+        *(
+            [
+                "## Rollouts ending upright at the target (%)",
+                "",
+                *_table(report, lambda e: f"{e.get('reached_percent', float('nan')):.1f}"),
+                "",
+            ]
+            if "reached_percent" in b
             else []
         ),
         "## Cumulative cost (median)",

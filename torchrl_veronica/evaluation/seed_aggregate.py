@@ -58,9 +58,17 @@ SEED_STATS = (
     "total_variation.mean",
     "lipschitz.median",
     "upright_percent",
+    "reached_percent",
 )
-#: Baseline statistics aggregated across seeds (``upright_percent``: tasks with an upright test).
-BASELINE_STATS = ("task_error.mean", "cost.median", "max_cost", "upright_percent")
+#: Baseline statistics aggregated across seeds (``upright_percent``, ``reached_percent``: tasks
+#: with an upright / a reached test).
+BASELINE_STATS = (
+    "task_error.mean",
+    "cost.median",
+    "max_cost",
+    "upright_percent",
+    "reached_percent",
+)
 #: Pairs (A, B) compared on task error: A's error should be below B's.
 _ROBUST = ("adversarial", "stackelberg")
 _REFERENCE = ("none", "gaussian")
@@ -258,6 +266,8 @@ def render_seed_markdown(aggregate: dict) -> str:
         parts.append(f"cost max {_pm(b['max_cost'])}")
     if "upright_percent" in b:
         parts.append(f"ending upright {_pm(b['upright_percent'], _pct)} %")
+    if "reached_percent" in b:
+        parts.append(f"standing at the target {_pm(b['reached_percent'], _pct)} %")
     how = (
         "DDP controls replayed open loop"
         if b.get("mode") == "open_loop"
@@ -277,6 +287,7 @@ def render_seed_markdown(aggregate: dict) -> str:
         ("Task error (median)", "task_error.median", format_number),
         ("Unstable rollouts (%)", "unstable_percent", _pct),
         ("Rollouts ending upright (%)", "upright_percent", _pct),
+        ("Rollouts ending upright at the target (%)", "reached_percent", _pct),
         ("Cumulative cost (median)", "cost.median", format_number),
         ("Cumulative cost (mean)", "cost.mean", format_number),
         ("Smoothness: control total variation (mean)", "total_variation.mean", format_number),

@@ -41,8 +41,15 @@ class HopperHopTask(Task):
     policy input ``state ⊕ goal`` (11). ``x_goal`` = the standing rest state at ``x*``.
 
     Task error (m): ``|x_T − x*|``, the distance of the final base from the target.
-    :meth:`upright` says whether a state is still standing (not fallen over).
+    :meth:`upright` says whether a state is still standing (not fallen over); :meth:`reached`
+    whether it stands within :attr:`target_tolerance` of the target (the hop succeeded: a
+    hopper that stands where it started is upright but has not hopped).
     """
+
+    #: Largest final distance (m) from the target of a successful hop (``reached``): a fifth of
+    #: the shortest hop (``distance`` starts at 0.15 m); the DDP's own hops end 0.039 m away at
+    #: the median (100 held-out starts).
+    target_tolerance: float = 0.05
 
     def __init__(
         self,
@@ -94,6 +101,11 @@ class HopperHopTask(Task):
         """``bool [...]``: standing, i.e. torso pitch within ±0.5 rad and the base above 0.5 m
         (the standing base is at 0.735 m; a fallen hopper lies far lower or tilted)."""
         return (state[..., 2].abs() < 0.5) & (state[..., 1] > 0.5)
+
+    def reached(self, state: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
+        """``bool [...]``: the hop succeeded, i.e. :meth:`upright` and the base within
+        :attr:`target_tolerance` (m) of the target ``x*``."""
+        return self.upright(state) & (self.task_error(state, goal) <= self.target_tolerance)
 
     # ------------------------------------------------------------------ warm start
     def initial_actions(
