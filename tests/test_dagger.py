@@ -137,3 +137,40 @@ def test_non_finite_solutions_are_never_labels():
     assert stats["nonfinite"] == 1 and stats["relabeled"] == 2 and stats["unconverged"] == 3
     assert torch.isfinite(demos["observation"]).all()
     torch.testing.assert_close(demos["action"], solver.sol["action"][1:].to(demos["action"]))
+
+
+def test_demonstration_warm_start_continues_the_demonstration():
+    """``warm_start="demonstration"``: each relabel solve starts from the rest of the
+    demonstration of its initial condition (``U_t … U_{T−1}``, then ``U_{T−1}`` repeated);
+    reference: the continuation built by hand and the solver called with it. Missing or
+    misshaped ``demo_actions`` are refused."""
+    from torchrl_veronica.dagger import demonstration_continuation
+
+    task = make_task("cartpole_swingup", horizon=12)
+    cfg = TeacherConfig(max_iterations=3, warm_start=True, regularization="control", mu_init=1e-2)
+    init = task.sample(2, generator=torch.Generator().manual_seed(1))
+    policy = TensorDictModule(_Zero(1).to(task.dtype), ["observation"], ["action"])
+    kw = dict(states_per_trajectory=2, drop_unconverged=False)
+    ours = DaggerRelabeler(task, make_solver(task, cfg), warm_start="demonstration", **kw)
+    demo_u = torch.linspace(-5, 5, 2 * 12).reshape(2, 12, 1).to(task.dtype)
+    times = torch.randint(1, task.horizon, (2, 2), generator=torch.Generator().manual_seed(3))
+    hand = torch.stack(
+        [
+            torch.cat([demo_u[i, t:], demo_u[i, -1:].expand(t, 1)])
+            for i in range(2)
+            for t in times[i].tolist()
+        ]
+    )
+    torch.testing.assert_close(demonstration_continuation(demo_u, times), hand, rtol=0, atol=0)
+    demos, _ = ours.relabel(
+        policy, init, demo_actions=demo_u, generator=torch.Generator().manual_seed(3)
+    )
+    states = ours.rollout_states(policy, init)
+    x0 = states[torch.arange(2).unsqueeze(1).expand(2, 2), times].reshape(4, 4)
+    goal = init["goal"].unsqueeze(1).expand(2, 2, 0).reshape(4, 0)
+    ref = make_solver(task, cfg).solve(x0, u_init=hand.to(x0), x_goal=task.goal_state(goal))
+    torch.testing.assert_close(demos["action"], ref["action"].to(demos["action"].dtype))
+    with pytest.raises(ValueError, match=r"demo_actions of shape \(2, 12, 1\).*got None"):
+        ours.relabel(policy, init)
+    with pytest.raises(ValueError, match=r"got \(2, 11, 1\)"):
+        ours.relabel(policy, init, demo_actions=demo_u[:, :11])

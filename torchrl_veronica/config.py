@@ -208,8 +208,10 @@ class AdmmConfig:
             policy update, this many states per training trajectory that the policy visits in
             the torch model are solved by box-DDP and added to the demonstrations
             (:class:`~torchrl_veronica.dagger.DaggerRelabeler`).
-        relabel_warm_start: ``"task"`` (the relabel solves start from the task's warm start)
-            or ``"policy"`` (from the policy's own continuation in the model).
+        relabel_warm_start: ``"task"`` (the relabel solves start from the task's warm start),
+            ``"policy"`` (from the policy's own continuation in the model) or
+            ``"demonstration"`` (from the rest of the current TO trajectory of the same initial
+            condition, padded with its last control).
         relabel_noise: ζ of uniform transition noise on the rollouts whose states are
             relabeled (0: noise-free), so the expert also labels the states a disturbance
             pushes the policy to.

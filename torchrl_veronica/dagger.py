@@ -11,7 +11,12 @@ drawn times, and solves a full-horizon box-DDP problem from each (same goal). Th
 the task's warm start (``warm_start="task"``) or from the policy's own continuation
 (``warm_start="policy"``: the controls the policy applies when rolled out from that state in the
 model, so the expert corrects what the learner does; for tasks whose warm start is a designed
-manoeuvre, e.g. the hopper's hop, that is wrong from a mid-manoeuvre state). The converged
+manoeuvre, e.g. the hopper's hop, that is wrong from a mid-manoeuvre state) or from the rest of
+the demonstration the rollout follows (``warm_start="demonstration"``: the controls ``U_t..U_T−1``
+of the TO trajectory from the same initial condition, padded with its last control: the
+expert's own plan from where the policy is, so that the re-solve stays near that plan rather
+than near what the policy does; a policy warm start can settle the expert into the policy's
+failure, e.g. a hopper that stands where it started). The converged
 solutions are new demonstrations ``[M, T]`` that the learner aggregates with the ADMM ones: the
 time-invariant policy then imitates the receding-horizon expert on its own state distribution.
 """
@@ -30,7 +35,31 @@ from .teacher.demonstrations import trajectory_demonstrations
 __all__ = ["WARM_STARTS", "DaggerRelabeler", "covariate_shift"]
 
 #: Warm starts of the relabel solves (:class:`DaggerRelabeler`).
-WARM_STARTS = ("task", "policy")
+WARM_STARTS = ("task", "policy", "demonstration")
+
+
+def demonstration_continuation(actions: torch.Tensor, times: torch.Tensor) -> torch.Tensor:
+    """The rest of each demonstration from a relabel time, padded with its last control.
+
+    Args:
+        actions: ``[N, T, nu]`` demonstration controls, one trajectory per initial condition.
+        times: ``[N, k]`` integer times in ``[0, T)``.
+
+    Returns:
+        ``[N·k, T, nu]``: row ``(i, j)`` is ``U_i[t], …, U_i[T−1], U_i[T−1], …`` with
+        ``t = times[i, j]`` (the ``"demonstration"`` warm start of :class:`DaggerRelabeler`).
+
+    Examples:
+        >>> u = torch.arange(3.0).reshape(1, 3, 1)
+        >>> demonstration_continuation(u, torch.tensor([[0, 2]]))[..., 0]
+        tensor([[0., 1., 2.],
+                [2., 2., 2.]])
+    """
+    n, T = actions.shape[:2]
+    k = times.shape[1]
+    idx = (times.unsqueeze(-1) + torch.arange(T, device=times.device)).clamp(max=T - 1)
+    rows = torch.arange(n, device=times.device).view(n, 1, 1).expand(n, k, T)
+    return actions[rows, idx.to(actions.device)].reshape(n * k, T, actions.shape[-1])
 
 
 def covariate_shift(visited: torch.Tensor, demo: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
@@ -62,8 +91,10 @@ class DaggerRelabeler:
             passed: the expert is the plain TO of eq. TO).
         states_per_trajectory: visited states relabeled per training rollout.
         drop_unconverged: keep only converged DDP solutions.
-        warm_start: ``"task"`` (the solver's own warm start) or ``"policy"`` (the policy's
-            closed-loop continuation from each relabeled state, rolled out in the model).
+        warm_start: ``"task"`` (the solver's own warm start), ``"policy"`` (the policy's
+            closed-loop continuation from each relabeled state, rolled out in the model) or
+            ``"demonstration"`` (the rest of the demonstration from the same initial condition:
+            :func:`demonstration_continuation`; :meth:`relabel` then needs ``demo_actions``).
         rollout_noise: radius ζ of uniform ℓ∞ transition noise on the visiting rollouts (0: none;
             :class:`~torchrl_veronica.envs.TransitionNoise`, drawn from torch's global RNG).
 
@@ -135,6 +166,7 @@ class DaggerRelabeler:
         initial: TensorDict,
         *,
         demo_states: torch.Tensor | None = None,
+        demo_actions: torch.Tensor | None = None,
         generator: torch.Generator | None = None,
         first_trajectory_id: int = 0,
     ) -> tuple[TensorDict, dict[str, float]]:
@@ -156,6 +188,14 @@ class DaggerRelabeler:
             (covariate shift, when ``demo_states`` is given).
         """
         task, T = self.task, self.task.horizon
+        if self.warm_start == "demonstration":
+            want = (initial.batch_size[0], T, task.control_dim)
+            if demo_actions is None or tuple(demo_actions.shape) != want:
+                got = None if demo_actions is None else tuple(demo_actions.shape)
+                raise ValueError(
+                    f"warm_start='demonstration' needs demo_actions of shape {want} (one "
+                    f"trajectory per initial condition), got {got}"
+                )
         states = self.rollout_states(policy, initial)
         n, k = states.shape[0], self.states_per_trajectory
         times = torch.randint(1, T, (n, k), generator=generator)
@@ -175,6 +215,9 @@ class DaggerRelabeler:
         u_init = None
         if self.warm_start == "policy" and x0.shape[0]:
             u_init = self.continuation(policy, x0, goal).to(dtype=s.dtype, device=s.device)
+        elif self.warm_start == "demonstration":
+            u_init = demonstration_continuation(demo_actions, times)[finite.to(times.device)]
+            u_init = u_init.to(dtype=s.dtype, device=s.device)
         sol = s.solve(
             x0.to(dtype=s.dtype, device=s.device),
             u_init=u_init,

@@ -674,6 +674,7 @@ def _relabel(cfg, task, teacher, policy, variant: str, p: int, extra, demo_state
         policy,
         teacher.initial,
         demo_states=demo_states.reshape(-1, task.state_dim),
+        demo_actions=teacher.solution.get(ACTION).to("cpu"),
         generator=gen,
         first_trajectory_id=first_id,
     )
