@@ -227,7 +227,7 @@ BAD_VALUES = [
     ("admm.relabel_states=-2", "admm.relabel_states must be >= 0, got -2"),
     (
         "admm.relabel_warm_start=expert",
-        "admm.relabel_warm_start must be 'task' or 'policy', got 'expert'",
+        "admm.relabel_warm_start must be 'task', 'policy' or 'demonstration', got 'expert'",
     ),
     ("admm.relabel_noise=-0.1", "admm.relabel_noise must be a finite number >= 0, got -0.1"),
     ("admm.select=best", "admm.select must be 'q_bc' or 'last', got 'best'"),
