@@ -196,9 +196,11 @@ def test_default_run_dir_is_fresh_and_resume_picks_the_latest(tmp_path, monkeypa
 
 def test_seeds_relabel_and_unconverged_counts(tmp_path):
     """`seeds` runs each seed in its own folder and reports mean ± std across them; DAgger
-    relabelling adds demonstrations; unconverged DDP solutions are left out and counted."""
+    relabelling (warm-started from the demonstrations) adds demonstrations; unconverged DDP
+    solutions are left out and counted."""
     over = [o for o in TINY if not o.startswith("teacher.")] + ["teacher.max_iterations=5"]
     over += ["evaluation.conditions=[undisturbed]", "seeds=[0, 1]", "admm.relabel_states=1"]
+    over += ["admm.relabel_warm_start=demonstration"]
     run_dir = tmp_path / "seeds"
     report = run_recipe(RECIPE, run_dir=run_dir, overrides=over, progress=False)
     assert report["seeds"] == [0, 1]

@@ -674,7 +674,7 @@ def _relabel(cfg, task, teacher, policy, variant: str, p: int, extra, demo_state
         policy,
         teacher.initial,
         demo_states=demo_states.reshape(-1, task.state_dim),
-        demo_actions=teacher.solution.get(ACTION).to("cpu"),
+        demo_actions=teacher.demonstrations().get(ACTION),  # U^PL, one row per start
         generator=gen,
         first_trajectory_id=first_id,
     )
