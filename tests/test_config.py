@@ -229,6 +229,10 @@ BAD_VALUES = [
         "admm.relabel_warm_start=expert",
         "admm.relabel_warm_start must be 'task', 'policy' or 'demonstration', got 'expert'",
     ),
+    (
+        "admm.relabel_env=mujoco",
+        "admm.relabel_env must be 'model' or 'pybullet', got 'mujoco'",
+    ),
     ("admm.relabel_noise=-0.1", "admm.relabel_noise must be a finite number >= 0, got -0.1"),
     ("admm.select=best", "admm.select must be 'q_bc' or 'last', got 'best'"),
     ("policy.kind=transformer", "policy.kind must be 'mlp' or 'residual_mlp', got 'transformer'"),

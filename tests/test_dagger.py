@@ -174,3 +174,32 @@ def test_demonstration_warm_start_continues_the_demonstration():
         ours.relabel(policy, init)
     with pytest.raises(ValueError, match=r"got \(2, 11, 1\)"):
         ours.relabel(policy, init, demo_actions=demo_u[:, :11])
+
+
+def test_pybullet_rollouts_visit_the_simulators_states():
+    """``rollout_env="pybullet"``: the visited states are those of the policy rolled out in
+    ``BulletTaskEnv`` (reference: the same rollout by hand), which differ from the model's;
+    the relabel solves start from them. An unknown env is refused."""
+    from torchrl_veronica.collectors import rollout
+    from torchrl_veronica.envs import BulletTaskEnv
+
+    task = make_task("cartpole_swingup", horizon=12)
+    cfg = TeacherConfig(max_iterations=3, warm_start=True, regularization="control", mu_init=1e-2)
+    init = task.sample(3, generator=torch.Generator().manual_seed(2))
+    policy = TensorDictModule(_Zero(1).to(task.dtype), ["observation"], ["action"])
+    kw = dict(states_per_trajectory=1, drop_unconverged=False)
+    ours = DaggerRelabeler(task, make_solver(task, cfg), rollout_env="pybullet", **kw)
+    env = BulletTaskEnv(task, 3, dtype=task.dtype)
+    traj = rollout(env, policy, init, task.horizon)
+    env.close()
+    want = torch.cat([traj["state"][:, :1], traj["next", "state"]], 1)
+    got = ours.rollout_states(policy, init)
+    torch.testing.assert_close(got, want, rtol=0, atol=0)
+    model = DaggerRelabeler(task, make_solver(task, cfg), **kw).rollout_states(policy, init)
+    assert (got - model).abs().max() > 0  # the simulator is not the model
+    demos, _ = ours.relabel(policy, init, generator=torch.Generator().manual_seed(4))
+    times = torch.randint(1, task.horizon, (3, 1), generator=torch.Generator().manual_seed(4))
+    x0 = want[torch.arange(3).unsqueeze(1), times].reshape(3, 4)
+    torch.testing.assert_close(demos["state"][:, 0], x0.to(demos["state"].dtype))
+    with pytest.raises(ValueError, match=r"rollout_env must be one of \['model', 'pybullet'\]"):
+        DaggerRelabeler(task, make_solver(task, cfg), rollout_env="mujoco")

@@ -215,6 +215,9 @@ class AdmmConfig:
         relabel_noise: ζ of uniform transition noise on the rollouts whose states are
             relabeled (0: noise-free), so the expert also labels the states a disturbance
             pushes the policy to.
+        relabel_env: where those rollouts run: ``"model"`` (the teacher's torch model) or
+            ``"pybullet"`` (the evaluation simulator, from the training starts: the expert labels
+            the states the policy reaches across the model gap; beyond the paper).
         select: which policy a chain keeps: ``"q_bc"`` (the paper: the iteration of the lowest
             Q_BC, and ``patience`` stops the chain) or ``"last"`` (the last iteration's, the
             chain runs ``max_iterations``; for DAgger, whose aggregated data make Q_BC on the
@@ -232,6 +235,7 @@ class AdmmConfig:
     relabel_states: int = 0
     relabel_warm_start: str = "task"
     relabel_noise: float = 0.0
+    relabel_env: str = "model"
     select: str = "q_bc"
 
 
@@ -599,10 +603,11 @@ def _validate(cfg: RecipeConfig) -> None:
     _count(a, "admm", "patience")
     for name in ("pl_steps", "pl_max_iterations", "relabel_states"):
         _count(a, "admm", name, low=0)
-    from .dagger import WARM_STARTS
+    from .dagger import ROLLOUT_ENVS, WARM_STARTS
 
     _choice(a, "admm", "relabel_warm_start", WARM_STARTS)
     _number(a, "admm", "relabel_noise", low=0)
+    _choice(a, "admm", "relabel_env", ROLLOUT_ENVS)
     _choice(a, "admm", "select", ADMM_SELECT)
 
     p = cfg.policy

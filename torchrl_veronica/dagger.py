@@ -5,7 +5,9 @@ drifts off it meets states it never saw (covariate shift, Ross et al. 2011).
 :class:`DaggerRelabeler`
 rolls the current policy out in the teacher's own torch model from the training initial
 conditions (batched, ``TorchTaskEnv``; optionally under uniform transition noise, so that it
-also visits the states a disturbance pushes it to), measures how far its states are from the
+also visits the states a disturbance pushes it to; or, beyond the paper, in the PyBullet
+simulator, ``rollout_env="pybullet"``, so that it visits the states the model gap pushes it to),
+measures how far its states are from the
 demonstration states, picks ``states_per_trajectory`` visited states per rollout at uniformly
 drawn times, and solves a full-horizon box-DDP problem from each (same goal). The DDP starts from
 the task's warm start (``warm_start="task"``) or from the policy's own continuation
@@ -32,10 +34,12 @@ from .envs import TorchTaskEnv
 from .modules import standardization_stats
 from .teacher.demonstrations import trajectory_demonstrations
 
-__all__ = ["WARM_STARTS", "DaggerRelabeler", "covariate_shift"]
+__all__ = ["ROLLOUT_ENVS", "WARM_STARTS", "DaggerRelabeler", "covariate_shift"]
 
 #: Warm starts of the relabel solves (:class:`DaggerRelabeler`).
 WARM_STARTS = ("task", "policy", "demonstration")
+#: Environments of the visiting rollouts (:class:`DaggerRelabeler`).
+ROLLOUT_ENVS = ("model", "pybullet")
 
 
 def demonstration_continuation(actions: torch.Tensor, times: torch.Tensor) -> torch.Tensor:
@@ -97,6 +101,12 @@ class DaggerRelabeler:
             :func:`demonstration_continuation`; :meth:`relabel` then needs ``demo_actions``).
         rollout_noise: radius ζ of uniform ℓ∞ transition noise on the visiting rollouts (0: none;
             :class:`~torchrl_veronica.envs.TransitionNoise`, drawn from torch's global RNG).
+        rollout_env: where the visiting rollouts run: ``"model"`` (the teacher's torch model,
+            :class:`~torchrl_veronica.envs.TorchTaskEnv`) or ``"pybullet"``
+            (:class:`~torchrl_veronica.envs.BulletTaskEnv`, the evaluation simulator: the
+            expert then labels the states the policy reaches across the model gap; the
+            re-solves and the policy warm start stay in the model). ``"pybullet"`` uses the
+            simulator during training, beyond the paper.
 
     Examples:
         See ``tests/test_dagger.py``.
@@ -111,6 +121,7 @@ class DaggerRelabeler:
         drop_unconverged=True,
         warm_start: str = "task",
         rollout_noise: float = 0.0,
+        rollout_env: str = "model",
     ):
         if int(states_per_trajectory) != states_per_trajectory or states_per_trajectory < 1:
             raise ValueError(
@@ -120,6 +131,11 @@ class DaggerRelabeler:
             raise ValueError(f"warm_start must be one of {list(WARM_STARTS)}, got {warm_start!r}")
         if not float(rollout_noise) >= 0.0:
             raise ValueError(f"rollout_noise must be a number >= 0, got {rollout_noise!r}")
+        if rollout_env not in ROLLOUT_ENVS:
+            raise ValueError(
+                f"rollout_env must be one of {list(ROLLOUT_ENVS)}, got {rollout_env!r}"
+            )
+        self.rollout_env = rollout_env
         self.warm_start = warm_start
         self.rollout_noise = float(rollout_noise)
         self.task = task
@@ -130,21 +146,27 @@ class DaggerRelabeler:
     def rollout_states(
         self, policy, initial: TensorDict, *, noise: float | None = None
     ) -> torch.Tensor:
-        """``[N, T+1, nx]`` states of the policy rolled out in the torch model from ``initial``
+        """``[N, T+1, nx]`` states of the policy rolled out in ``rollout_env`` from ``initial``
         (under transition noise of radius ``noise``, by default the relabeler's
         ``rollout_noise``)."""
-        return self._rollout(policy, initial, self.rollout_noise if noise is None else noise)[0]
+        noise = self.rollout_noise if noise is None else noise
+        return self._rollout(policy, initial, noise, self.rollout_env)[0]
 
     def continuation(self, policy, x0: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
         """``U [M, T, nu]``: the controls ``policy`` applies over the horizon from the states
         ``x0 [M, nx]`` towards ``goal [M, ng]`` in the noise-free model (the ``"policy"`` warm
         start)."""
         start = TensorDict({keys.STATE: x0, keys.GOAL: goal}, batch_size=[x0.shape[0]])
-        return self._rollout(policy, start, 0.0)[1]
+        return self._rollout(policy, start, 0.0, "model")[1]
 
-    def _rollout(self, policy, initial: TensorDict, noise: float):
+    def _rollout(self, policy, initial: TensorDict, noise: float, where: str):
         n = initial.batch_size[0]
-        env = TorchTaskEnv(self.task, n)
+        if where == "pybullet":
+            from .envs import BulletTaskEnv
+
+            env = BulletTaskEnv(self.task, n, dtype=self.task.dtype)
+        else:
+            env = TorchTaskEnv(self.task, n)
         if noise > 0:
             from torchrl.envs import TransformedEnv
 
@@ -157,6 +179,8 @@ class DaggerRelabeler:
             traj = rollout(env, policy, initial, self.task.horizon)
         finally:
             policy.train(was_training)
+            if where == "pybullet":
+                env.close()
         states = torch.cat([traj.get(keys.STATE)[:, :1], traj.get(("next", keys.STATE))], dim=1)
         return states, traj.get(keys.ACTION)
 

@@ -666,6 +666,7 @@ def _relabel(cfg, task, teacher, policy, variant: str, p: int, extra, demo_state
         drop_unconverged=cfg.teacher.drop_unconverged,
         warm_start=cfg.admm.relabel_warm_start,
         rollout_noise=cfg.admm.relabel_noise,
+        rollout_env=cfg.admm.relabel_env,
     )
     gen = torch.Generator().manual_seed(derive_seed(cfg.seed, variant, p, "relabel"))
     torch.manual_seed(derive_seed(cfg.seed, variant, p, "relabel_solve"))
@@ -827,7 +828,9 @@ def report_settings(cfg: RecipeConfig) -> dict:
             f"batch {cfg.learner.batch_size}"
             + (
                 f", DAgger {cfg.admm.relabel_states} state(s)/trajectory (warm start: "
-                f"{cfg.admm.relabel_warm_start}, rollout noise ζ = {cfg.admm.relabel_noise:g})"
+                f"{cfg.admm.relabel_warm_start}, rollout noise ζ = {cfg.admm.relabel_noise:g}"
+                + (", rollouts in PyBullet" if cfg.admm.relabel_env == "pybullet" else "")
+                + ")"
                 if cfg.admm.relabel_states
                 else ""
             )
