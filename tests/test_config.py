@@ -227,7 +227,7 @@ BAD_VALUES = [
     ("admm.relabel_states=-2", "admm.relabel_states must be >= 0, got -2"),
     (
         "admm.relabel_warm_start=expert",
-        "admm.relabel_warm_start must be 'task', 'policy' or 'demonstration', got 'expert'",
+        "admm.relabel_warm_start must be 'task', 'policy', 'demonstration' or 'best', got 'expert'",
     ),
     (
         "admm.relabel_env=mujoco",

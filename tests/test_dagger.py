@@ -203,3 +203,76 @@ def test_pybullet_rollouts_visit_the_simulators_states():
     torch.testing.assert_close(demos["state"][:, 0], x0.to(demos["state"].dtype))
     with pytest.raises(ValueError, match=r"rollout_env must be one of \['model', 'pybullet'\]"):
         DaggerRelabeler(task, make_solver(task, cfg), rollout_env="mujoco")
+
+
+def test_best_warm_start_keeps_the_cheapest_of_three_solves():
+    """``warm_start="best"``: the task, policy and demonstration warm starts are each solved
+    and, per state, the lowest-cost solution is the label; reference: the three solves by
+    hand and their per-state argmin. The choice counts are reported."""
+    from torchrl_veronica.dagger import demonstration_continuation
+
+    task = make_task("cartpole_swingup", horizon=12)
+    T = task.horizon
+    cfg = TeacherConfig(max_iterations=2, warm_start=True, regularization="control", mu_init=1e-2)
+    init = task.sample(4, generator=torch.Generator().manual_seed(6))
+    policy = TensorDictModule(_Zero(1).to(task.dtype), ["observation"], ["action"])
+    kw = dict(states_per_trajectory=1, drop_unconverged=False)
+    ours = DaggerRelabeler(task, make_solver(task, cfg), warm_start="best", **kw)
+    times = torch.randint(1, T, (4, 1), generator=torch.Generator().manual_seed(8))
+    x0 = ours.rollout_states(policy, init)[torch.arange(4).unsqueeze(1), times].reshape(4, 4)
+    goal = task.goal_state(init["goal"])
+    long = TeacherConfig(max_iterations=60, warm_start=True)
+    plan = make_solver(task, long).solve(x0, x_goal=goal)["action"]
+    demo_u = torch.zeros(4, T, 1, dtype=task.dtype)
+    for i in range(2):
+        t = int(times[i, 0])
+        demo_u[i, t:] = plan[i, : T - t]
+    demos, stats = ours.relabel(
+        policy, init, demo_actions=demo_u, generator=torch.Generator().manual_seed(8)
+    )
+    starts = [None, torch.zeros(4, T, 1).to(x0), demonstration_continuation(demo_u, times)]
+    refs = [make_solver(task, cfg).solve(x0, u_init=u, x_goal=goal) for u in starts]
+    pick = torch.stack([r["cost"] for r in refs]).argmin(0)
+    want = torch.stack([refs[int(p)]["action"][i] for i, p in enumerate(pick)])
+    torch.testing.assert_close(demos["action"], want.to(demos["action"].dtype))
+    assert sum(stats[f"chosen_{n}"] for n in ("task", "policy", "demonstration")) == 4
+    assert stats["chosen_demonstration"] == float((pick == 2).sum())
+
+
+def test_best_warm_start_picks_per_state_and_never_a_non_finite_solution():
+    """The selection of ``warm_start="best"`` with scripted costs (a stub solver: the n-th call
+    is the n-th warm start): per state the lowest finite cost wins, a NaN solution never."""
+    task = make_task("cartpole_swingup", horizon=6)
+    init = task.sample(4, generator=torch.Generator().manual_seed(0))
+    policy = TensorDictModule(_Zero(1).to(task.dtype), ["observation"], ["action"])
+    real = make_solver(task, TeacherConfig(max_iterations=1))
+    costs = [[1.0, 5.0, 3.0, 0.1], [2.0, 1.0, 4.0, 9.0], [3.0, 6.0, 0.5, 0.2]]  # task/policy/demo
+
+    class _Scripted:
+        dtype, device = real.dtype, real.device
+        calls = []
+
+        def solve(self, x0, **kw):
+            sol = real.solve(x0, **kw)
+            n = len(self.calls)
+            sol["cost"] = torch.tensor(costs[n], dtype=sol["cost"].dtype)
+            sol["action"][:] = float(n)  # which warm start it came from
+            if n != 1:
+                sol["state"][3, 2:] = float("nan")  # state 3: only the policy's is finite
+            self.calls.append(kw.get("u_init"))
+            return sol
+
+    solver = _Scripted()
+    relabeler = DaggerRelabeler(task, solver, drop_unconverged=False, warm_start="best")
+    demo_u = torch.zeros(4, task.horizon, 1, dtype=task.dtype)
+    demos, stats = relabeler.relabel(
+        policy, init, demo_actions=demo_u, generator=torch.Generator().manual_seed(0)
+    )
+    assert len(solver.calls) == 3 and solver.calls[0] is None  # task, policy, demonstration
+    assert demos["action"][:, 0, 0].tolist() == [0.0, 1.0, 2.0, 1.0]
+    assert (stats["chosen_task"], stats["chosen_policy"], stats["chosen_demonstration"]) == (
+        1.0,
+        2.0,
+        1.0,
+    )
+    assert stats["nonfinite"] == 0 and stats["relabeled"] == 4

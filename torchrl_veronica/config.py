@@ -211,7 +211,8 @@ class AdmmConfig:
         relabel_warm_start: ``"task"`` (the relabel solves start from the task's warm start),
             ``"policy"`` (from the policy's own continuation in the model) or
             ``"demonstration"`` (from the rest of the current demonstration ``U^PL`` of the same
-            initial condition, padded with its last control).
+            initial condition, padded with its last control) or ``"best"`` (all three, the
+            lowest-cost solution kept per state).
         relabel_noise: ζ of uniform transition noise on the rollouts whose states are
             relabeled (0: noise-free), so the expert also labels the states a disturbance
             pushes the policy to.

@@ -37,7 +37,9 @@ from .teacher.demonstrations import trajectory_demonstrations
 __all__ = ["ROLLOUT_ENVS", "WARM_STARTS", "DaggerRelabeler", "covariate_shift"]
 
 #: Warm starts of the relabel solves (:class:`DaggerRelabeler`).
-WARM_STARTS = ("task", "policy", "demonstration")
+WARM_STARTS = ("task", "policy", "demonstration", "best")
+#: Warm starts tried by ``warm_start="best"`` (the lowest-cost solution is kept).
+BEST_OF = ("task", "policy", "demonstration")
 #: Environments of the visiting rollouts (:class:`DaggerRelabeler`).
 ROLLOUT_ENVS = ("model", "pybullet")
 
@@ -64,6 +66,12 @@ def demonstration_continuation(actions: torch.Tensor, times: torch.Tensor) -> to
     idx = (times.unsqueeze(-1) + torch.arange(T, device=times.device)).clamp(max=T - 1)
     rows = torch.arange(n, device=times.device).view(n, 1, 1).expand(n, k, T)
     return actions[rows, idx.to(actions.device)].reshape(n * k, T, actions.shape[-1])
+
+
+def _finite_solution(sol: TensorDict) -> torch.Tensor:
+    """``bool [M]``: the solution's states and controls are all finite."""
+    ok = torch.isfinite(sol.get(keys.STATE)).flatten(1).all(-1)
+    return ok & torch.isfinite(sol.get(keys.ACTION)).flatten(1).all(-1)
 
 
 def covariate_shift(visited: torch.Tensor, demo: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
@@ -98,7 +106,9 @@ class DaggerRelabeler:
         warm_start: ``"task"`` (the solver's own warm start), ``"policy"`` (the policy's
             closed-loop continuation from each relabeled state, rolled out in the model) or
             ``"demonstration"`` (the rest of the demonstration from the same initial condition:
-            :func:`demonstration_continuation`; :meth:`relabel` then needs ``demo_actions``).
+            :func:`demonstration_continuation`; :meth:`relabel` then needs ``demo_actions``) or
+            ``"best"`` (all three solved, per state the finite solution of the lowest cost
+            kept: a multi-start expert at three times the solves; needs ``demo_actions``).
         rollout_noise: radius ζ of uniform ℓ∞ transition noise on the visiting rollouts (0: none;
             :class:`~torchrl_veronica.envs.TransitionNoise`, drawn from torch's global RNG).
         rollout_env: where the visiting rollouts run: ``"model"`` (the teacher's torch model,
@@ -212,12 +222,12 @@ class DaggerRelabeler:
             (covariate shift, when ``demo_states`` is given).
         """
         task, T = self.task, self.task.horizon
-        if self.warm_start == "demonstration":
+        if self.warm_start in ("demonstration", "best"):
             want = (initial.batch_size[0], T, task.control_dim)
             if demo_actions is None or tuple(demo_actions.shape) != want:
                 got = None if demo_actions is None else tuple(demo_actions.shape)
                 raise ValueError(
-                    f"warm_start='demonstration' needs demo_actions of shape {want} (one "
+                    f"warm_start={self.warm_start!r} needs demo_actions of shape {want} (one "
                     f"trajectory per initial condition), got {got}"
                 )
         states = self.rollout_states(policy, initial)
@@ -236,21 +246,36 @@ class DaggerRelabeler:
         finite = torch.isfinite(x0).all(-1)
         x0, goal = x0[finite], goal[finite]
         s = self.solver
-        u_init = None
-        if self.warm_start == "policy" and x0.shape[0]:
-            u_init = self.continuation(policy, x0, goal).to(dtype=s.dtype, device=s.device)
-        elif self.warm_start == "demonstration":
-            u_init = demonstration_continuation(demo_actions, times)[finite.to(times.device)]
-            u_init = u_init.to(dtype=s.dtype, device=s.device)
-        sol = s.solve(
-            x0.to(dtype=s.dtype, device=s.device),
-            u_init=u_init,
-            x_goal=task.goal_state(goal.to(dtype=s.dtype, device=s.device)),
-        )
+        names = BEST_OF if self.warm_start == "best" else (self.warm_start,)
+        sols = []
+        for name in names:
+            u_init = None
+            if name == "policy" and x0.shape[0]:
+                u_init = self.continuation(policy, x0, goal)
+            elif name == "demonstration":
+                u_init = demonstration_continuation(demo_actions, times)[finite.to(times.device)]
+            sols.append(
+                s.solve(
+                    x0.to(dtype=s.dtype, device=s.device),
+                    u_init=None if u_init is None else u_init.to(dtype=s.dtype, device=s.device),
+                    x_goal=task.goal_state(goal.to(dtype=s.dtype, device=s.device)),
+                )
+            )
         # a non-finite solution (its warm start's rollout diverged, so DDP returned it as it
         # was) is never a label; it counts as unconverged
-        ok = torch.isfinite(sol.get(keys.STATE)).flatten(1).all(-1)
-        ok &= torch.isfinite(sol.get(keys.ACTION)).flatten(1).all(-1)
+        oks = [_finite_solution(sol) for sol in sols]
+        if len(sols) == 1:
+            sol, ok = sols[0], oks[0]
+        else:  # per state, the finite solution of the lowest cost (ties: the first warm start)
+            costs = torch.stack(
+                [torch.where(ok, sol.get(keys.COST), torch.inf) for sol, ok in zip(sols, oks)]
+            )
+            pick = costs.argmin(0)
+            rows = torch.arange(pick.shape[0], device=pick.device)
+            sol = torch.stack(sols, 0)[pick, rows]
+            ok = torch.stack(oks)[pick, rows]
+            for i, name in enumerate(names):
+                stats[f"chosen_{name}"] = float(((pick == i) & ok).sum())
         converged = sol.get(keys.CONVERGED) & ok
         keep = converged if self.drop_unconverged else ok
         stats["unconverged"] = float((~converged).sum()) + float((~finite).sum())
