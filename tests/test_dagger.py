@@ -250,7 +250,9 @@ def test_best_warm_start_picks_per_state_and_never_a_non_finite_solution():
 
     class _Scripted:
         dtype, device = real.dtype, real.device
-        calls = []
+
+        def __init__(self):
+            self.calls = []
 
         def solve(self, x0, **kw):
             sol = real.solve(x0, **kw)

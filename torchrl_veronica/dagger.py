@@ -268,7 +268,10 @@ class DaggerRelabeler:
             sol, ok = sols[0], oks[0]
         else:  # per state, the finite solution of the lowest cost (ties: the first warm start)
             costs = torch.stack(
-                [torch.where(ok, sol.get(keys.COST), torch.inf) for sol, ok in zip(sols, oks)]
+                [
+                    torch.where(ok, sol.get(keys.COST), torch.inf)
+                    for sol, ok in zip(sols, oks, strict=True)
+                ]
             )
             pick = costs.argmin(0)
             rows = torch.arange(pick.shape[0], device=pick.device)
