@@ -278,3 +278,27 @@ def test_best_warm_start_picks_per_state_and_never_a_non_finite_solution():
         1.0,
     )
     assert stats["nonfinite"] == 0 and stats["relabeled"] == 4
+
+
+def test_relabel_times_stop_where_the_rollout_falls():
+    """For a task with an ``upright`` test the relabel times lie in ``[1, t_fall)`` (by hand:
+    rows falling at t = 4, never, and at t = 1); without one they are ``randint(1, T)``."""
+    from torchrl_veronica.dagger import relabel_times
+
+    class _Upright:
+        def upright(self, state):
+            return state[..., 0] > 0
+
+    T = 8
+    states = torch.ones(3, T + 1, 2)
+    states[0, 4:, 0] = -1.0  # not upright from t = 4
+    states[2, 1:, 0] = -1.0  # fallen at once
+    t = relabel_times(_Upright(), states, 200, torch.Generator().manual_seed(0))
+    assert t.shape == (3, 200)
+    assert set(t[0].tolist()) == {1, 2, 3}
+    assert set(t[1].tolist()) == set(range(1, T))
+    assert set(t[2].tolist()) == {1}
+    plain = relabel_times(object(), states, 5, torch.Generator().manual_seed(3))
+    torch.testing.assert_close(
+        plain, torch.randint(1, T, (3, 5), generator=torch.Generator().manual_seed(3))
+    )

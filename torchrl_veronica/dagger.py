@@ -9,7 +9,8 @@ also visits the states a disturbance pushes it to; or, beyond the paper, in the 
 simulator, ``rollout_env="pybullet"``, so that it visits the states the model gap pushes it to),
 measures how far its states are from the
 demonstration states, picks ``states_per_trajectory`` visited states per rollout at uniformly
-drawn times, and solves a full-horizon box-DDP problem from each (same goal). The DDP starts from
+drawn times (before the rollout falls, for tasks with an upright test: :func:`relabel_times`),
+and solves a full-horizon box-DDP problem from each (same goal). The DDP starts from
 the task's warm start (``warm_start="task"``) or from the policy's own continuation
 (``warm_start="policy"``: the controls the policy applies when rolled out from that state in the
 model, so the expert corrects what the learner does; for tasks whose warm start is a designed
@@ -34,7 +35,7 @@ from .envs import TorchTaskEnv
 from .modules import standardization_stats
 from .teacher.demonstrations import trajectory_demonstrations
 
-__all__ = ["ROLLOUT_ENVS", "WARM_STARTS", "DaggerRelabeler", "covariate_shift"]
+__all__ = ["ROLLOUT_ENVS", "WARM_STARTS", "DaggerRelabeler", "covariate_shift", "relabel_times"]
 
 #: Warm starts of the relabel solves (:class:`DaggerRelabeler`).
 WARM_STARTS = ("task", "policy", "demonstration", "best")
@@ -66,6 +67,32 @@ def demonstration_continuation(actions: torch.Tensor, times: torch.Tensor) -> to
     idx = (times.unsqueeze(-1) + torch.arange(T, device=times.device)).clamp(max=T - 1)
     rows = torch.arange(n, device=times.device).view(n, 1, 1).expand(n, k, T)
     return actions[rows, idx.to(actions.device)].reshape(n * k, T, actions.shape[-1])
+
+
+def relabel_times(
+    task, states: torch.Tensor, k: int, generator: torch.Generator | None = None
+) -> torch.Tensor:
+    """``[N, k]`` times at which visited states are relabeled, uniform in ``[1, T)``.
+
+    For a task with an ``upright(state)`` test (the hopper), only in ``[1, t_fall)`` with
+    ``t_fall`` the first time the rollout is not upright (a fallen robot is no state to label:
+    the expert cannot recover it, and such states lie far from every demonstration); a rollout
+    that falls at ``t = 1`` is relabeled at 1.
+
+    Examples:
+        >>> t = relabel_times(object(), torch.zeros(2, 6, 3), 4, torch.Generator().manual_seed(0))
+        >>> t.shape, bool(((t >= 1) & (t < 5)).all())
+        (torch.Size([2, 4]), True)
+    """
+    n, T = states.shape[0], states.shape[1] - 1
+    if not hasattr(task, "upright"):
+        return torch.randint(1, T, (n, k), generator=generator)
+    up = task.upright(states[:, 1:T]).cpu()  # times 1 .. T-1
+    fallen = ~up
+    limit = torch.where(fallen.any(1), fallen.float().argmax(1) + 1, torch.full((n,), T))
+    span = (limit - 1).clamp(min=1).unsqueeze(1)  # [1, limit) has limit - 1 times
+    u = torch.rand(n, k, generator=generator, dtype=torch.float64)
+    return 1 + (u * span).long().clamp(max=span - 1)
 
 
 def _finite_solution(sol: TensorDict) -> torch.Tensor:
@@ -232,7 +259,7 @@ class DaggerRelabeler:
                 )
         states = self.rollout_states(policy, initial)
         n, k = states.shape[0], self.states_per_trajectory
-        times = torch.randint(1, T, (n, k), generator=generator)
+        times = relabel_times(task, states, k, generator)
         rows = torch.arange(n).unsqueeze(1).expand(n, k)
         x0 = states[rows, times].reshape(n * k, -1)
         goal = initial.get(keys.GOAL).unsqueeze(1).expand(n, k, -1).reshape(n * k, -1)
