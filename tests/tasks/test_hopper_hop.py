@@ -245,3 +245,45 @@ def test_bullet_rollout_does_not_depend_on_what_ran_before(task):
         used.close()
         fresh.close()
     assert torch.equal(after["next", "state"], alone["next", "state"])
+
+
+def _failure_modes_script():
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[2] / "scripts" / "hopper_failure_modes.py"
+    spec = importlib.util.spec_from_file_location("hopper_failure_modes", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_failure_modes_script_counts_and_one_step_errors_by_hand(task):
+    """``scripts/hopper_failure_modes.py``: hand-made rollouts (standing; lifted 5 cm for six
+    steps then collapsed; collapsed at once) give the hand counts of lift-offs and falls;
+    the one-step error is 0 on transitions made by the model itself and, in double support at
+    the rest equilibrium, below 1e-6."""
+    script = _failure_modes_script()
+    T = 20
+    rest = task.rest_state.expand(3, T + 1, 10).clone()
+    rest[1, 5:11, 1] += 0.05  # airborne at steps 5..10
+    rest[1, 12:, 1] = 0.3  # collapsed (base below 0.5 m) from step 12
+    rest[2, 3:, 1] = 0.3  # collapsed at step 3, never airborne
+    got = script.fall_breakdown(task, rest)
+    assert got == {
+        "rollouts": 3,
+        "flew": 1,
+        "fell": 2,
+        "fell_before_liftoff": 1,
+        "fell_after_liftoff": 1,
+    }
+    x_air = task.rest_state.clone()
+    x_air[1] += 0.2  # in flight, falling
+    u = task.rest_controls.expand(2, 2)
+    states = torch.stack([x_air, task.rest_state]).unsqueeze(1)
+    states = torch.cat([states, task.dynamics.step(states[:, 0], u).unsqueeze(1)], 1)
+    states[1, 1] = task.rest_state  # the equilibrium: the model's step stays within 1e-6
+    err = script.one_step_errors(task, states, u.unsqueeze(1))
+    assert err["flight"][0] == 1 and float(err["flight"][1].abs().max()) == 0.0
+    assert err["double support"][0] == 1 and float(err["double support"][1].max()) < 1e-6
+    assert err["heel only"][0] == 0 and bool(err["heel only"][1].isnan().all())
