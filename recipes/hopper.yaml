@@ -1,28 +1,31 @@
 # The paper's hybrid-locomotion experiment (Sec. 4, Fig. "hopper"): the planar single-leg hopper
 # with heel and toe contacts hops forward to a target, the TO baseline replayed open loop in
 # PyBullet against the policies (cost-percentile plot over 100 held-out starts), at a scale this
-# 2-core CPU runs in about an hour.
+# 2-core CPU runs in about an hour (variants side by side: --share-from).
 #   veronica train recipes/hopper.yaml [--run-dir DIR] [--resume] [key=value ...]
 #
-# Paper settings where stated: 3x24 MLP (App. C), AdamW lr 1e-3, SGD follower, K = 1, α = 1,
-# ε = 1e-2 (one of the paper's two), model averaging over the last quarter of the epochs.
-# Scaled down: N = 64 trajectories (T = 80 steps of 0.01 s, 4 contact sub-steps each), DDP from
+# Paper settings where stated: AdamW lr 1e-3, SGD follower, K = 1, α = 1, ε = 1e-2 (one of the
+# paper's two), model averaging over the last quarter of the epochs.
+# Not the paper's: a 3x64 MLP with weight decay 1e-4 (the paper's 3x24 with 1e-2, on N = 64
+# hops, learned to stand where it starts: upright at the target on 0-15 % of the PyBullet
+# rollouts, 1-14 % even in the torch model; docs/reproduction.md section 11, session 4).
+# Scaled down: N = 256 trajectories (T = 80 steps of 0.01 s, 4 contact sub-steps each), DDP from
 # the designed hop for at most 25 iterations (solutions kept even when the 1e-6 tolerance is not
-# met: they are hops that lowered the cost 5-15x), 5 ADMM iterations of 150 epochs each.
+# met: they are hops that lowered the cost 5-15x), 3 ADMM iterations of 150 epochs each.
 # Beyond the paper: DAgger with the DDP expert (behaviour cloning alone compounds its errors on
-# this unstable manoeuvre: trained to Q_BC = 0.08 the policy stays upright on 16 % of its own
-# training starts in the torch model): after each policy update 2 states per trajectory that the
-# policy visits in the torch model are re-solved by the DDP, warm-started from the policy's own
-# continuation, and added to the data; the last ADMM iteration's policy is kept (Q_BC on the
-# ADMM demonstrations is no measure of progress once the data grow). R = 1e-2 (the task's
-# default, written out so that runs of this recipe share stages): with R = 1e-4 the DDP's hops
-# are knife-edge (docs/reproduction.md section 11).
+# this unstable manoeuvre): after each policy update 2 states per trajectory that the policy
+# visits in the torch model (before it falls) are re-solved by the DDP from the task's designed
+# hop and added to the data (warm started from the policy's own continuation, the expert settles
+# into the policy's standing still); the last ADMM iteration's policy is kept (Q_BC on the ADMM
+# demonstrations is no measure of progress once the data grow). R = 1e-2 (the task's default,
+# written out so that runs of this recipe share stages): with R = 1e-4 the DDP's hops are
+# knife-edge (docs/reproduction.md section 11).
 # The TO baseline is the DDP solution of every held-out start, its controls replayed open loop in
 # PyBullet (rigid contacts: the model gap of the soft-contact model), as the paper does.
 seed: 0
 task:
   name: hopper_hop
-  num_initial_conditions: 64
+  num_initial_conditions: 256
   options: {R: 1.0e-2}
 teacher:
   max_iterations: 25
@@ -32,14 +35,14 @@ teacher:
 admm:
   rho_x: 10.0
   rho_u: 1.0
-  max_iterations: 5
+  max_iterations: 3
   patience: 1
   relabel_states: 2
-  relabel_warm_start: policy
+  relabel_warm_start: task
   select: last
 policy:
   kind: mlp
-  hidden: [24, 24, 24]
+  hidden: [64, 64, 64]
   activation: tanh
   normalize: true
 loss:
@@ -54,7 +57,7 @@ learner:
   epochs: 150
   batch_size: 256
   lr: 1.0e-3
-  weight_decay: 1.0e-2
+  weight_decay: 1.0e-4
   grad_clip: null
   averaging_fraction: 0.25
   progress: false
