@@ -21,6 +21,18 @@ class _Zero(torch.nn.Module):
         return obs.new_zeros(*obs.shape[:-1], self.nu) + 0.0 * self.dummy
 
 
+def _swingup(n: int, seed: int, max_iterations: int = 3):
+    """The cart-pole swing-up (T = 12), its control-regularized solver settings, ``n`` starts and
+    the zero policy: the set-up shared by the warm-start tests."""
+    task = make_task("cartpole_swingup", horizon=12)
+    cfg = TeacherConfig(
+        max_iterations=max_iterations, warm_start=True, regularization="control", mu_init=1e-2
+    )
+    init = task.sample(n, generator=torch.Generator().manual_seed(seed))
+    policy = TensorDictModule(_Zero(1).to(task.dtype), ["observation"], ["action"])
+    return task, cfg, init, policy
+
+
 def test_covariate_shift_matches_brute_force():
     rng = np.random.default_rng(0)
     v, d, s = rng.standard_normal((7, 3)), rng.standard_normal((11, 3)), np.array([1.0, 2.0, 0.5])
@@ -71,10 +83,7 @@ def test_policy_warm_start_solves_from_the_policys_continuation():
     """``warm_start="policy"``: each relabel solve starts from the controls the policy applies
     from that state (zero force for the zero policy), not the task's energy-pumping guess;
     reference: the solver called by hand with ``u_init = 0``."""
-    task = make_task("cartpole_swingup", horizon=12)
-    cfg = TeacherConfig(max_iterations=3, warm_start=True, regularization="control", mu_init=1e-2)
-    init = task.sample(2, generator=torch.Generator().manual_seed(1))
-    policy = TensorDictModule(_Zero(1).to(task.dtype), ["observation"], ["action"])
+    task, cfg, init, policy = _swingup(2, 1)
     kw = dict(states_per_trajectory=1, drop_unconverged=False)
     ours = DaggerRelabeler(task, make_solver(task, cfg), warm_start="policy", **kw)
     x0_of = DaggerRelabeler(task, make_solver(task, cfg), **kw)
@@ -146,10 +155,7 @@ def test_demonstration_warm_start_continues_the_demonstration():
     misshaped ``demo_actions`` are refused."""
     from torchrl_veronica.dagger import demonstration_continuation
 
-    task = make_task("cartpole_swingup", horizon=12)
-    cfg = TeacherConfig(max_iterations=3, warm_start=True, regularization="control", mu_init=1e-2)
-    init = task.sample(2, generator=torch.Generator().manual_seed(1))
-    policy = TensorDictModule(_Zero(1).to(task.dtype), ["observation"], ["action"])
+    task, cfg, init, policy = _swingup(2, 1)
     kw = dict(states_per_trajectory=2, drop_unconverged=False)
     ours = DaggerRelabeler(task, make_solver(task, cfg), warm_start="demonstration", **kw)
     demo_u = torch.linspace(-5, 5, 2 * 12).reshape(2, 12, 1).to(task.dtype)
@@ -183,10 +189,7 @@ def test_pybullet_rollouts_visit_the_simulators_states():
     from torchrl_veronica.collectors import rollout
     from torchrl_veronica.envs import BulletTaskEnv
 
-    task = make_task("cartpole_swingup", horizon=12)
-    cfg = TeacherConfig(max_iterations=3, warm_start=True, regularization="control", mu_init=1e-2)
-    init = task.sample(3, generator=torch.Generator().manual_seed(2))
-    policy = TensorDictModule(_Zero(1).to(task.dtype), ["observation"], ["action"])
+    task, cfg, init, policy = _swingup(3, 2)
     kw = dict(states_per_trajectory=1, drop_unconverged=False)
     ours = DaggerRelabeler(task, make_solver(task, cfg), rollout_env="pybullet", **kw)
     env = BulletTaskEnv(task, 3, dtype=task.dtype)
