@@ -287,3 +287,26 @@ def test_failure_modes_script_counts_and_one_step_errors_by_hand(task):
     assert err["flight"][0] == 1 and float(err["flight"][1].abs().max()) == 0.0
     assert err["double support"][0] == 1 and float(err["double support"][1].max()) < 1e-6
     assert err["heel only"][0] == 0 and bool(err["heel only"][1].isnan().all())
+
+
+def test_every_robot_of_a_large_batch_stands_on_the_ground(task):
+    """60 copies of one start under the designed hop in one PyBullet world end in the same
+    state (to 1e-5) and standing: every robot is on the plane, whose collision box ends at
+    ±100 m (in a row 2 m apart along y, robots 50..59 stood beyond it and fell through). A grid
+    too large for the plane is refused."""
+    from torchrl_veronica.collectors import rollout
+    from torchrl_veronica.envs.bullet_task_env import ground_grid
+    from torchrl_veronica.tasks.hopper_hop import DesignedHopController
+
+    n = 60
+    one = task.sample(1, generator=torch.Generator().manual_seed(4))
+    init = one.expand(n).clone()
+    env = BulletTaskEnv(task, n, dtype=task.dtype)
+    traj = rollout(env, DesignedHopController(task), init, 40)
+    env.close()
+    final = traj["next", "state"][:, -1]
+    torch.testing.assert_close(final, final[:1].expand(n, 10), rtol=0, atol=1e-5)
+    assert bool(task.upright(final).all())
+    assert max(abs(c) for xy in ground_grid(n, 2.0) for c in xy) < 100.0
+    with pytest.raises(ValueError, match=r"10000 robots 2.0 m apart do not fit.*at most 9801"):
+        ground_grid(10000, 2.0)

@@ -17,7 +17,8 @@ to integrate exactly the model of ``task.dynamics``:
 * tasks with ``task.bullet.ground_friction`` (the hopper) get pybullet_data's ``plane.urdf``
   as the ground: the robots' collision shapes touch it (rigid contacts, PyBullet's LCP),
   Coulomb friction ``ground_friction`` on the plane and every robot link, restitution 0; the
-  robots stand ``spacing`` apart and never touch each other;
+  robots stand ``spacing`` apart on a square grid centred on the plane (whose collision box
+  spans ±100 m: :func:`ground_grid`) and never touch each other;
 * ``task.bullet.substeps`` simulator steps of ``dt / substeps`` per env step, the torques
   re-applied at each (the model's sub-steps).
 
@@ -29,6 +30,7 @@ the simulator (the model has none), so trajectories that reach a limit differ fr
 
 from __future__ import annotations
 
+import math
 import os
 import shutil
 import tempfile
@@ -45,6 +47,33 @@ MIN_LINK_MASS = 1e-3
 """Smallest link mass (kg) ``mass_offset`` may leave in the simulator."""
 
 GRAVITY = -9.81
+
+
+#: Half-width (m) of the collision box of pybullet_data's ``plane.urdf`` (200 × 200 m).
+GROUND_HALF_WIDTH = 100.0
+
+
+def ground_grid(n: int, spacing: float, margin: float = 2.0) -> list[tuple[float, float]]:
+    """``n`` base positions ``(x, y)`` (m) on a square grid ``spacing`` apart, centred on the
+    origin, so that every robot stands on the ground plane (its collision box ends at
+    ±:data:`GROUND_HALF_WIDTH`; robots in a row along y left it from the 51st on).
+
+    Raises:
+        ValueError: the grid would reach within ``margin`` of the plane's edge.
+
+    Examples:
+        >>> ground_grid(4, 2.0)
+        [(-1.0, -1.0), (1.0, -1.0), (-1.0, 1.0), (1.0, 1.0)]
+    """
+    side = max(1, math.ceil(math.sqrt(n)))
+    half = (side - 1) / 2 * spacing
+    if half > GROUND_HALF_WIDTH - margin:
+        most = int(((GROUND_HALF_WIDTH - margin) / spacing * 2 + 1) ** 2)
+        raise ValueError(
+            f"{n} robots {spacing} m apart do not fit on the ground plane (±{GROUND_HALF_WIDTH:g} "
+            f"m): at most {most} at this spacing"
+        )
+    return [((k % side) * spacing - half, (k // side) * spacing - half) for k in range(n)]
 
 
 class BulletTaskEnv(TaskEnvBase):
@@ -148,7 +177,11 @@ class BulletTaskEnv(TaskEnvBase):
             with open(urdf, "w") as f:
                 f.write(self._urdf_text)
             n = self.batch_size[0]
-            self._bodies = [self._load_robot(urdf, k, self._spacing) for k in range(n)]
+            if self._friction is not None:
+                spots = ground_grid(n, self._spacing)
+            else:  # arms: a row along y, as they always stood
+                spots = [(0.0, k * self._spacing) for k in range(n)]
+            self._bodies = [self._load_robot(urdf, xy) for xy in spots]
         finally:
             shutil.rmtree(tmp, ignore_errors=True)
         self._payload_index = None
@@ -178,11 +211,11 @@ class BulletTaskEnv(TaskEnvBase):
         n = pb.getNumJoints(body, physicsClientId=cid)
         return [pb.getJointInfo(body, j, physicsClientId=cid)[12].decode() for j in range(n)]
 
-    def _load_robot(self, urdf: str, k: int, spacing: float) -> int:
+    def _load_robot(self, urdf: str, xy: tuple[float, float]) -> int:
         cid = self._client
         body = pb.loadURDF(
             urdf,
-            basePosition=[0.0, k * spacing, 0.0],
+            basePosition=[float(xy[0]), float(xy[1]), 0.0],
             useFixedBase=True,
             flags=pb.URDF_USE_INERTIA_FROM_FILE,
             physicsClientId=cid,
