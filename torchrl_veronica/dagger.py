@@ -246,7 +246,8 @@ class DaggerRelabeler:
             ``goal``, ``state``, ``trajectory_id``, ``time_index``, ``cost``) and stats
             ``relabeled`` (M), ``unconverged`` (not converged, or not finite), ``nonfinite``
             (solutions with NaN/Inf, always dropped), ``shift_median``/``shift_p90``
-            (covariate shift, when ``demo_states`` is given).
+            (covariate shift, when ``demo_states`` is given) and, for ``warm_start="best"``,
+            ``chosen_task``/``chosen_policy``/``chosen_demonstration`` (labels per warm start).
         """
         task, T = self.task, self.task.horizon
         if self.warm_start in ("demonstration", "best"):
@@ -273,6 +274,8 @@ class DaggerRelabeler:
         finite = torch.isfinite(x0).all(-1)
         x0, goal = x0[finite], goal[finite]
         s = self.solver
+        x0_s = x0.to(dtype=s.dtype, device=s.device)
+        x_goal = task.goal_state(goal.to(dtype=s.dtype, device=s.device))
         names = BEST_OF if self.warm_start == "best" else (self.warm_start,)
         sols = []
         for name in names:
@@ -281,13 +284,9 @@ class DaggerRelabeler:
                 u_init = self.continuation(policy, x0, goal)
             elif name == "demonstration":
                 u_init = demonstration_continuation(demo_actions, times)[finite.to(times.device)]
-            sols.append(
-                s.solve(
-                    x0.to(dtype=s.dtype, device=s.device),
-                    u_init=None if u_init is None else u_init.to(dtype=s.dtype, device=s.device),
-                    x_goal=task.goal_state(goal.to(dtype=s.dtype, device=s.device)),
-                )
-            )
+            if u_init is not None:
+                u_init = u_init.to(dtype=s.dtype, device=s.device)
+            sols.append(s.solve(x0_s, u_init=u_init, x_goal=x_goal))
         # a non-finite solution (its warm start's rollout diverged, so DDP returned it as it
         # was) is never a label; it counts as unconverged
         oks = [_finite_solution(sol) for sol in sols]
