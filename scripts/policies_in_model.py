@@ -20,9 +20,8 @@ from pathlib import Path
 import torch
 
 from torchrl_veronica import pipeline
-from torchrl_veronica.collectors import rollout, rollout_metrics
 from torchrl_veronica.config import load_config
-from torchrl_veronica.envs import TorchTaskEnv
+from torchrl_veronica.model_validation import model_rollout_summary
 
 
 def model_rollouts(run_dir: Path) -> dict[str, dict[str, float]]:
@@ -37,17 +36,7 @@ def model_rollouts(run_dir: Path) -> dict[str, dict[str, float]]:
     )
     out = {}
     for variant, policy in pipeline.load_policies(run_dir, cfg, task).items():
-        policy.eval()
-        env = TorchTaskEnv(task, batch_size=ev.num_initial_conditions)
-        m = rollout_metrics(task, rollout(env, policy, starts, task.horizon))
-        out[variant] = {
-            "cost_median": float(m["cost"].median()),
-            "cost_mean": float(m["cost"].mean()),
-            "task_error_mean": float(m["task_error"].mean()),
-        }
-        for flag in ("upright", "reached"):
-            if flag in m:
-                out[variant][f"{flag}_percent"] = 100.0 * float(m[flag].mean())
+        out[variant] = model_rollout_summary(task, policy, starts)
     return out
 
 

@@ -84,6 +84,40 @@ def test_select_last_runs_every_iteration_and_keeps_the_last_policy(tmp_path):
     assert any(not torch.equal(t, seen["none"][0][k]) for k, t in final["policy"].items())
 
 
+def test_select_validation_keeps_the_lowest_validation_mean_cost(tmp_path, monkeypatch):
+    """Scripted validation mean costs 3, 1, inf, 2 (Q_BC falling all along): the chain runs
+    all 4 iterations, keeps iteration 2's policy and stores every iteration's policy."""
+    scripted = iter([3.0, 1.0, float("inf"), 2.0])
+    seen_validation = []
+
+    def summary(task, policy, starts):
+        seen_validation.append((copy.deepcopy(policy.state_dict()), starts.batch_size[0]))
+        return {"cost_mean": next(scripted), "cost_median": 0.0, "task_error_mean": 0.0}
+
+    monkeypatch.setattr(pipeline, "model_rollout_summary", summary)
+    over = [o for o in OVERRIDES if not o.startswith(("loss.variants", "admm.max_iterations"))]
+    over += [
+        "loss.variants=[none]",
+        "admm.max_iterations=4",
+        "admm.select=validation",
+        "admm.validation_starts=7",
+    ]
+    seen = _scripted(tmp_path / "run", {"none": [4.0, 3.0, 2.0, 1.0]}, over)
+    final = torch.load(tmp_path / "run" / "checkpoints" / "none" / "final.pt", weights_only=False)
+    assert [h["validation_cost_mean"] for h in final["history"]] == [3.0, 1.0, float("inf"), 2.0]
+    assert final["best_iteration"] == 2
+    assert [n for _, n in seen_validation] == [7, 7, 7, 7]
+    for k, t in final["policy"].items():
+        assert torch.equal(t, seen["none"][1][k]), k
+        assert torch.equal(t, seen_validation[1][0][k]), k
+    assert sorted(final["iteration_policies"]) == [1, 2, 3, 4]
+    for p in range(4):
+        for k, t in final["iteration_policies"][p + 1].items():
+            assert torch.equal(t, seen["none"][p][k]), (p, k)
+    report = (tmp_path / "run" / "report.md").read_text()
+    assert "lowest mean cost in the torch model on 7 validation starts" in report
+
+
 def test_patience_stops_and_the_best_policy_is_kept(scripted_run):
     run_dir, seen = scripted_run
     none = torch.load(run_dir / "checkpoints" / "none" / "final.pt", weights_only=False)

@@ -222,7 +222,12 @@ class AdmmConfig:
         select: which policy a chain keeps: ``"q_bc"`` (the paper: the iteration of the lowest
             Q_BC, and ``patience`` stops the chain) or ``"last"`` (the last iteration's, the
             chain runs ``max_iterations``; for DAgger, whose aggregated data make Q_BC on the
-            ADMM demonstrations no measure of progress).
+            ADMM demonstrations no measure of progress) or ``"validation"`` (the chain runs
+            ``max_iterations`` and keeps the iteration whose policy, rolled out in the torch
+            model from ``validation_starts`` starts of the training distribution drawn with
+            their own seed, has the lowest mean task cost;
+            :mod:`~torchrl_veronica.model_validation`; beyond the paper).
+        validation_starts: number of those starts (read by ``select: validation`` only).
     """
 
     rho_x: float = 1.0
@@ -238,10 +243,11 @@ class AdmmConfig:
     relabel_noise: float = 0.0
     relabel_env: str = "model"
     select: str = "q_bc"
+    validation_starts: int = 256
 
 
 #: ``admm.select`` values (:class:`AdmmConfig`).
-ADMM_SELECT = ("q_bc", "last")
+ADMM_SELECT = ("q_bc", "last", "validation")
 
 
 @dataclass
@@ -604,6 +610,7 @@ def _validate(cfg: RecipeConfig) -> None:
     _count(a, "admm", "patience")
     for name in ("pl_steps", "pl_max_iterations", "relabel_states"):
         _count(a, "admm", name, low=0)
+    _count(a, "admm", "validation_starts")
     from .dagger import ROLLOUT_ENVS, WARM_STARTS
 
     _choice(a, "admm", "relabel_warm_start", WARM_STARTS)

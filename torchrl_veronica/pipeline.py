@@ -9,7 +9,10 @@
    update (eq. xr_update_main), dual update (eq. dual_updates), then primal TO (eq. admm_to,
    warm-started) for the next iteration, until Q_BC has not decreased for ``admm.patience``
    iterations or ``admm.max_iterations`` is reached. The policy of the best Q_BC is kept
-   (``admm.select: last``: the chain runs ``max_iterations`` and keeps the last policy).
+   (``admm.select: last``: the chain runs ``max_iterations`` and keeps the last policy;
+   ``validation``: it keeps the policy of the lowest mean cost in the torch model on validation
+   starts, :mod:`~torchrl_veronica.model_validation`). ``final.pt`` holds every iteration's
+   policy (``iteration_policies``) beside the kept one.
    The ``ppo`` method instead trains by interaction (:class:`~torchrl_veronica.ppo_baseline.
    PPOTrainer`, settings in ``ppo:``): no demonstrations, no ADMM.
 3. Every variant and the TO baseline (DDP with its gains) are evaluated in PyBullet under the
@@ -44,6 +47,7 @@ from ._utils import atomic_torch_save, atomic_write, seed_everything
 from .config import RecipeConfig, config_to_dict, dump_config, load_config
 from .keys import ACTION, OBSERVATION
 from .learner import DIAGNOSTICS, PolicyLearner, derive_seed
+from .model_validation import model_rollout_summary, validation_starts
 
 __all__ = [
     "LOSS_KEYS",
@@ -480,6 +484,11 @@ def _run_variant(
 
     if steps is not None:
         steps.lap()  # count the chain's own model steps from here
+    validation = (
+        validation_starts(task, cfg.admm.validation_starts, cfg.seed)
+        if cfg.admm.select == "validation"
+        else None
+    )
 
     def save(stage: str, started: float | None = None, **extra) -> None:
         _add_steps(chain, steps)
@@ -511,6 +520,9 @@ def _run_variant(
                 "demonstrations": int(train.batch_size[0]),
                 **{k: v for k, v in epochs[-1].items() if k in DIAGNOSTICS},
             }
+            if validation is not None:
+                summary = model_rollout_summary(task, policy, validation)
+                chain["pending"].update({f"validation_{k}": v for k, v in summary.items()})
             del buffer
             if cfg.admm.relabel_states and p < cfg.admm.max_iterations:
                 chain["relabeled"], stats = _relabel(
@@ -536,10 +548,13 @@ def _run_variant(
             }
             chain["history"].append(record)
             best = chain["best"]
-            if best is None or record["q_bc"] < best["q_bc"] or cfg.admm.select == "last":
+            score = _SELECT_SCORE[cfg.admm.select]
+            chain.setdefault("iteration_policies", {})[p] = copy.deepcopy(policy.state_dict())
+            if best is None or score(record) < score(best):
                 chain["best"] = {
                     "iteration": p,
                     "q_bc": record["q_bc"],
+                    **({"score": score(record)} if cfg.admm.select == "validation" else {}),
                     "policy": copy.deepcopy(policy.state_dict()),
                 }
                 chain["since_best"] = 0
@@ -549,6 +564,11 @@ def _run_variant(
                 f"{variant}: ADMM iteration {p}: Q_BC={record['q_bc']:.4e} "
                 f"primal={record.get('residual_primal', float('nan')):.3e} "
                 f"dual={record.get('residual_dual', float('nan')):.3e}"
+                + (
+                    f" validation mean cost={record['validation_cost_mean']:.4g}"
+                    if "validation_cost_mean" in record
+                    else ""
+                )
             )
             _record_time(run_dir, started, variant, str(p), "dual")
             stop = p >= cfg.admm.max_iterations or (
@@ -560,11 +580,21 @@ def _run_variant(
                     "policy": chain["best"]["policy"],
                     "best_iteration": chain["best"]["iteration"],
                     "history": chain["history"],
+                    "iteration_policies": chain["iteration_policies"],
                     **({"model_steps": chain["model_steps"]} if "model_steps" in chain else {}),
                 }
                 atomic_torch_save(final, final_path)
                 return final
             save("dual_done", iteration=p + 1)
+
+
+#: ``admm.select`` → the score of an iteration's record (lower is kept; ties keep the earlier
+#: iteration, except ``last``, whose score falls with the iteration).
+_SELECT_SCORE = {
+    "q_bc": lambda r: r["q_bc"],
+    "last": lambda r: -r["iteration"],
+    "validation": lambda r: r.get("validation_cost_mean", r.get("score")),
+}
 
 
 #: Names of the ADMM stages in ``timings.json``, by the chain stage that marks them finished.
@@ -835,6 +865,12 @@ def report_settings(cfg: RecipeConfig) -> dict:
                 else ""
             )
             + (", the last ADMM iteration's policy kept" if cfg.admm.select == "last" else "")
+            + (
+                f", the ADMM iteration of the lowest mean cost in the torch model on "
+                f"{cfg.admm.validation_starts} validation starts kept"
+                if cfg.admm.select == "validation"
+                else ""
+            )
         ),
         "evaluation starts": f"{ev.num_initial_conditions} held-out, seed {ev.seed}",
         "disturbances": (

@@ -1,0 +1,69 @@
+"""``admm.select: validation``: the closed-loop summary against a hand rollout and the starts'
+own seed (the chain's choice: ``tests/test_pipeline_admm_stop.py``)."""
+
+import pytest
+import torch
+from tensordict.nn import TensorDictModule
+
+import torchrl_veronica.pipeline as pipeline
+from torchrl_veronica.model_validation import model_rollout_summary, validation_starts
+from torchrl_veronica.tasks import make_task
+
+
+def _linear_policy(task, scale: float) -> TensorDictModule:
+    lin = torch.nn.Linear(task.obs_dim, task.control_dim).to(task.dtype)
+    with torch.no_grad():
+        lin.weight.copy_(scale * torch.linspace(-1, 1, lin.weight.numel()).view_as(lin.weight))
+        lin.bias.fill_(0.1)
+    return TensorDictModule(lin, ["observation"], ["action"])
+
+
+def test_summary_equals_a_hand_rollout_in_the_model():
+    """Σ_t stage_cost(x_t, clip(π(o_t))) + terminal cost, x_{t+1} = dynamics.step, by hand in
+    a Python loop over time, against the batched TorchTaskEnv summary; also the hopper's
+    upright / reached shares against its own tests on the hand final states."""
+    for name, options in (("kuka3_reach", {"horizon": 12}), ("hopper_hop", {"horizon": 6})):
+        task = make_task(name, **options)
+        starts = validation_starts(task, 5, seed=3)
+        policy = _linear_policy(task, 0.3)
+        x, g = starts.get("state"), starts.get("goal")
+        cost = torch.zeros(x.shape[0], dtype=x.dtype)
+        with torch.no_grad():
+            for _ in range(task.horizon):
+                u = policy.module(task.observation(x, g))
+                u = torch.minimum(torch.maximum(u, task.control_low), task.control_high)
+                cost = cost + task.stage_cost(x, u, g)
+                x = task.dynamics.step(x, u)
+            cost = cost + task.terminal_cost(x, g)
+        got = model_rollout_summary(task, policy, starts)
+        assert got["cost_mean"] == pytest.approx(float(cost.mean()), rel=1e-5)
+        assert got["cost_median"] == pytest.approx(float(cost.median()), rel=1e-5)
+        assert got["task_error_mean"] == pytest.approx(
+            float(task.task_error(x, g).mean()), rel=1e-5, abs=1e-9
+        )
+        if name == "hopper_hop":
+            assert got["upright_percent"] == pytest.approx(
+                100 * float(task.upright(x).double().mean())
+            )
+            assert got["reached_percent"] == pytest.approx(
+                100 * float(task.reached(x, g).double().mean())
+            )
+        else:
+            assert "upright_percent" not in got
+
+
+def test_validation_starts_are_their_own_draw():
+    task = make_task("kuka3_reach")
+    a, b = validation_starts(task, 8, seed=0), validation_starts(task, 8, seed=0)
+    assert torch.equal(a.get("state"), b.get("state"))
+    c = validation_starts(task, 8, seed=1)
+    assert not torch.equal(a.get("state"), c.get("state"))
+    train = task.sample(
+        8,
+        generator=torch.Generator().manual_seed(
+            pipeline.derive_seed(0, "train_initial_conditions")
+        ),
+    )
+    assert not torch.equal(a.get("state"), train.get("state"))
+    with pytest.raises(ValueError, match=r"admm.validation_starts must be >= 1, got 0"):
+        validation_starts(task, 0, seed=0)
