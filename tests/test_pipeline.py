@@ -502,3 +502,51 @@ def test_policies_in_model_script_matches_a_hand_rollout(reference_run):
         assert got[variant]["task_error_mean"] == pytest.approx(err, rel=1e-4, abs=1e-9)
         assert "upright_percent" not in got[variant]  # the cart-pole has no upright test
         assert "reached_percent" not in got[variant]
+
+
+def _script(name: str):
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(name, ROOT / "scripts" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_admm_iterations_script_reproduces_the_kept_policys_evaluation(reference_run):
+    """``scripts/admm_iterations.py``: one row per ADMM iteration; the row of the iteration the
+    run kept has the PyBullet undisturbed costs of the run's own evaluation (``evaluation.pt``),
+    and the rules pick by hand: Q_BC's minimum is ``best_iteration``."""
+    script = _script("admm_iterations")
+    table = script.iteration_table(reference_run)
+    ev = torch.load(reference_run / "evaluation.pt", weights_only=False)
+    assert sorted(table) == sorted(VARIANTS)
+    for v in VARIANTS:
+        final = torch.load(reference_run / "checkpoints" / v / "final.pt", weights_only=False)
+        rows = table[v]["iterations"]
+        assert [r["iteration"] for r in rows] == [1, 2]
+        assert [r["q_bc"] for r in rows] == [h["q_bc"] for h in final["history"]]
+        assert table[v]["selections"] == {"q_bc": final["best_iteration"], "last": 2}
+        kept = rows[final["best_iteration"] - 1]
+        cost = ev["rollouts"]["undisturbed"][v]["cost"]
+        assert kept["pybullet_cost_median"] == pytest.approx(float(cost.median()), rel=1e-9)
+        assert kept["pybullet_cost_mean"] == pytest.approx(float(cost.mean()), rel=1e-9)
+
+
+def test_admm_iterations_selections_by_hand():
+    script = _script("admm_iterations")
+    hist = [
+        {"iteration": 1, "q_bc": 3.0, "validation_cost_mean": 5.0},
+        {"iteration": 2, "q_bc": 1.0, "validation_cost_mean": 2.0},
+        {"iteration": 3, "q_bc": 2.0, "validation_cost_mean": 2.0},
+        {"iteration": 4, "q_bc": 0.5, "validation_cost_mean": 1.0},
+    ]
+    assert script.selections(hist) == {
+        "q_bc": 4,
+        "last": 4,
+        "validation@1": 1,
+        "validation@2": 2,
+        "validation@3": 2,
+        "validation": 4,
+    }
+    assert script.selections([*hist[:2], {"iteration": 3, "q_bc": 0.1}]) == {"q_bc": 3, "last": 3}

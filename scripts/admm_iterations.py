@@ -1,0 +1,134 @@
+"""Every ADMM iteration's policy of a run, in PyBullet and on the run's own selection records.
+
+A run's ``final.pt`` keeps the policy of every ADMM iteration (``iteration_policies``) beside the
+one its ``admm.select`` rule kept. This rolls each of them out, undisturbed, in PyBullet from
+the run's held-out starts (``evaluation.seed``) and prints per variant and iteration: Q_BC, the
+torch-model validation record (``admm.select: validation`` runs), the PyBullet median and mean
+cost, the shares ending upright and upright at the target (tasks with those tests), and which
+iteration each selection rule keeps: ``q_bc`` (lowest Q_BC), ``last``, ``validation`` (lowest
+validation mean cost) and, for validation runs, ``validation@K`` (the validation rule over the
+first K iterations: what a shorter chain would have kept). The rules are fixed beforehand; the
+PyBullet columns show what each choice gives, they do not choose. A multi-seed run is read
+seed folder by seed folder; ``--json OUT`` writes the table.
+
+    python scripts/admm_iterations.py runs/hopper [--variants stackelberg none] [--json t.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+from pathlib import Path
+
+import torch
+
+from torchrl_veronica import pipeline
+from torchrl_veronica.collectors import evaluate_policies
+from torchrl_veronica.config import load_config
+
+
+def selections(history: list[dict]) -> dict[str, int]:
+    """The iteration each rule keeps from a chain's ``history`` records (ties: the earlier)."""
+    its = [h["iteration"] for h in history]
+    out = {
+        "q_bc": min(history, key=lambda h: h["q_bc"])["iteration"],
+        "last": its[-1],
+    }
+    if all("validation_cost_mean" in h for h in history):
+        for k in range(1, len(history) + 1):
+            best = min(history[:k], key=lambda h: h["validation_cost_mean"])["iteration"]
+            out["validation" if k == len(history) else f"validation@{k}"] = best
+    return out
+
+
+def iteration_table(run_dir: Path, variants: list[str] | None = None) -> dict:
+    """``{variant: {"selections": {rule: iteration}, "iterations": [row, ...]}}``, one row per
+    ADMM iteration: ``iteration``, ``q_bc``, ``validation_*`` (when recorded) and the PyBullet
+    ``pybullet_cost_median``, ``pybullet_cost_mean`` [, ``pybullet_upright_percent``,
+    ``pybullet_reached_percent``]."""
+    cfg = load_config(run_dir / "config.yaml")
+    task = pipeline._make_task(cfg)
+    ev = cfg.evaluation
+    initial = task.sample(
+        ev.num_initial_conditions, generator=torch.Generator().manual_seed(ev.seed)
+    )
+    baseline = pipeline._load(run_dir / "checkpoints" / "baseline.pt")
+    out = {}
+    for variant in variants or [v for v in cfg.loss.variants if v != "ppo"]:
+        final = pipeline._load(run_dir / "checkpoints" / variant / "final.pt")
+        if "iteration_policies" not in final:
+            raise ValueError(
+                f"{run_dir}/checkpoints/{variant}/final.pt has no iteration_policies "
+                "(runs from before they were kept)"
+            )
+        policies = {}
+        for p, state in sorted(final["iteration_policies"].items()):
+            policy = pipeline.build_policy(cfg, task)
+            policy.load_state_dict(state)
+            policies[str(p)] = policy
+        # one condition, the run's noise seed: each policy's rollouts are those a report gives
+        one = dataclasses.replace(ev, conditions=("undisturbed",))
+        res = evaluate_policies(task, policies, initial, one, baseline=baseline)
+        rows = []
+        for h in final["history"]:
+            m = res["rollouts"]["undisturbed"].get(str(h["iteration"]))
+            row = {
+                k: v
+                for k, v in h.items()
+                if k == "iteration" or k == "q_bc" or k.startswith("validation_")
+            }
+            if m is not None:
+                row["pybullet_cost_median"] = float(m["cost"].median())
+                row["pybullet_cost_mean"] = float(m["cost"].mean())
+                for flag in ("upright", "reached"):
+                    if flag in m:
+                        row[f"pybullet_{flag}_percent"] = 100.0 * float(m[flag].mean())
+            rows.append(row)
+        out[variant] = {"selections": selections(final["history"]), "iterations": rows}
+    return out
+
+
+def _print(run: Path, table: dict) -> None:
+    print(f"{run}: every ADMM iteration's policy, undisturbed PyBullet on the held-out starts")
+    for variant, t in table.items():
+        kept = {}
+        for rule, p in t["selections"].items():
+            kept.setdefault(p, []).append(rule)
+        print(f"  {variant}")
+        for row in t["iterations"]:
+            cells = [f"it {row['iteration']}", f"Q_BC {row['q_bc']:.3g}"]
+            if "validation_cost_mean" in row:
+                cells.append(f"model val. mean {row['validation_cost_mean']:.3g}")
+                if "validation_upright_percent" in row:
+                    cells.append(f"up {row['validation_upright_percent']:.0f} %")
+            if "pybullet_cost_median" in row:
+                cells.append(
+                    f"PyBullet median {row['pybullet_cost_median']:.3g} "
+                    f"mean {row['pybullet_cost_mean']:.3g}"
+                )
+                for flag, name in (("upright", "upright"), ("reached", "at target")):
+                    if f"pybullet_{flag}_percent" in row:
+                        cells.append(f"{name} {row[f'pybullet_{flag}_percent']:.0f} %")
+            rules = kept.get(row["iteration"])
+            print("    " + ", ".join(cells) + (f"  <- {', '.join(rules)}" if rules else ""))
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("run_dir", type=Path)
+    ap.add_argument("--variants", nargs="*", default=None)
+    ap.add_argument("--json", type=Path, default=None)
+    args = ap.parse_args(argv)
+    torch.set_num_threads(1)
+    seeds = sorted(args.run_dir.glob("seed[0-9]*"))
+    tables = {}
+    for run in seeds or [args.run_dir]:
+        tables[str(run)] = iteration_table(run, args.variants)
+        _print(run, tables[str(run)])
+    if args.json is not None:
+        args.json.write_text(json.dumps(tables, indent=1))
+
+
+if __name__ == "__main__":
+    main()
