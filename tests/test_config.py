@@ -217,6 +217,10 @@ BAD_VALUES = [
         "teacher.chunk_size=0",
         "teacher.chunk_size must be null (one batch) or a batch size >= 1, got 0",
     ),
+    (
+        "teacher.max_batch=0",
+        "teacher.max_batch must be null (every active problem) or a number of problems >= 1, got 0",
+    ),
     ("admm.rho_x=0", "admm.rho_x must be a finite number > 0, got 0.0"),
     ("admm.rho_u=.inf", "admm.rho_u must be a finite number > 0, got inf"),
     ("admm.pl_lr=-0.01", "admm.pl_lr must be a finite number > 0, got -0.01"),

@@ -171,6 +171,11 @@ class TeacherConfig:
             teacher solves its TO problems and its PL problems (``ADMMTeacher(chunk_size=)``):
             bounds the memory of large N (kuka7 at T = 200 peaked at about 5 GB for a batch of
             4096); with ``neighbour_seeds`` each chunk solves its own seeds.
+        max_batch: ``null`` or ``BoxDDP(max_batch=)``: at most this many problems of a solve
+            iterate at once, a finished problem's place going to the next waiting one
+            (continuous batching). It bounds the memory as ``chunk_size`` does for the TO
+            solves, but the whole set pays one straggler tail instead of one per chunk; the
+            solutions are those of the unbatched solve.
     """
 
     max_iterations: int = 100
@@ -187,6 +192,7 @@ class TeacherConfig:
     neighbour_seeds: int = 0
     neighbour_candidates: int = 4
     chunk_size: int | None = None
+    max_batch: int | None = None
 
 
 @dataclass
@@ -585,6 +591,13 @@ def _validate(cfg: RecipeConfig) -> None:
             "teacher.chunk_size",
             "must be null (one batch) or a batch size >= 1",
             te.chunk_size,
+        )
+    if te.max_batch is not None:
+        _check(
+            te.max_batch >= 1,
+            "teacher.max_batch",
+            "must be null (every active problem) or a number of problems >= 1",
+            te.max_batch,
         )
     if te.ray_address is not None:
         _check(

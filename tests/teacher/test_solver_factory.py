@@ -42,6 +42,29 @@ def test_make_solver_solves_as_a_hand_built_box_ddp():
     )
 
 
+def test_max_batch_reaches_the_box_ddp():
+    """``teacher.max_batch``: the solver iterates at most that many problems at once, with the
+    final costs of the one-batch solve (float32 dynamics: batch-size-dependent round-off moves
+    the controls by up to ~1e-3 and the costs by ~1e-6 relative, even between two batch sizes
+    of the plain solver; the exact equality is checked in float64 in test_box_ddp_max_batch)."""
+    task = make_task("kuka3_reach", horizon=10)
+    init = task.sample(5, generator=torch.Generator().manual_seed(1))
+    x0, goal = init["state"], task.goal_state(init["goal"])
+    assert make_solver(task, TeacherConfig()).max_batch is None
+    solver = make_solver(task, TeacherConfig(max_batch=2, max_iterations=6, tolerance=1e-9))
+    assert solver.max_batch == 2
+    sizes = []
+    lin = task.dynamics.linearize
+    task.dynamics.linearize = lambda x, u: (sizes.append(x.shape[0]), lin(x, u))[1]
+    try:
+        got = solver.solve(x0, x_goal=goal)
+    finally:
+        del task.dynamics.linearize
+    assert max(sizes) == 2 and sum(sizes) == int(got["iterations"].sum())
+    ref = make_solver(task, TeacherConfig(max_iterations=6, tolerance=1e-9)).solve(x0, x_goal=goal)
+    torch.testing.assert_close(got["cost"], ref["cost"], rtol=1e-5, atol=0)
+
+
 def _imported_modules(path: pathlib.Path) -> set[str]:
     """Absolute names of the torchrl_veronica modules ``path`` imports (lazy imports included)."""
     package = ["torchrl_veronica", *path.parent.relative_to(ROOT).parts]

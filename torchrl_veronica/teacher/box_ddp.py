@@ -83,6 +83,13 @@ class BoxDDP:
             the cost by less than ``2·|expected|`` are accepted while gaps remain, and a problem
             converges only once it is feasible. ``False`` (default): every start is a rollout
             of the controls (single shooting), as before.
+        max_batch: at most this many problems take a DDP iteration at once (``None``: all
+            active ones). The others wait, and a problem that converges or stops hands its
+            place to the next waiting one (continuous batching, in index order): the
+            per-iteration memory (linearization, backward pass, line search) is that of
+            ``max_batch`` problems, yet the whole set pays one straggler tail, not one per
+            chunk as solving it in chunks of ``max_batch`` does. Each problem's iterates are
+            those of the unbatched solve (the problems are independent).
         warm_start: optional initial guess ``warm_start(x0 [B, nx], x_goal [B, nx] or None) →
             U [B, T, nu]`` used when ``solve`` gets no ``u_init`` (e.g. a task's swing-up
             heuristic, or gravity compensation plus PD towards the goal); it only seeds the
@@ -124,6 +131,7 @@ class BoxDDP:
         box_gains: str = "after_full_step",
         multiple_shooting: bool = False,
         backward_dtype: torch.dtype | None = None,
+        max_batch: int | None = None,
         warm_start: Callable[[torch.Tensor, torch.Tensor | None], torch.Tensor] | None = None,
     ) -> None:
         low, high, self._ref = check_dynamics(dynamics, control_low, control_high)
@@ -178,6 +186,11 @@ class BoxDDP:
                     f"{type(dynamics).__name__} has none"
                 )
         self.backward_dtype = backward_dtype
+        if max_batch is not None and (
+            isinstance(max_batch, bool) or not isinstance(max_batch, int) or max_batch < 1
+        ):
+            raise ValueError(f"max_batch must be an int >= 1 or None, got {max_batch!r}")
+        self.max_batch = max_batch
         self._dynamics_copy = None
         if warm_start is not None and not callable(warm_start):
             raise ValueError(
@@ -484,8 +497,11 @@ class BoxDDP:
         boxed = torch.full((B,), self.box_gains == "always", dtype=torch.bool, device=self.device)
         converged = torch.zeros(B, dtype=torch.bool, device=self.device)
         iterations = torch.zeros(B, dtype=torch.long, device=self.device)
-        for _ in range(self.max_iterations):
-            idx = active.nonzero().squeeze(-1)
+        while True:
+            # every unfinished problem below max_iterations, or the first max_batch of them
+            idx = (active & (iterations < self.max_iterations)).nonzero().squeeze(-1)
+            if self.max_batch is not None:
+                idx = idx[: self.max_batch]
             if idx.numel() == 0:
                 break
             iterations[idx] += 1

@@ -28,6 +28,7 @@ class SolverSettings(Protocol):
     # optional (default "local"): "ray" shards every solve over num_workers Ray workers
     # backend: str; num_workers: int; ray_address: str | None
     multiple_shooting: bool  # optional: False when absent
+    max_batch: int | None  # optional: None when absent
     # optional (default 0: off): neighbour_seeds: int; neighbour_candidates: int (default 4)
 
 
@@ -37,8 +38,8 @@ def make_solver(task, settings: SolverSettings) -> BoxDDP | ShardedSolver | Neig
     Args:
         task: a ``Task`` (``tasks.make_task``).
         settings: ``max_iterations``, ``tolerance``, ``mu_init``, ``regularization``,
-            ``box_gains``, ``multiple_shooting`` (passed to :class:`BoxDDP`; the latter False
-            when absent) and ``warm_start``: seed solves without ``u_init`` with the task's
+            ``box_gains``, ``multiple_shooting``, ``max_batch`` (passed to :class:`BoxDDP`; the
+            last two False / None when absent) and ``warm_start``: seed solves without ``u_init`` with the task's
             ``initial_actions`` heuristic when it has one; optionally ``backend`` (``"ray"``:
             the box-DDP wrapped in a :class:`ShardedSolver` with ``num_workers`` and
             ``ray_address``; default ``"local"``) and ``neighbour_seeds`` (``> 0``: that
@@ -68,6 +69,7 @@ def make_solver(task, settings: SolverSettings) -> BoxDDP | ShardedSolver | Neig
         regularization=settings.regularization,
         box_gains=settings.box_gains,
         multiple_shooting=getattr(settings, "multiple_shooting", False),
+        max_batch=getattr(settings, "max_batch", None),
         warm_start=warm,
     )
     solver = ddp
