@@ -39,10 +39,11 @@ def make_solver(task, settings: SolverSettings) -> BoxDDP | ShardedSolver | Neig
         task: a ``Task`` (``tasks.make_task``).
         settings: ``max_iterations``, ``tolerance``, ``mu_init``, ``regularization``,
             ``box_gains``, ``multiple_shooting``, ``max_batch`` (passed to :class:`BoxDDP`; the
-            last two False / None when absent) and ``warm_start``: seed solves without ``u_init`` with the task's
-            ``initial_actions`` heuristic when it has one; optionally ``backend`` (``"ray"``:
-            the box-DDP wrapped in a :class:`ShardedSolver` with ``num_workers`` and
-            ``ray_address``; default ``"local"``) and ``neighbour_seeds`` (``> 0``: that
+            last two False / None when absent) and ``warm_start``: seed solves without
+            ``u_init`` with the task's ``initial_actions`` heuristic when it has one;
+            optionally ``backend`` (``"ray"``: the box-DDP wrapped in a
+            :class:`ShardedSolver` with ``num_workers`` and ``ray_address``; default
+            ``"local"``) and ``neighbour_seeds`` (``> 0``: that
             solver wrapped in a :class:`NeighbourWarmStart` with ``neighbour_candidates``;
             default 0).
 
