@@ -213,3 +213,56 @@ def test_unstable_factor_reaches_report_and_plot_cap(scripted_run, tmp_path, mon
         assert max(baseline) == pytest.approx(4.0)
         assert [max(v) for v in variants] == pytest.approx([12.0, 12.0])
         assert all(min(v) == pytest.approx(1.0) for v in variants)
+
+
+def test_a_shorter_chain_is_the_first_iterations_of_a_longer_one(tmp_path):
+    """``--share-from`` a run whose chains ran more ADMM iterations (``select: validation``,
+    otherwise the same settings): the K-iteration chain is derived from its first K
+    iterations, equal to training it (policy, history, choice), without training."""
+    over = [o for o in OVERRIDES if not o.startswith(("loss.variants", "admm.max_iterations"))]
+    over += ["loss.variants=[none]", "admm.select=validation", "admm.validation_starts=4"]
+    long_run, derived, trained = tmp_path / "long", tmp_path / "derived", tmp_path / "trained"
+    pipeline.run_recipe(RECIPE, run_dir=long_run, overrides=[*over, "admm.max_iterations=3"])
+    pipeline.run_recipe(RECIPE, run_dir=trained, overrides=[*over, "admm.max_iterations=2"])
+    calls = []
+    real = pipeline.PolicyLearner.fit
+    mp = pytest.MonkeyPatch()
+    mp.setattr(
+        pipeline.PolicyLearner, "fit", lambda self, *a, **k: calls.append(1) or real(self, *a, **k)
+    )
+    try:
+        pipeline.run_recipe(
+            RECIPE,
+            run_dir=derived,
+            overrides=[*over, "admm.max_iterations=2"],
+            share_from=[long_run],
+        )
+    finally:
+        mp.undo()
+    assert calls == []  # nothing trained
+    got, ref = (
+        torch.load(d / "checkpoints" / "none" / "final.pt", weights_only=False)
+        for d in (derived, trained)
+    )
+    assert got["derived_from"]["max_iterations"] == 3
+    assert got["best_iteration"] == ref["best_iteration"]
+    assert got["history"] == ref["history"]
+    assert sorted(got["iteration_policies"]) == [1, 2]
+    for k, t in ref["policy"].items():
+        assert torch.equal(got["policy"][k], t), k
+    for p in (1, 2):
+        for k, t in ref["iteration_policies"][p].items():
+            assert torch.equal(got["iteration_policies"][p][k], t), (p, k)
+
+
+def test_shorter_chains_are_derived_only_without_early_stopping(tmp_path):
+    mine = {"seed": 0, "admm": {"max_iterations": 2, "select": "q_bc"}}
+    theirs = {"seed": 0, "admm": {"max_iterations": 3, "select": "q_bc"}}
+    donor = tmp_path / "final.pt"
+    torch.save({"history": [], "iteration_policies": {}}, donor)
+    assert not pipeline._shorter_chain(mine, theirs, donor, tmp_path / "out.pt")  # patience
+    mine["admm"]["select"] = theirs["admm"]["select"] = "last"
+    assert not pipeline._shorter_chain(mine, theirs, donor, tmp_path / "out.pt")  # no records
+    theirs["seed"] = 1
+    assert not pipeline._shorter_chain(mine, theirs, donor, tmp_path / "out.pt")
+    assert not (tmp_path / "out.pt").exists()

@@ -413,9 +413,17 @@ def adopt_stages(
             continue
         for stage, settings in mine.items():
             files = _stage_files(stage)
-            if settings is None or stage in adopted or theirs.get(stage) != settings:
+            if settings is None or stage in adopted:
                 continue
             if all((run_dir / f).exists() for f in files):
+                continue
+            if theirs.get(stage) != settings:
+                if _shorter_chain(
+                    settings, theirs.get(stage), donor / files[0], run_dir / files[0]
+                ):
+                    adopted[stage] = (
+                        f"{donor} (its first {settings['admm']['max_iterations']} ADMM iterations)"
+                    )
                 continue
             if not all((donor / f).exists() for f in files):
                 continue
@@ -426,6 +434,49 @@ def adopt_stages(
     if adopted:
         _log(f"reused from earlier runs: {adopted}")
     return adopted
+
+
+#: ``admm.select`` rules whose chains run every iteration (no early stop), so that the first K
+#: iterations of a longer chain are the K-iteration chain.
+_PREFIX_SELECT = ("last", "validation")
+
+
+def _shorter_chain(mine: dict, theirs: dict | None, donor_final: Path, final: Path) -> bool:
+    """Write ``final`` as the first ``K = mine.admm.max_iterations`` iterations of a donor chain
+    whose settings differ only in a larger ``max_iterations`` (``select`` ``last`` or
+    ``validation``): every stage re-seeds from ``(seed, variant, iteration, stage)`` and
+    ``max_iterations`` only decides whether the last iteration relabels (DAgger) and when the
+    chain stops, so iterations 1..K are those of a K-iteration run. The kept policy is the
+    rule's choice over those K records. Returns whether it wrote ``final``."""
+    if theirs is None or mine["admm"]["select"] not in _PREFIX_SELECT:
+        return False
+    k, m = mine["admm"]["max_iterations"], theirs["admm"]["max_iterations"]
+    if m <= k or not donor_final.is_file():
+        return False
+    strip = {**mine, "admm": {**mine["admm"], "max_iterations": None}}
+    if {**theirs, "admm": {**theirs["admm"], "max_iterations": None}} != strip:
+        return False
+    donor = _load(donor_final)
+    policies = donor.get("iteration_policies", {})
+    history = [dict(h) for h in donor["history"][:k]]
+    if len(history) < k or any(p not in policies for p in range(1, k + 1)):
+        return False
+    # a K-iteration chain does not relabel after its last policy update
+    history[-1] = {key: v for key, v in history[-1].items() if not key.startswith("relabel_")}
+    score = _SELECT_SCORE[mine["admm"]["select"]]
+    best = min(history, key=score)["iteration"]
+    final.parent.mkdir(parents=True, exist_ok=True)
+    atomic_torch_save(
+        {
+            "policy": policies[best],
+            "best_iteration": best,
+            "history": history,
+            "iteration_policies": {p: policies[p] for p in range(1, k + 1)},
+            "derived_from": {"run": str(donor_final.parents[2]), "max_iterations": m},
+        },
+        final,
+    )
+    return True
 
 
 def converged_demonstrations(cfg: RecipeConfig, teacher) -> tuple[TensorDict, int]:
