@@ -253,6 +253,15 @@ def test_a_shorter_chain_is_the_first_iterations_of_a_longer_one(tmp_path):
     for p in (1, 2):
         for k, t in ref["iteration_policies"][p].items():
             assert torch.equal(got["iteration_policies"][p][k], t), (p, k)
+    # a longer chain stopped after >= K iterations serves through its chain.pt
+    (long_run / "checkpoints" / "none" / "final.pt").unlink()
+    stopped = tmp_path / "from_stopped"
+    pipeline.adopt_stages(pipeline.load_config(derived / "config.yaml"), stopped, [long_run])
+    again = torch.load(stopped / "checkpoints" / "none" / "final.pt", weights_only=False)
+    assert again["derived_from"]["file"] == "chain.pt"
+    assert again["history"] == ref["history"]
+    for k, t in ref["policy"].items():
+        assert torch.equal(again["policy"][k], t), k
 
 
 def test_shorter_chains_are_derived_only_without_early_stopping(tmp_path):

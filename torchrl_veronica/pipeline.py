@@ -443,20 +443,22 @@ _PREFIX_SELECT = ("last", "validation")
 
 def _shorter_chain(mine: dict, theirs: dict | None, donor_final: Path, final: Path) -> bool:
     """Write ``final`` as the first ``K = mine.admm.max_iterations`` iterations of a donor chain
-    whose settings differ only in a larger ``max_iterations`` (``select`` ``last`` or
-    ``validation``): every stage re-seeds from ``(seed, variant, iteration, stage)`` and
-    ``max_iterations`` only decides whether the last iteration relabels (DAgger) and when the
-    chain stops, so iterations 1..K are those of a K-iteration run. The kept policy is the
-    rule's choice over those K records. Returns whether it wrote ``final``."""
+    (finished, or stopped after at least K iterations: its ``chain.pt``) whose settings differ
+    only in a larger ``max_iterations`` (``select`` ``last`` or ``validation``): every stage
+    re-seeds from ``(seed, variant, iteration, stage)`` and ``max_iterations`` only decides
+    whether the last iteration relabels (DAgger) and when the chain stops, so iterations 1..K
+    are those of a K-iteration run. The kept policy is the rule's choice over those K records.
+    Returns whether it wrote ``final``."""
     if theirs is None or mine["admm"]["select"] not in _PREFIX_SELECT:
         return False
     k, m = mine["admm"]["max_iterations"], theirs["admm"]["max_iterations"]
-    if m <= k or not donor_final.is_file():
+    source = donor_final if donor_final.is_file() else donor_final.with_name("chain.pt")
+    if m <= k or not source.is_file():  # a stopped chain (chain.pt) serves as far as it ran
         return False
     strip = {**mine, "admm": {**mine["admm"], "max_iterations": None}}
     if {**theirs, "admm": {**theirs["admm"], "max_iterations": None}} != strip:
         return False
-    donor = _load(donor_final)
+    donor = _load(source)
     policies = donor.get("iteration_policies", {})
     history = [dict(h) for h in donor["history"][:k]]
     if len(history) < k or any(p not in policies for p in range(1, k + 1)):
@@ -472,7 +474,11 @@ def _shorter_chain(mine: dict, theirs: dict | None, donor_final: Path, final: Pa
             "best_iteration": best,
             "history": history,
             "iteration_policies": {p: policies[p] for p in range(1, k + 1)},
-            "derived_from": {"run": str(donor_final.parents[2]), "max_iterations": m},
+            "derived_from": {
+                "run": str(source.parents[2]),
+                "file": source.name,
+                "max_iterations": m,
+            },
         },
         final,
     )
