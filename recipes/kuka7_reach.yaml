@@ -19,6 +19,8 @@ teacher:
   max_iterations: 100
   tolerance: 1.0e-6
   warm_start: true        # computed-torque PD warm start: ~3.5 DDP iterations on kuka7
+  max_batch: 4096         # at most 4096 of the 25000 problems iterate at once (~5 GB; one batch
+                          # of all would need ~30 GB), one straggler tail for the whole set
 admm:
   rho_x: 10.0
   rho_u: 1.0
