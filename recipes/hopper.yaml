@@ -16,8 +16,11 @@
 # this unstable manoeuvre): after each policy update 2 states per trajectory that the policy
 # visits in the torch model (before it falls) are re-solved by the DDP from the task's designed
 # hop and added to the data (warm started from the policy's own continuation, the expert settles
-# into the policy's standing still); the last ADMM iteration's policy is kept (Q_BC on the ADMM
-# demonstrations is no measure of progress once the data grow). R = 1e-2 (the task's default,
+# into the policy's standing still); the ADMM iteration whose policy, rolled out in the torch
+# model from 256 validation starts of the training distribution (their own seed, not the
+# evaluation's), has the lowest mean cost is kept (Q_BC on the ADMM demonstrations is no measure
+# of progress once the data grow, and the last iteration's policy fell on 16-20 % of the starts
+# in two seeds of three: docs/reproduction.md section 11, session 5). R = 1e-2 (the task's default,
 # written out so that runs of this recipe share stages): with R = 1e-4 the DDP's hops are
 # knife-edge (docs/reproduction.md section 11).
 # The TO baseline is the DDP solution of every held-out start, its controls replayed open loop in
@@ -39,7 +42,8 @@ admm:
   patience: 1
   relabel_states: 2
   relabel_warm_start: task
-  select: last
+  select: validation
+  validation_starts: 256
 policy:
   kind: mlp
   hidden: [64, 64, 64]
