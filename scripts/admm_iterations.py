@@ -29,15 +29,13 @@ from torchrl_veronica.config import load_config
 
 
 def selections(history: list[dict]) -> dict[str, int]:
-    """The iteration each rule keeps from a chain's ``history`` records (ties: the earlier)."""
-    its = [h["iteration"] for h in history]
-    out = {
-        "q_bc": min(history, key=lambda h: h["q_bc"])["iteration"],
-        "last": its[-1],
-    }
+    """The iteration each rule of the pipeline keeps from a chain's ``history`` records (ties:
+    the earlier), ``validation@K`` over the first K records."""
+    score = pipeline._SELECT_SCORE
+    out = {rule: min(history, key=score[rule])["iteration"] for rule in ("q_bc", "last")}
     if all("validation_cost_mean" in h for h in history):
         for k in range(1, len(history) + 1):
-            best = min(history[:k], key=lambda h: h["validation_cost_mean"])["iteration"]
+            best = min(history[:k], key=score["validation"])["iteration"]
             out["validation" if k == len(history) else f"validation@{k}"] = best
     return out
 
@@ -54,7 +52,7 @@ def iteration_table(run_dir: Path, variants: list[str] | None = None) -> dict:
         ev.num_initial_conditions, generator=torch.Generator().manual_seed(ev.seed)
     )
     baseline = pipeline._load(run_dir / "checkpoints" / "baseline.pt")
-    out = {}
+    finals, policies = {}, {}
     for variant in variants or [v for v in cfg.loss.variants if v != "ppo"]:
         final = pipeline._load(run_dir / "checkpoints" / variant / "final.pt")
         if "iteration_policies" not in final:
@@ -62,17 +60,19 @@ def iteration_table(run_dir: Path, variants: list[str] | None = None) -> dict:
                 f"{run_dir}/checkpoints/{variant}/final.pt has no iteration_policies "
                 "(runs from before they were kept)"
             )
-        policies = {}
+        finals[variant] = final
         for p, state in sorted(final["iteration_policies"].items()):
             policy = pipeline.build_policy(cfg, task)
             policy.load_state_dict(state)
-            policies[str(p)] = policy
-        # one condition, the run's noise seed: each policy's rollouts are those a report gives
-        one = dataclasses.replace(ev, conditions=("undisturbed",))
-        res = evaluate_policies(task, policies, initial, one, baseline=baseline)
+            policies[f"{variant}/{p}"] = policy
+    # one condition with the run's noise seed, every policy in one call (one baseline replay)
+    one = dataclasses.replace(ev, conditions=("undisturbed",))
+    res = evaluate_policies(task, policies, initial, one, baseline=baseline)["rollouts"]
+    out = {}
+    for variant, final in finals.items():
         rows = []
         for h in final["history"]:
-            m = res["rollouts"]["undisturbed"].get(str(h["iteration"]))
+            m = res["undisturbed"].get(f"{variant}/{h['iteration']}")
             row = {
                 k: v
                 for k, v in h.items()

@@ -274,4 +274,8 @@ def test_shorter_chains_are_derived_only_without_early_stopping(tmp_path):
     assert not pipeline._shorter_chain(mine, theirs, donor, tmp_path / "out.pt")  # no records
     theirs["seed"] = 1
     assert not pipeline._shorter_chain(mine, theirs, donor, tmp_path / "out.pt")
+    # the first-solve and baseline stages have no ADMM selection: never derived, no error
+    first = {"seed": 0, "admm": {"rho_x": 1.0, "rho_u": 1.0}}
+    assert not pipeline._shorter_chain(first, {**first, "seed": 1}, donor, tmp_path / "out.pt")
+    assert not pipeline._shorter_chain({"task": {}}, {"task": {"x": 1}}, donor, tmp_path / "o.pt")
     assert not (tmp_path / "out.pt").exists()

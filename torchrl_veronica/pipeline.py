@@ -418,7 +418,7 @@ def adopt_stages(
             if all((run_dir / f).exists() for f in files):
                 continue
             if theirs.get(stage) != settings:
-                if _shorter_chain(
+                if stage.startswith("variant/") and _shorter_chain(
                     settings, theirs.get(stage), donor / files[0], run_dir / files[0]
                 ):
                     adopted[stage] = (
@@ -449,7 +449,7 @@ def _shorter_chain(mine: dict, theirs: dict | None, donor_final: Path, final: Pa
     whether the last iteration relabels (DAgger) and when the chain stops, so iterations 1..K
     are those of a K-iteration run. The kept policy is the rule's choice over those K records.
     Returns whether it wrote ``final``."""
-    if theirs is None or mine["admm"]["select"] not in _PREFIX_SELECT:
+    if theirs is None or mine.get("admm", {}).get("select") not in _PREFIX_SELECT:
         return False
     k, m = mine["admm"]["max_iterations"], theirs["admm"]["max_iterations"]
     source = donor_final if donor_final.is_file() else donor_final.with_name("chain.pt")
@@ -606,13 +606,12 @@ def _run_variant(
             chain["history"].append(record)
             best = chain["best"]
             score = _SELECT_SCORE[cfg.admm.select]
-            chain.setdefault("iteration_policies", {})[p] = copy.deepcopy(policy.state_dict())
+            snapshot = copy.deepcopy(policy.state_dict())  # one copy, shared by both entries
+            chain.setdefault("iteration_policies", {})[p] = snapshot
             if best is None or score(record) < score(best):
                 chain["best"] = {
-                    "iteration": p,
-                    "q_bc": record["q_bc"],
-                    **({"score": score(record)} if cfg.admm.select == "validation" else {}),
-                    "policy": copy.deepcopy(policy.state_dict()),
+                    **{k: record[k] for k in _SCORED_KEYS if k in record},
+                    "policy": snapshot,
                 }
                 chain["since_best"] = 0
             else:
@@ -650,8 +649,10 @@ def _run_variant(
 _SELECT_SCORE = {
     "q_bc": lambda r: r["q_bc"],
     "last": lambda r: -r["iteration"],
-    "validation": lambda r: r.get("validation_cost_mean", r.get("score")),
+    "validation": lambda r: r["validation_cost_mean"],
 }
+#: the record entries a chain's ``best`` keeps, so that every rule can score it
+_SCORED_KEYS = ("iteration", "q_bc", "validation_cost_mean")
 
 
 #: Names of the ADMM stages in ``timings.json``, by the chain stage that marks them finished.
