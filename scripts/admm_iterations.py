@@ -76,7 +76,7 @@ def iteration_table(run_dir: Path, variants: list[str] | None = None) -> dict:
             row = {
                 k: v
                 for k, v in h.items()
-                if k == "iteration" or k == "q_bc" or k.startswith("validation_")
+                if k in ("iteration", "q_bc") or k.startswith(("validation_", "model_validation_"))
             }
             if m is not None:
                 row["pybullet_cost_median"] = float(m["cost"].median())
@@ -98,10 +98,15 @@ def _print(run: Path, table: dict) -> None:
         print(f"  {variant}")
         for row in t["iterations"]:
             cells = [f"it {row['iteration']}", f"Q_BC {row['q_bc']:.3g}"]
-            if "validation_cost_mean" in row:
-                cells.append(f"model val. mean {row['validation_cost_mean']:.3g}")
-                if "validation_upright_percent" in row:
-                    cells.append(f"up {row['validation_upright_percent']:.0f} %")
+            # validation_* ran where admm.validation_env said; with PyBullet, the model's beside
+            views = [("model_validation_", "model val."), ("validation_", "PyBullet val.")]
+            if "model_validation_cost_mean" not in row:
+                views = [("validation_", "model val.")]
+            for prefix, name in views:
+                if f"{prefix}cost_mean" in row:
+                    cells.append(f"{name} mean {row[f'{prefix}cost_mean']:.3g}")
+                    if f"{prefix}upright_percent" in row:
+                        cells.append(f"up {row[f'{prefix}upright_percent']:.0f} %")
             if "pybullet_cost_median" in row:
                 cells.append(
                     f"PyBullet median {row['pybullet_cost_median']:.3g} "

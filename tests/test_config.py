@@ -240,6 +240,10 @@ BAD_VALUES = [
     ("admm.relabel_noise=-0.1", "admm.relabel_noise must be a finite number >= 0, got -0.1"),
     ("admm.select=best", "admm.select must be 'q_bc', 'last' or 'validation', got 'best'"),
     ("admm.validation_starts=0", "admm.validation_starts must be >= 1, got 0"),
+    (
+        "admm.validation_env=mujoco",
+        "admm.validation_env must be 'model' or 'pybullet', got 'mujoco'",
+    ),
     ("policy.kind=transformer", "policy.kind must be 'mlp' or 'residual_mlp', got 'transformer'"),
     ("policy.hidden=[8, 0]", "policy.hidden[1] must be a layer size >= 1, got 0"),
     (

@@ -6,7 +6,11 @@ import torch
 from tensordict.nn import TensorDictModule
 
 import torchrl_veronica.pipeline as pipeline
-from torchrl_veronica.model_validation import model_rollout_summary, validation_starts
+from torchrl_veronica.model_validation import (
+    model_rollout_summary,
+    rollout_summary,
+    validation_starts,
+)
 from torchrl_veronica.tasks import make_task
 
 
@@ -67,3 +71,24 @@ def test_validation_starts_are_their_own_draw():
     assert not torch.equal(a.get("state"), train.get("state"))
     with pytest.raises(ValueError, match=r"admm.validation_starts must be >= 1, got 0"):
         validation_starts(task, 0, seed=0)
+
+
+def test_pybullet_summary_agrees_with_the_model_on_the_arm():
+    """``where="pybullet"`` rolls out in PyBullet: on kuka3 (no contacts, the torch model
+    verified against PyBullet's dynamics) its summary agrees with the model's to the
+    model-vs-PyBullet tolerance, and it is not the model's own number (another simulator)."""
+    task = make_task("kuka3_reach", horizon=20)
+    starts = validation_starts(task, 4, seed=5)
+    policy = _linear_policy(task, 0.3)
+    model = rollout_summary(task, policy, starts, where="model")
+    bullet = rollout_summary(task, policy, starts, where="pybullet")
+    assert bullet["cost_mean"] == pytest.approx(model["cost_mean"], rel=1e-5)
+    assert bullet["task_error_mean"] == pytest.approx(model["task_error_mean"], rel=1e-4, abs=1e-6)
+    assert bullet["cost_mean"] != model["cost_mean"]
+
+
+def test_unknown_validation_env_is_refused():
+    task = make_task("kuka3_reach", horizon=4)
+    starts = validation_starts(task, 2, seed=0)
+    with pytest.raises(ValueError, match=r"admm.validation_env must be one of .*got 'mujoco'"):
+        rollout_summary(task, _linear_policy(task, 0.1), starts, where="mujoco")

@@ -90,11 +90,12 @@ def test_select_validation_keeps_the_lowest_validation_mean_cost(tmp_path, monke
     scripted = iter([3.0, 1.0, float("inf"), 2.0])
     seen_validation = []
 
-    def summary(task, policy, starts):
+    def summary(task, policy, starts, where="model"):
+        assert where == "model"
         seen_validation.append((copy.deepcopy(policy.state_dict()), starts.batch_size[0]))
         return {"cost_mean": next(scripted), "cost_median": 0.0, "task_error_mean": 0.0}
 
-    monkeypatch.setattr(pipeline, "model_rollout_summary", summary)
+    monkeypatch.setattr(pipeline, "rollout_summary", summary)
     over = [o for o in OVERRIDES if not o.startswith(("loss.variants", "admm.max_iterations"))]
     over += [
         "loss.variants=[none]",
@@ -116,6 +117,37 @@ def test_select_validation_keeps_the_lowest_validation_mean_cost(tmp_path, monke
             assert torch.equal(t, seen["none"][p][k]), (p, k)
     report = (tmp_path / "run" / "report.md").read_text()
     assert "lowest mean cost in the torch model on 7 validation starts" in report
+
+
+def test_validation_in_pybullet_chooses_by_pybullet_and_records_the_model_beside(
+    tmp_path, monkeypatch
+):
+    """``admm.validation_env=pybullet``: the choice follows the PyBullet summaries (scripted
+    3, 1, 2 against the model's 1, 2, 3), the model's are recorded as ``model_validation_*``."""
+    scripted = {"pybullet": iter([3.0, 1.0, 2.0]), "model": iter([1.0, 2.0, 3.0])}
+    calls = []
+
+    def summary(task, policy, starts, where="model"):
+        calls.append(where)
+        return {"cost_mean": next(scripted[where]), "cost_median": 0.0, "task_error_mean": 0.0}
+
+    monkeypatch.setattr(pipeline, "rollout_summary", summary)
+    over = [o for o in OVERRIDES if not o.startswith(("loss.variants", "admm.max_iterations"))]
+    over += [
+        "loss.variants=[none]",
+        "admm.max_iterations=3",
+        "admm.select=validation",
+        "admm.validation_starts=5",
+        "admm.validation_env=pybullet",
+    ]
+    _scripted(tmp_path / "run", {"none": [4.0, 3.0, 2.0]}, over)
+    final = torch.load(tmp_path / "run" / "checkpoints" / "none" / "final.pt", weights_only=False)
+    assert calls == ["pybullet", "model"] * 3
+    assert [h["validation_cost_mean"] for h in final["history"]] == [3.0, 1.0, 2.0]
+    assert [h["model_validation_cost_mean"] for h in final["history"]] == [1.0, 2.0, 3.0]
+    assert final["best_iteration"] == 2
+    report = (tmp_path / "run" / "report.md").read_text()
+    assert "lowest mean cost in PyBullet on 5 validation starts" in report
 
 
 def test_patience_stops_and_the_best_policy_is_kept(scripted_run):

@@ -234,6 +234,9 @@ class AdmmConfig:
             their own seed, has the lowest mean task cost;
             :mod:`~torchrl_veronica.model_validation`; beyond the paper).
         validation_starts: number of those starts (read by ``select: validation`` only).
+        validation_env: where the validation rollouts run: ``"model"`` (the torch model) or
+            ``"pybullet"`` (the evaluation simulator, on the same validation starts; the torch
+            model's summary is then recorded beside it as ``model_validation_*``).
     """
 
     rho_x: float = 1.0
@@ -250,6 +253,7 @@ class AdmmConfig:
     relabel_env: str = "model"
     select: str = "q_bc"
     validation_starts: int = 256
+    validation_env: str = "model"
 
 
 #: ``admm.select`` values (:class:`AdmmConfig`).
@@ -630,6 +634,7 @@ def _validate(cfg: RecipeConfig) -> None:
     _number(a, "admm", "relabel_noise", low=0)
     _choice(a, "admm", "relabel_env", ROLLOUT_ENVS)
     _choice(a, "admm", "select", ADMM_SELECT)
+    _choice(a, "admm", "validation_env", ROLLOUT_ENVS)
 
     p = cfg.policy
     _choice(p, "policy", "kind", _POLICY_KINDS)

@@ -1,4 +1,4 @@
-"""Policy selection by closed-loop rollouts in the teacher's torch model (beyond the paper).
+"""Policy selection by closed-loop rollouts on validation starts (beyond the paper).
 
 The paper keeps the ADMM iteration of the lowest Q_BC (``admm.select: q_bc``). With DAgger the
 aggregated data make Q_BC no measure of progress, and on an unstable manoeuvre (the hopper) a
@@ -10,6 +10,11 @@ training starts nor the held-out evaluation starts, which stay untouched by any 
 keeps the policy of the lowest mean task cost (eq. TO's objective, summed over the horizon plus
 the terminal cost). The mean, not the median: a fall costs orders of magnitude more than a
 landing, so the mean counts the falls.
+
+The rollouts run where ``admm.validation_env`` says: ``"model"`` (the teacher's torch model,
+the default) or ``"pybullet"`` (the evaluation simulator, a fresh world per call: the choice
+then sees the model gap, which the torch model cannot; still on the validation starts, never
+on the evaluation's).
 """
 
 from __future__ import annotations
@@ -21,7 +26,7 @@ from .collectors import rollout, rollout_metrics
 from .envs import TorchTaskEnv
 from .learner import derive_seed
 
-__all__ = ["model_rollout_summary", "validation_starts"]
+__all__ = ["model_rollout_summary", "rollout_summary", "validation_starts"]
 
 
 def validation_starts(task, num: int, seed: int) -> TensorDict:
@@ -34,17 +39,35 @@ def validation_starts(task, num: int, seed: int) -> TensorDict:
 
 
 def model_rollout_summary(task, policy, starts: TensorDict) -> dict[str, float]:
-    """Roll ``policy`` out from ``starts`` in the torch model (``TorchTaskEnv``, noise-free,
-    ``task.horizon`` steps) → ``{"cost_mean", "cost_median", "task_error_mean"}`` plus
-    ``"upright_percent"`` / ``"reached_percent"`` for tasks with those tests (the hopper).
+    """:func:`rollout_summary` in the torch model (``where="model"``)."""
+    return rollout_summary(task, policy, starts, where="model")
+
+
+def rollout_summary(task, policy, starts: TensorDict, where: str = "model") -> dict[str, float]:
+    """Roll ``policy`` out from ``starts``, noise-free, ``task.horizon`` steps, in the torch
+    model (``where="model"``: ``TorchTaskEnv``) or in PyBullet (``where="pybullet"``:
+    ``BulletTaskEnv``, closed afterwards) → ``{"cost_mean", "cost_median", "task_error_mean"}``
+    plus ``"upright_percent"`` / ``"reached_percent"`` for tasks with those tests (the hopper).
     A non-finite cost (a diverged rollout) makes the mean ``inf``, never the choice."""
+    from .dagger import ROLLOUT_ENVS
+
+    if where not in ROLLOUT_ENVS:
+        raise ValueError(f"admm.validation_env must be one of {list(ROLLOUT_ENVS)}, got {where!r}")
+    n = starts.batch_size[0]
+    if where == "pybullet":
+        from .envs import BulletTaskEnv
+
+        env = BulletTaskEnv(task, n, dtype=task.dtype)
+    else:
+        env = TorchTaskEnv(task, batch_size=n)
     was_training = policy.training
     policy.eval()
     try:
-        env = TorchTaskEnv(task, batch_size=starts.batch_size[0])
         m = rollout_metrics(task, rollout(env, policy, starts, task.horizon))
     finally:
         policy.train(was_training)
+        if where == "pybullet":
+            env.close()
     cost = torch.where(torch.isfinite(m["cost"]), m["cost"], torch.inf)
     out = {
         "cost_mean": float(cost.mean()),

@@ -10,9 +10,9 @@
    warm-started) for the next iteration, until Q_BC has not decreased for ``admm.patience``
    iterations or ``admm.max_iterations`` is reached. The policy of the best Q_BC is kept
    (``admm.select: last``: the chain runs ``max_iterations`` and keeps the last policy;
-   ``validation``: it keeps the policy of the lowest mean cost in the torch model on validation
-   starts, :mod:`~torchrl_veronica.model_validation`). ``final.pt`` holds every iteration's
-   policy (``iteration_policies``) beside the kept one.
+   ``validation``: it keeps the policy of the lowest mean cost on validation starts, rolled out
+   in the torch model or PyBullet, :mod:`~torchrl_veronica.model_validation`). ``final.pt``
+   holds every iteration's policy (``iteration_policies``) beside the kept one.
    The ``ppo`` method instead trains by interaction (:class:`~torchrl_veronica.ppo_baseline.
    PPOTrainer`, settings in ``ppo:``): no demonstrations, no ADMM.
 3. Every variant and the TO baseline (DDP with its gains) are evaluated in PyBullet under the
@@ -47,7 +47,7 @@ from ._utils import atomic_torch_save, atomic_write, seed_everything
 from .config import RecipeConfig, config_to_dict, dump_config, load_config
 from .keys import ACTION, OBSERVATION
 from .learner import DIAGNOSTICS, PolicyLearner, derive_seed
-from .model_validation import model_rollout_summary, validation_starts
+from .model_validation import rollout_summary, validation_starts
 
 __all__ = [
     "LOSS_KEYS",
@@ -578,8 +578,14 @@ def _run_variant(
                 **{k: v for k, v in epochs[-1].items() if k in DIAGNOSTICS},
             }
             if validation is not None:
-                summary = model_rollout_summary(task, policy, validation)
+                where = cfg.admm.validation_env
+                summary = rollout_summary(task, policy, validation, where=where)
                 chain["pending"].update({f"validation_{k}": v for k, v in summary.items()})
+                if where != "model":  # the model's view beside it: the gap the choice sees
+                    summary = rollout_summary(task, policy, validation, where="model")
+                    chain["pending"].update(
+                        {f"model_validation_{k}": v for k, v in summary.items()}
+                    )
             del buffer
             if cfg.admm.relabel_states and p < cfg.admm.max_iterations:
                 chain["relabeled"], stats = _relabel(
@@ -924,8 +930,9 @@ def report_settings(cfg: RecipeConfig) -> dict:
             )
             + (", the last ADMM iteration's policy kept" if cfg.admm.select == "last" else "")
             + (
-                f", the ADMM iteration of the lowest mean cost in the torch model on "
-                f"{cfg.admm.validation_starts} validation starts kept"
+                ", the ADMM iteration of the lowest mean cost in "
+                + ("PyBullet" if cfg.admm.validation_env == "pybullet" else "the torch model")
+                + f" on {cfg.admm.validation_starts} validation starts kept"
                 if cfg.admm.select == "validation"
                 else ""
             )
