@@ -14,15 +14,16 @@
 # met: they are hops that lowered the cost 5-15x), 3 ADMM iterations of 150 epochs each.
 # Beyond the paper: DAgger with the DDP expert (behaviour cloning alone compounds its errors on
 # this unstable manoeuvre): after each policy update 2 states per trajectory that the policy
-# visits in the torch model (before it falls) are re-solved by the DDP from the task's designed
-# hop and added to the data (warm started from the policy's own continuation, the expert settles
-# into the policy's standing still); the ADMM iteration whose policy, rolled out in the torch
-# model from 256 validation starts of the training distribution (their own seed, not the
-# evaluation's), has the lowest mean cost is kept (Q_BC on the ADMM demonstrations is no measure
-# of progress once the data grow, and the last iteration's policy fell on 16-20 % of the starts
-# in two seeds of three: docs/reproduction.md section 11, session 5). R = 1e-2 (the task's default,
-# written out so that runs of this recipe share stages): with R = 1e-4 the DDP's hops are
-# knife-edge (docs/reproduction.md section 11).
+# visits in PyBullet from the training starts (before it falls) are re-solved by the DDP from the
+# task's designed hop in the torch model and added to the data; the ADMM iteration whose policy,
+# rolled out in PyBullet from 256 validation starts of the training distribution (their own
+# seed, not the evaluation's), has the lowest mean cost is kept. Both in PyBullet, not in the
+# torch model: the model cannot see the soft-contact model's gap to PyBullet's rigid contacts
+# (with both in the model, SAR's seed 2 stood on 100 % of the validation starts in the model and
+# 75 % of the held-out starts in PyBullet; with both in PyBullet SAR stands on 95-100 % in three
+# seeds: docs/reproduction.md section 11, session 7). The held-out evaluation starts stay
+# untouched by any choice. R = 1e-2 (the task's default, written out so that runs of this recipe
+# share stages): with R = 1e-4 the DDP's hops are knife-edge (docs/reproduction.md section 11).
 # The TO baseline is the DDP solution of every held-out start, its controls replayed open loop in
 # PyBullet (rigid contacts: the model gap of the soft-contact model), as the paper does.
 seed: 0
@@ -42,8 +43,10 @@ admm:
   patience: 1
   relabel_states: 2
   relabel_warm_start: task
+  relabel_env: pybullet
   select: validation
   validation_starts: 256
+  validation_env: pybullet
 policy:
   kind: mlp
   hidden: [64, 64, 64]
