@@ -17,12 +17,14 @@
 # visits in PyBullet from the training starts (before it falls) are re-solved by the DDP from the
 # task's designed hop in the torch model and added to the data; the ADMM iteration whose policy,
 # rolled out in PyBullet from 256 validation starts of the training distribution (their own
-# seed, not the evaluation's), has the lowest mean cost is kept. Both in PyBullet, not in the
-# torch model: the model cannot see the soft-contact model's gap to PyBullet's rigid contacts
-# (with both in the model, SAR's seed 2 stood on 100 % of the validation starts in the model and
-# 75 % of the held-out starts in PyBullet; with both in PyBullet SAR stands on 95-100 % in three
-# seeds: docs/reproduction.md section 11, session 7). The held-out evaluation starts stay
-# untouched by any choice. R = 1e-2 (the task's default, written out so that runs of this recipe
+# seed, not the evaluation's), has the lowest mean cost is kept. The DAgger rollouts run in
+# PyBullet, not in the torch model, because the model cannot see the soft-contact model's gap to
+# PyBullet's rigid contacts: with them in the model SAR's seed 2 stood on 100 % of the validation
+# starts in the model and on 75 % of the held-out starts in PyBullet; with them in PyBullet SAR
+# stands on 95 / 100 / 97 % in three seeds. The validation in PyBullet kept the same iterations
+# as one in the model would have (docs/reproduction.md section 11, session 7); it is kept because
+# it measures what the evaluation measures. The held-out evaluation starts stay untouched by any
+# choice. R = 1e-2 (the task's default, written out so that runs of this recipe
 # share stages): with R = 1e-4 the DDP's hops are knife-edge (docs/reproduction.md section 11).
 # The TO baseline is the DDP solution of every held-out start, its controls replayed open loop in
 # PyBullet (rigid contacts: the model gap of the soft-contact model), as the paper does.
