@@ -84,6 +84,18 @@ def test_select_last_runs_every_iteration_and_keeps_the_last_policy(tmp_path):
     assert any(not torch.equal(t, seen["none"][0][k]) for k, t in final["policy"].items())
 
 
+def _validation_overrides(iterations: int, starts: int) -> list[str]:
+    """The scripted run's overrides for one ``none`` chain under ``admm.select=validation``."""
+    over = [o for o in OVERRIDES if not o.startswith(("loss.variants", "admm.max_iterations"))]
+    return [
+        *over,
+        "loss.variants=[none]",
+        f"admm.max_iterations={iterations}",
+        "admm.select=validation",
+        f"admm.validation_starts={starts}",
+    ]
+
+
 def test_select_validation_keeps_the_lowest_validation_mean_cost(tmp_path, monkeypatch):
     """Scripted validation mean costs 3, 1, inf, 2 (Q_BC falling all along): the chain runs
     all 4 iterations, keeps iteration 2's policy and stores every iteration's policy."""
@@ -96,13 +108,7 @@ def test_select_validation_keeps_the_lowest_validation_mean_cost(tmp_path, monke
         return {"cost_mean": next(scripted), "cost_median": 0.0, "task_error_mean": 0.0}
 
     monkeypatch.setattr(pipeline, "rollout_summary", summary)
-    over = [o for o in OVERRIDES if not o.startswith(("loss.variants", "admm.max_iterations"))]
-    over += [
-        "loss.variants=[none]",
-        "admm.max_iterations=4",
-        "admm.select=validation",
-        "admm.validation_starts=7",
-    ]
+    over = _validation_overrides(iterations=4, starts=7)
     seen = _scripted(tmp_path / "run", {"none": [4.0, 3.0, 2.0, 1.0]}, over)
     final = torch.load(tmp_path / "run" / "checkpoints" / "none" / "final.pt", weights_only=False)
     assert [h["validation_cost_mean"] for h in final["history"]] == [3.0, 1.0, float("inf"), 2.0]
@@ -132,14 +138,7 @@ def test_validation_in_pybullet_chooses_by_pybullet_and_records_the_model_beside
         return {"cost_mean": next(scripted[where]), "cost_median": 0.0, "task_error_mean": 0.0}
 
     monkeypatch.setattr(pipeline, "rollout_summary", summary)
-    over = [o for o in OVERRIDES if not o.startswith(("loss.variants", "admm.max_iterations"))]
-    over += [
-        "loss.variants=[none]",
-        "admm.max_iterations=3",
-        "admm.select=validation",
-        "admm.validation_starts=5",
-        "admm.validation_env=pybullet",
-    ]
+    over = [*_validation_overrides(iterations=3, starts=5), "admm.validation_env=pybullet"]
     _scripted(tmp_path / "run", {"none": [4.0, 3.0, 2.0]}, over)
     final = torch.load(tmp_path / "run" / "checkpoints" / "none" / "final.pt", weights_only=False)
     assert calls == ["pybullet", "model"] * 3

@@ -125,6 +125,24 @@ def make_condition_env(task, num_envs: int, condition: str, cfg: EvaluationConfi
     return env
 
 
+#: Where a closed-loop rollout of training (DAgger visits, validation) runs: the teacher's torch
+#: model or the evaluation simulator.
+ROLLOUT_ENVS = ("model", "pybullet")
+
+
+def make_rollout_env(task, num_envs: int, where: str, *, name: str = "where"):
+    """An undisturbed env of ``num_envs`` for a training-side rollout: ``TorchTaskEnv`` for
+    ``where="model"``, ``BulletTaskEnv`` (a fresh PyBullet world; close it after) for
+    ``"pybullet"``; ``name`` is the setting named in the error for another value."""
+    from .envs import BulletTaskEnv, TorchTaskEnv
+
+    if where not in ROLLOUT_ENVS:
+        raise ValueError(f"{name} must be one of {list(ROLLOUT_ENVS)}, got {where!r}")
+    if where == "pybullet":
+        return BulletTaskEnv(task, num_envs, dtype=task.dtype)
+    return TorchTaskEnv(task, batch_size=num_envs)
+
+
 def rollout(env, policy, initial: TensorDict, max_steps: int) -> TensorDict:
     """Roll ``policy`` out from ``initial`` (``"state"``, ``"goal"`` [B]) → TensorDict[B, T]."""
     td0 = env.reset(initial.select(STATE, GOAL).clone())

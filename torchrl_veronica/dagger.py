@@ -30,8 +30,7 @@ import torch
 from tensordict import TensorDict
 
 from . import keys
-from .collectors import rollout
-from .envs import TorchTaskEnv
+from .collectors import ROLLOUT_ENVS, make_rollout_env, rollout
 from .modules import standardization_stats
 from .teacher.demonstrations import trajectory_demonstrations
 
@@ -42,7 +41,6 @@ WARM_STARTS = ("task", "policy", "demonstration", "best")
 #: Warm starts tried by ``warm_start="best"`` (the lowest-cost solution is kept).
 BEST_OF = ("task", "policy", "demonstration")
 #: Environments of the visiting rollouts (:class:`DaggerRelabeler`).
-ROLLOUT_ENVS = ("model", "pybullet")
 
 
 def demonstration_continuation(actions: torch.Tensor, times: torch.Tensor) -> torch.Tensor:
@@ -197,13 +195,7 @@ class DaggerRelabeler:
         return self._rollout(policy, start, 0.0, "model")[1]
 
     def _rollout(self, policy, initial: TensorDict, noise: float, where: str):
-        n = initial.batch_size[0]
-        if where == "pybullet":
-            from .envs import BulletTaskEnv
-
-            env = BulletTaskEnv(self.task, n, dtype=self.task.dtype)
-        else:
-            env = TorchTaskEnv(self.task, n)
+        env = make_rollout_env(self.task, initial.batch_size[0], where)
         if noise > 0:
             from torchrl.envs import TransformedEnv
 

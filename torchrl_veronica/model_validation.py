@@ -22,8 +22,7 @@ from __future__ import annotations
 import torch
 from tensordict import TensorDict
 
-from .collectors import rollout, rollout_metrics
-from .envs import TorchTaskEnv
+from .collectors import make_rollout_env, rollout, rollout_metrics
 from .learner import derive_seed
 
 __all__ = ["model_rollout_summary", "rollout_summary", "validation_starts"]
@@ -49,17 +48,7 @@ def rollout_summary(task, policy, starts: TensorDict, where: str = "model") -> d
     ``BulletTaskEnv``, closed afterwards) → ``{"cost_mean", "cost_median", "task_error_mean"}``
     plus ``"upright_percent"`` / ``"reached_percent"`` for tasks with those tests (the hopper).
     A non-finite cost (a diverged rollout) makes the mean ``inf``, never the choice."""
-    from .dagger import ROLLOUT_ENVS
-
-    if where not in ROLLOUT_ENVS:
-        raise ValueError(f"admm.validation_env must be one of {list(ROLLOUT_ENVS)}, got {where!r}")
-    n = starts.batch_size[0]
-    if where == "pybullet":
-        from .envs import BulletTaskEnv
-
-        env = BulletTaskEnv(task, n, dtype=task.dtype)
-    else:
-        env = TorchTaskEnv(task, batch_size=n)
+    env = make_rollout_env(task, starts.batch_size[0], where, name="admm.validation_env")
     was_training = policy.training
     policy.eval()
     try:
