@@ -26,6 +26,7 @@ import torch
 from torchrl_veronica import pipeline
 from torchrl_veronica.collectors import evaluate_policies
 from torchrl_veronica.config import load_config
+from torchrl_veronica.policy_loading import final_checkpoint, run_task
 
 
 def selections(history: list[dict]) -> dict[str, int]:
@@ -46,15 +47,15 @@ def iteration_table(run_dir: Path, variants: list[str] | None = None) -> dict:
     ``pybullet_cost_median``, ``pybullet_cost_mean`` [, ``pybullet_upright_percent``,
     ``pybullet_reached_percent``]."""
     cfg = load_config(run_dir / "config.yaml")
-    task = pipeline._make_task(cfg)
+    task = run_task(cfg)
     ev = cfg.evaluation
     initial = task.sample(
         ev.num_initial_conditions, generator=torch.Generator().manual_seed(ev.seed)
     )
-    baseline = pipeline._load(run_dir / "checkpoints" / "baseline.pt")
+    baseline = torch.load(run_dir / "checkpoints" / "baseline.pt", weights_only=True)
     finals, policies = {}, {}
     for variant in variants or [v for v in cfg.loss.variants if v != "ppo"]:
-        final = pipeline._load(run_dir / "checkpoints" / variant / "final.pt")
+        final = torch.load(final_checkpoint(run_dir, variant), weights_only=True)
         if "iteration_policies" not in final:
             raise ValueError(
                 f"{run_dir}/checkpoints/{variant}/final.pt has no iteration_policies "

@@ -27,7 +27,6 @@ import time
 import torch
 from torchrl.envs import TransformedEnv
 
-from torchrl_veronica import pipeline
 from torchrl_veronica.collectors import (
     OpenLoopPolicy,
     TrackingPolicy,
@@ -38,6 +37,7 @@ from torchrl_veronica.collectors import (
 )
 from torchrl_veronica.config import load_config
 from torchrl_veronica.envs import TorchTaskEnv, TransitionNoise
+from torchrl_veronica.policy_loading import run_task
 from torchrl_veronica.tasks.hopper_hop import DesignedHopController
 
 
@@ -52,7 +52,7 @@ def main(argv: list[str] | None = None) -> None:
     torch.set_num_threads(1)
     opts = json.loads(args.options)
     cfg = load_config(args.recipe, [f"task.options={json.dumps(opts)}"])
-    task = pipeline._make_task(cfg)
+    task = run_task(cfg)
     start = task.sample(args.n, generator=torch.Generator().manual_seed(args.seed))
     T, n = task.horizon, args.n
 

@@ -22,10 +22,11 @@ from pathlib import Path
 
 import torch
 
-from torchrl_veronica import pipeline
+from torchrl_veronica import load_policy
 from torchrl_veronica.collectors import rollout, rollout_metrics
 from torchrl_veronica.config import load_config
 from torchrl_veronica.envs import BulletTaskEnv, TorchTaskEnv
+from torchrl_veronica.policy_loading import run_task
 
 #: Gap (m) above which a contact point counts as off the ground.
 AIR_GAP = 0.005
@@ -88,16 +89,14 @@ def main(argv: list[str] | None = None) -> None:
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
     cfg = load_config(args.run_dir / "config.yaml")
-    task = pipeline._make_task(cfg)
+    task = run_task(cfg)
     if not hasattr(task, "upright"):
         raise SystemExit(f"{args.run_dir}: task {task.name!r} has no upright test (not a hopper)")
     ev = cfg.evaluation
     n = ev.num_initial_conditions
     starts = task.sample(n, generator=torch.Generator().manual_seed(ev.seed))
-    policies = pipeline.load_policies(args.run_dir, cfg, task)
-    for variant in args.variants or list(policies):
-        policy = policies[variant]
-        policy.eval()
+    for variant in args.variants or list(cfg.loss.variants):
+        policy = load_policy(args.run_dir, variant)
         print(f"{variant}:")
         for name, env in (
             ("PyBullet", BulletTaskEnv(task, n, dtype=task.dtype)),

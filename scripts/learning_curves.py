@@ -59,12 +59,12 @@ from torchrl_veronica.config import load_config
 from torchrl_veronica.learner import PolicyLearner, derive_seed
 from torchrl_veronica.pipeline import (
     _make_buffer,
-    _make_task,
     build_policy,
     make_loss,
     normalization_stats,
     q_bc,
 )
+from torchrl_veronica.policy_loading import run_task
 from torchrl_veronica.teacher import trajectory_demonstrations
 
 __all__ = ["build_parser", "main"]
@@ -312,7 +312,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.error(f"--pool {pool} is smaller than the largest size {max(args.sizes)}")
     try:
         cfg = load_config(args.recipe, args.overrides)
-        task = _make_task(cfg)
+        task = run_task(cfg)
     except (FileNotFoundError, ValueError, KeyError) as err:
         parser.error(str(err.args[0] if isinstance(err, KeyError) and err.args else err))
     out = Path(args.out)

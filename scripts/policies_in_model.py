@@ -19,9 +19,10 @@ from pathlib import Path
 
 import torch
 
-from torchrl_veronica import pipeline
+from torchrl_veronica import load_policy
 from torchrl_veronica.config import load_config
 from torchrl_veronica.model_validation import model_rollout_summary
+from torchrl_veronica.policy_loading import run_task
 
 
 def model_rollouts(run_dir: Path) -> dict[str, dict[str, float]]:
@@ -29,14 +30,14 @@ def model_rollouts(run_dir: Path) -> dict[str, dict[str, float]]:
     "reached_percent"]}}`` of
     the finished run in ``run_dir`` (its ``config.yaml`` and final checkpoints)."""
     cfg = load_config(run_dir / "config.yaml")
-    task = pipeline._make_task(cfg)
+    task = run_task(cfg)
     ev = cfg.evaluation
     starts = task.sample(
         ev.num_initial_conditions, generator=torch.Generator().manual_seed(ev.seed)
     )
     out = {}
-    for variant, policy in pipeline.load_policies(run_dir, cfg, task).items():
-        out[variant] = model_rollout_summary(task, policy, starts)
+    for variant in cfg.loss.variants:
+        out[variant] = model_rollout_summary(task, load_policy(run_dir, variant), starts)
     return out
 
 

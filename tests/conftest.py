@@ -25,3 +25,47 @@ def ray_session():
     yield ray
     if started:
         ray.shutdown()
+
+
+#: A finished run of two variants in seconds (the recipe of tests/test_pipeline.py's reference
+#: run, undisturbed evaluation only): shared by the tests that read a run folder.
+TINY_RUN = [
+    "task.options={horizon: 15}",
+    "task.num_initial_conditions=4",
+    "teacher.max_iterations=2",
+    "teacher.drop_unconverged=false",
+    "loss.variants=[none, stackelberg]",
+    "learner.epochs=4",
+    "learner.batch_size=16",
+    "learner.progress=false",
+    "admm.max_iterations=2",
+    "admm.patience=5",
+    "evaluation.num_initial_conditions=4",
+    "evaluation.conditions=[undisturbed]",
+]
+
+
+@pytest.fixture(scope="session")
+def tiny_run(tmp_path_factory):
+    """A finished ``recipes/quick.yaml`` run (kuka3_reach, ``none`` and ``stackelberg``); do not
+    modify it (copy it first)."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    run_dir = tmp_path_factory.mktemp("tiny_run") / "run"
+    cmd = [
+        sys.executable,
+        "-m",
+        "torchrl_veronica.cli",
+        "train",
+        str(root / "recipes" / "quick.yaml"),
+    ]
+    cmd += ["--run-dir", str(run_dir), "--no-progress", *TINY_RUN]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    env.pop("VERONICA_KILL_AFTER_BATCHES", None)
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env, cwd=root)
+    assert out.returncode == 0, out.stderr[-3000:]
+    return run_dir

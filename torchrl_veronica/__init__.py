@@ -5,4 +5,8 @@ on TorchRL: batched box-DDP teachers, ADMM coupling, smoothness-regularized beha
 losses, and disturbed PyBullet evaluation.
 """
 
+from .policy_loading import load_policy
+
 __version__ = "0.1.0"
+
+__all__ = ["__version__", "load_policy"]

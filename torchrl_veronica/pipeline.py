@@ -782,13 +782,20 @@ def _relabel(cfg, task, teacher, policy, variant: str, p: int, extra, demo_state
     return (new if extra is None else torch.cat([extra, new], 0)), stats
 
 
-def load_policies(run_dir: str | os.PathLike, cfg: RecipeConfig | None = None, task=None):
-    """The final policy of every variant of a finished run: ``{variant: TensorDictModule}``."""
+def load_policies(
+    run_dir: str | os.PathLike,
+    cfg: RecipeConfig | None = None,
+    task=None,
+    *,
+    variants: Iterable[str] | None = None,
+):
+    """The final policy of every variant of a finished run: ``{variant: TensorDictModule}``
+    (``variants``: only those; :func:`torchrl_veronica.load_policy` checks the names)."""
     run_dir = Path(run_dir)
     cfg = cfg or load_config(run_dir / "config.yaml")
     task = task or _make_task(cfg)
     policies = {}
-    for variant in cfg.loss.variants:
+    for variant in cfg.loss.variants if variants is None else variants:
         path = run_dir / "checkpoints" / variant / "final.pt"
         if not path.is_file():
             raise FileNotFoundError(f"no trained policy for {variant!r}: {str(path)!r} is missing")
