@@ -65,7 +65,16 @@ def test_smoke_run_writes_the_run_folder(reference_run):
     assert [(r["variant"], r["iteration"]) for r in lines] == [
         (v, p) for v in VARIANTS for p in (1, 2)
     ]
-    assert all(r["q_bc"] > 0 and "residual_primal" in r and "residual_dual" in r for r in lines)
+    assert all(r["q_bc"] > 0 for r in lines)
+    # The chains run 2 iterations: the last one skips the PL and dual updates (they would
+    # only feed a primal TO update that never comes), the first one has them.
+    for r in lines:
+        last = r["iteration"] == 2
+        assert r.get("primal_pl_skipped", False) is last, r
+        assert ("residual_primal" in r and "residual_dual" in r and "q_bc_pl" in r) is not last
+    timings = json.loads((d / "timings.json").read_text())
+    for v in VARIANTS:
+        assert timings[v]["2"]["primal_pl"] < 0.05 < timings[v]["1"]["primal_pl"], timings[v]
     # report.json holds the aggregates of the saved per-rollout metrics (recomputed here)
     report = json.loads((d / "report.json").read_text())
     ev = torch.load(d / "evaluation.pt", weights_only=False)
@@ -366,7 +375,8 @@ def test_kills_in_every_stage_then_resume_equal_uninterrupted(reference_run, tmp
         ("dual:1", {"chains": {"none": "1:pl_done"}}),
         ("to:1", {"chains": {"none": "2:dual_done"}}),  # warm-started TO of iteration 2
         ("q_bc:1", {"chains": {"none": "2:to_done"}}),  # policy trained, its stage not saved
-        ("pl:2", {"chains": {"none": "final", "stackelberg": "1:policy_done"}}),
+        # (iteration 2 is the last: it has no PL update, so this is stackelberg's first)
+        ("pl:1", {"chains": {"none": "final", "stackelberg": "1:policy_done"}}),
         ("baseline:1", {"baseline": False, "chains": {"none": "final", "stackelberg": "final"}}),
         ("rollout:5", {"baseline": True, "evaluation": False, "report": False}),
     ]

@@ -210,6 +210,12 @@ class AdmmConfig:
             gradient norm below ``pl_tolerance·(1 + its initial norm)``. 1e-5 is what a float32
             policy reaches (kuka3, N = 64, T = 300: 35 iterations; 1e-6 stalls at the
             50-iteration cap); float64 policies reach 1e-8.
+        pl_method: ``"gauss_newton"`` (default: the policy's Jacobian only, 10–20× cheaper
+            per iteration than the exact solve at the same result to 1e-7 where ``κ ≪ ρx``,
+            as with the paper's 1/N; ``benchmarks/pl_update.py``) or ``"newton"`` (adds the
+            policy's second derivatives: converges quadratically where the BC residuals'
+            curvature matters). The last ADMM iteration of a chain skips the PL and dual
+            updates: they only feed the next primal TO update.
         relabel_states: DAgger with the DDP expert (beyond the paper; 0 = off): after each
             policy update, this many states per training trajectory that the policy visits in
             the torch model are solved by box-DDP and added to the demonstrations
@@ -247,6 +253,7 @@ class AdmmConfig:
     pl_lr: float = 0.01
     pl_tolerance: float = 1e-5
     pl_max_iterations: int = 50
+    pl_method: str = "gauss_newton"
     relabel_states: int = 0
     relabel_warm_start: str = "task"
     relabel_noise: float = 0.0
@@ -634,6 +641,9 @@ def _validate(cfg: RecipeConfig) -> None:
     _number(a, "admm", "relabel_noise", low=0)
     _choice(a, "admm", "relabel_env", ROLLOUT_ENVS)
     _choice(a, "admm", "select", ADMM_SELECT)
+    from .teacher.admm_teacher import PL_METHODS
+
+    _choice(a, "admm", "pl_method", PL_METHODS)
     _choice(a, "admm", "validation_env", ROLLOUT_ENVS)
 
     p = cfg.policy

@@ -226,6 +226,7 @@ def _make_teacher(cfg: RecipeConfig, task):
         rho_u=cfg.admm.rho_u,
         pl_tolerance=cfg.admm.pl_tolerance,
         pl_max_iterations=cfg.admm.pl_max_iterations,
+        pl_method=cfg.admm.pl_method,
         chunk_size=cfg.teacher.chunk_size,
     )
 
@@ -595,14 +596,23 @@ def _run_variant(
             save("policy_done", started)
             started = time.perf_counter()
         if chain["stage"] == "policy_done":
-            torch.manual_seed(derive_seed(cfg.seed, variant, p, "primal_pl"))
-            pl = teacher.primal_pl_update(policy)
-            chain["pending"]["q_bc_pl"] = float(pl["q_bc"]) if isinstance(pl, dict) else None
+            if _chain_stops(cfg, chain, {"iteration": p, **chain["pending"]}):
+                # The last iteration: X^PL, U^PL and the duals would only feed a primal TO
+                # update that never comes, so the PL and dual updates are skipped.
+                chain["pending"]["primal_pl_skipped"] = True
+            else:
+                torch.manual_seed(derive_seed(cfg.seed, variant, p, "primal_pl"))
+                pl = teacher.primal_pl_update(policy)
+                chain["pending"]["q_bc_pl"] = float(pl["q_bc"]) if isinstance(pl, dict) else None
+                if isinstance(pl, dict):
+                    chain["pending"]["pl_iterations"] = int(pl["iterations"])
             save("pl_done", started)
             started = time.perf_counter()
         if chain["stage"] == "pl_done":
-            teacher.dual_update()
-            res = teacher.residuals()
+            res = {}
+            if not chain["pending"].get("primal_pl_skipped"):
+                teacher.dual_update()
+                res = teacher.residuals()
             record = {
                 "variant": variant,
                 "iteration": p,
@@ -624,8 +634,12 @@ def _run_variant(
                 chain["since_best"] += 1
             _log(
                 f"{variant}: ADMM iteration {p}: Q_BC={record['q_bc']:.4e} "
-                f"primal={record.get('residual_primal', float('nan')):.3e} "
-                f"dual={record.get('residual_dual', float('nan')):.3e}"
+                + (
+                    "(last iteration: no PL and dual updates)"
+                    if record.get("primal_pl_skipped")
+                    else f"primal={record.get('residual_primal', float('nan')):.3e} "
+                    f"dual={record.get('residual_dual', float('nan')):.3e}"
+                )
                 + (
                     f" validation mean cost={record['validation_cost_mean']:.4g}"
                     if "validation_cost_mean" in record
@@ -633,10 +647,7 @@ def _run_variant(
                 )
             )
             _record_time(run_dir, started, variant, str(p), "dual")
-            stop = p >= cfg.admm.max_iterations or (
-                cfg.admm.select == "q_bc" and chain["since_best"] >= cfg.admm.patience
-            )
-            if stop:
+            if _chain_stopped(cfg, chain, p):
                 _add_steps(chain, steps)
                 final = {
                     "policy": chain["best"]["policy"],
@@ -659,6 +670,23 @@ _SELECT_SCORE = {
 }
 #: the record entries a chain's ``best`` keeps, so that every rule can score it
 _SCORED_KEYS = ("iteration", "q_bc", "validation_cost_mean")
+
+
+def _chain_stopped(cfg: RecipeConfig, chain: dict, p: int) -> bool:
+    """Whether the chain ends after iteration ``p`` (its record already scored)."""
+    return p >= cfg.admm.max_iterations or (
+        cfg.admm.select == "q_bc" and chain["since_best"] >= cfg.admm.patience
+    )
+
+
+def _chain_stops(cfg: RecipeConfig, chain: dict, record: dict) -> bool:
+    """Whether the chain will end after the iteration of ``record`` (known once its policy
+    update is scored, before its primal PL update): :func:`_chain_stopped` with the
+    ``since_best`` that scoring ``record`` will give."""
+    best = chain["best"]
+    score = _SELECT_SCORE[cfg.admm.select]
+    since_best = 0 if best is None or score(record) < score(best) else chain["since_best"] + 1
+    return _chain_stopped(cfg, {**chain, "since_best": since_best}, int(record["iteration"]))
 
 
 #: Names of the ADMM stages in ``timings.json``, by the chain stage that marks them finished.

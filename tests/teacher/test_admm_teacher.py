@@ -103,9 +103,10 @@ def test_dual_update_follows_paper_formula_hand_computed():
     assert abs(r["primal"] - expected) < 1e-9
 
 
+@pytest.mark.parametrize("method", ["gauss_newton", "newton"])
 @pytest.mark.parametrize(("bc_scale", "w"), [("mean_trajectories", 1 / 6), ("sum", 1.0)])
-def test_pl_update_matches_closed_form_for_constant_policy(bc_scale, w):
-    _, teacher = _teacher(rho_x=2.0, rho_u=3.0, bc_scale=bc_scale)
+def test_pl_update_matches_closed_form_for_constant_policy(bc_scale, w, method):
+    _, teacher = _teacher(rho_x=2.0, rho_u=3.0, bc_scale=bc_scale, pl_method=method)
     c = torch.tensor([0.4, -0.7])
 
     class Const(torch.nn.Module):
@@ -161,11 +162,14 @@ def _objective(policy, task, goal, X, U, b, a, w, rho_x, rho_u):
     return w * bc + rho_x / 2 * (X - b).square().sum() + rho_u / 2 * (U - a).square().sum(), bc
 
 
+@pytest.mark.parametrize("method", ["gauss_newton", "newton"])
 @pytest.mark.parametrize("chunk_size", [None, 4])
 @pytest.mark.parametrize(("bc_scale", "w"), [("mean_trajectories", 1 / 6), ("sum", 1.0)])
-def test_pl_update_matches_normal_equations_for_linear_policy(bc_scale, w, chunk_size):
+def test_pl_update_matches_normal_equations_for_linear_policy(bc_scale, w, chunk_size, method):
     rho_x, rho_u = 2.0, 3.0
-    _, teacher = _teacher(rho_x=rho_x, rho_u=rho_u, bc_scale=bc_scale, chunk_size=chunk_size)
+    _, teacher = _teacher(
+        rho_x=rho_x, rho_u=rho_u, bc_scale=bc_scale, chunk_size=chunk_size, pl_method=method
+    )
     g = torch.Generator().manual_seed(5)
     lin = torch.nn.Linear(6, 2).double()
     with torch.no_grad():
@@ -204,7 +208,8 @@ def test_pl_update_matches_normal_equations_for_linear_policy(bc_scale, w, chunk
     np.testing.assert_allclose(v["state_pl"][:, :T].numpy(), z[..., :4], rtol=0, atol=1e-8)
     np.testing.assert_allclose(v["action_pl"].numpy(), z[..., 4:], rtol=0, atol=1e-8)
     np.testing.assert_allclose(v["state_pl"][:, T].numpy(), b[:, T], rtol=0, atol=1e-12)
-    # Newton on a quadratic: one step, then the gradient test passes.
+    # (Gauss–)Newton on a quadratic (the policy's curvature is 0): one step, then the gradient
+    # test passes.
     assert out["converged"] and out["iterations"] == 1 and out["max_grad_norm"] < 1e-8
     pi = (np.concatenate([z[..., :4], np.broadcast_to(goal[:, None], (n, T, 2))], -1) @ K.T) + k
     bc = float(np.square(pi - z[..., 4:]).sum())
@@ -226,10 +231,19 @@ def _tanh_mlp(seed=7, dtype=torch.float64):
     return TensorDictModule(net.to(dtype), in_keys=["observation"], out_keys=["action"])
 
 
-@pytest.mark.parametrize(("bc_scale", "w"), [("mean_trajectories", 1 / 6), ("sum", 1.0)])
-def test_pl_update_is_stationary_point_for_tanh_mlp(bc_scale, w):
-    rho_x, rho_u = 1.0, 1.0
-    task, teacher = _teacher(rho_x=rho_x, rho_u=rho_u, bc_scale=bc_scale)
+@pytest.mark.parametrize(
+    ("method", "rho_x", "bc_scale", "w"),
+    # exact Newton at a small ρx (where the BC residuals' curvature matters); Gauss–Newton at
+    # the recipes' ρx = 10 with the paper's w = 1/N
+    [
+        ("newton", 1.0, "mean_trajectories", 1 / 6),
+        ("newton", 1.0, "sum", 1.0),
+        ("gauss_newton", 10.0, "mean_trajectories", 1 / 6),
+    ],
+)
+def test_pl_update_is_stationary_point_for_tanh_mlp(bc_scale, w, method, rho_x):
+    rho_u = 1.0
+    task, teacher = _teacher(rho_x=rho_x, rho_u=rho_u, bc_scale=bc_scale, pl_method=method)
     policy = _tanh_mlp()
     policy.train()
     v0 = _with_duals(teacher)
@@ -274,9 +288,42 @@ def test_pl_update_is_stationary_point_for_tanh_mlp(bc_scale, w):
             assert float(total) < float(F(X + dX, U + dU)[0])
 
 
+def test_gauss_newton_pl_update_equals_exact_newton_on_a_nonlinear_policy():
+    """At ρx = 10 both solves reach ‖∇g‖ ≤ 1e-8(1 + ‖∇g(b)‖); since ∇²g ⪰ ρx I − (curvature)
+    near the solution, their X^PL then agree to about 2·tol·(1 + ‖∇g(b)‖)/ρx: bound 1e-7,
+    against a PL step of order 1. Gauss–Newton needs more (cheaper) iterations."""
+    out, x = {}, {}
+    for method in ("gauss_newton", "newton"):
+        _, teacher = _teacher(rho_x=10.0, pl_method=method)  # the paper's w = 1/N
+        v0 = _with_duals(teacher)
+        out[method] = teacher.primal_pl_update(_tanh_mlp())
+        x[method] = teacher.variables.select("state_pl", "action_pl").clone()
+    assert out["gauss_newton"]["converged"] and out["newton"]["converged"]
+    assert out["newton"]["iterations"] < out["gauss_newton"]["iterations"] < 50
+    step = (x["newton"]["state_pl"] - v0["state_pl"]).abs().max()
+    assert step > 0.5
+    for key in ("state_pl", "action_pl"):
+        torch.testing.assert_close(x["gauss_newton"][key], x["newton"][key], atol=1e-7, rtol=0)
+    assert out["gauss_newton"]["objective"] == pytest.approx(out["newton"]["objective"], rel=1e-12)
+
+
+def test_gauss_newton_is_slow_where_the_bc_curvature_dominates():
+    """The documented regime of ``pl_method="newton"``: at ρx = 1 (or w = 1) with large BC
+    residuals Gauss–Newton converges only linearly and misses 1e-8 in 50 iterations; Newton
+    does not."""
+    res = {}
+    for method in ("gauss_newton", "newton"):
+        _, teacher = _teacher(rho_x=1.0, bc_scale="sum", pl_method=method)
+        _with_duals(teacher)
+        res[method] = teacher.primal_pl_update(_tanh_mlp())
+    assert not res["gauss_newton"]["converged"] and res["gauss_newton"]["iterations"] == 50
+    assert res["newton"]["converged"] and res["newton"]["iterations"] < 50
+    assert res["gauss_newton"]["objective"] > res["newton"]["objective"]
+
+
 def test_pl_update_float32_policy_reaches_float32_precision():
     """A float32 policy: the solve stops at the policy's precision, close to the float64 one."""
-    _, teacher = _teacher(bc_scale="sum")
+    _, teacher = _teacher(bc_scale="sum", pl_method="newton")
     v0 = _with_duals(teacher)
     out32 = teacher.primal_pl_update(_tanh_mlp(dtype=torch.float32))
     x32 = teacher.variables["state_pl"].clone()
@@ -295,6 +342,8 @@ def test_arguments_and_policy_are_validated():
     for bad in (-1, 2.5):
         with pytest.raises(ValueError, match="pl_max_iterations"):
             _teacher(pl_max_iterations=bad)
+    with pytest.raises(ValueError, match=r"pl_method must be one of \['gauss_newton', 'newton'\]"):
+        _teacher(pl_method="sgd")
     _, teacher = _teacher()  # deprecated pl_steps / pl_lr are still accepted (and ignored)
     _with_duals(teacher)
 

@@ -12,8 +12,9 @@ Holds, for N trajectories, the TO solution ``(X^TO, U^TO)``, the policy-learning
   ``w = 1/N`` (``bc_scale="mean_trajectories"``, default) or ``w = 1`` (``bc_scale="sum"``).
   The problem separates per sample ``(i, t)``: ``u`` has a closed form given ``x`` and the
   remaining ``x``-problem is a small nonlinear least-squares problem, solved for all ``N·T``
-  samples at once by a damped Newton / Levenberg–Marquardt method in float64 to a stated
-  gradient tolerance (see :meth:`ADMMTeacher.primal_pl_update`);
+  samples at once in float64 to a stated gradient tolerance by Gauss–Newton (default: the
+  policy and its Jacobian only) or by a damped exact Newton method (the policy's second
+  derivatives too; see :meth:`ADMMTeacher.primal_pl_update`);
 * dual update (eq. dual_updates): ``λ ← λ + X^TO − X^PL`` (and likewise for U).
 
 Residuals (documented choice, RMS over trajectories of per-trajectory Frobenius norms):
@@ -33,7 +34,7 @@ from .demonstrations import trajectory_demonstrations
 from .neighbour_warm_start import NeighbourWarmStart
 from .sharded_solver import ShardedSolver
 
-__all__ = ["ADMMTeacher"]
+__all__ = ["PL_METHODS", "ADMMTeacher"]
 
 STATE_TO = "state_to"
 ACTION_TO = "action_to"
@@ -42,6 +43,8 @@ ACTION_TO = "action_to"
 _SUMMARY = (keys.COST, "task_cost", keys.CONVERGED, keys.ITERATIONS)
 #: allowed ``bc_scale`` values: BC weight ``w = 1/N`` (paper) or ``w = 1``.
 BC_SCALES = ("mean_trajectories", "sum")
+#: allowed ``pl_method`` values: Gauss–Newton (π and ∂π/∂x) or exact Newton (also ∇²π).
+PL_METHODS = ("gauss_newton", "newton")
 #: Levenberg–Marquardt: relative damping after a first rejection, and the level past which a
 #: sample counts as stalled (no decrease found: round-off floor reached).
 _MU_FIRST, _MU_STALL = 1e-3, 1e6
@@ -68,7 +71,11 @@ class ADMMTeacher:
             or ``"sum"`` (``w = 1``, the un-normalized sum of earlier versions).
         pl_tolerance: stopping tolerance of the primal PL solve: every sample's gradient norm
             must satisfy ``‖∇g(x)‖ ≤ pl_tolerance·(1 + ‖∇g(b)‖)`` (see :meth:`primal_pl_update`).
-        pl_max_iterations: at most this many damped Newton iterations per PL update.
+        pl_max_iterations: at most this many (Gauss–)Newton iterations per PL update.
+        pl_method: ``"gauss_newton"`` (default: the Hessian ``2κJᵀJ + ρx I`` from the policy's
+            Jacobian alone) or ``"newton"`` (adds the policy's curvature
+            ``2κ Σ_k r_k ∇²π_k``, a double backward per state dimension: 10–20× the cost per
+            iteration; ``benchmarks/pl_update.py``).
         pl_steps, pl_lr: **deprecated, ignored.** Step count and learning rate of the former
             Adam-based PL update; still accepted so that existing callers keep working.
         chunk_size: solve the TO problems (and the PL problems) in batches of this many
@@ -88,6 +95,7 @@ class ADMMTeacher:
         bc_scale: str = "mean_trajectories",
         pl_tolerance: float = 1e-8,
         pl_max_iterations: int = 50,
+        pl_method: str = "gauss_newton",
         pl_steps: int | None = None,
         pl_lr: float | None = None,
         chunk_size: int | None = None,
@@ -114,6 +122,9 @@ class ADMMTeacher:
         if int(pl_max_iterations) < 0:
             raise ValueError(f"pl_max_iterations must be >= 0, got {pl_max_iterations!r}")
         self.pl_max_iterations = int(pl_max_iterations)
+        if not isinstance(pl_method, str) or pl_method not in PL_METHODS:
+            raise ValueError(f"pl_method must be one of {list(PL_METHODS)!r}, got {pl_method!r}")
+        self.pl_method = pl_method
         if chunk_size is not None and int(chunk_size) < 1:
             raise ValueError(f"chunk_size must be >= 1 or None, got {chunk_size!r}")
         self.chunk_size = None if chunk_size is None else int(chunk_size)
@@ -226,16 +237,18 @@ class ADMMTeacher:
         gradient equals the gradient of the full objective w.r.t. ``x_t`` at that ``u_t``.
 
         ``g`` is minimized for all ``N·T`` samples at once (a Python loop over iterations
-        only) by a damped Newton / Levenberg–Marquardt method in float64. With
+        only) in float64 by Levenberg–Marquardt-damped (Gauss–)Newton steps. With
         ``J = ∂π/∂x`` (through ``task.observation``: one batched vector-Jacobian product per
-        action dimension, then one double backward per state dimension for the curvature),
-        ``H_GN = 2κ JᵀJ + ρx I`` and ``H = H_GN + 2κ Σ_k (π_k − a_k) ∇²π_k`` (the exact
-        Hessian), the step solves ``(H + μ·s I) δ = −∇g`` with ``s = tr(H_GN)/nx``, falling
-        back to ``H_GN + μ·s I`` (Gauss–Newton, always positive definite) for samples where
-        that matrix is not positive definite. Plain Gauss–Newton converges only linearly here
-        when the BC residuals are large (``bc_scale="sum"``, small ``ρx``); with the exact
-        Hessian a handful of iterations reach 1e-8. Each sample starts from whichever of
-        ``b`` and the previous ``X^PL`` has the lower ``g``. A step is accepted when it
+        action dimension), ``H_GN = 2κ JᵀJ + ρx I``; ``pl_method="newton"`` adds the exact
+        curvature ``2κ Σ_k (π_k − a_k) ∇²π_k`` (one double backward per state dimension),
+        falling back to ``H_GN`` for samples where that matrix is not positive definite. The
+        step solves ``(H + μ·s I) δ = −∇g`` with ``s = tr(H_GN)/nx``. Gauss–Newton (default)
+        converges linearly at the rate ``‖2κ Σ_k r_k ∇²π_k‖ / λ_min(H_GN)``, which is small
+        whenever ``κ ≪ ρx`` (the paper's ``w = 1/N``: ``κ ≈ 1/N``): a few iterations reach
+        the tolerance at a fraction of the exact method's cost per iteration
+        (``benchmarks/pl_update.py``). Exact Newton pays when the BC residuals are large
+        against ``ρx`` (``bc_scale="sum"``, small ``ρx``). Each sample starts from whichever
+        of ``b`` and the previous ``X^PL`` has the lower ``g``. A step is accepted when it
         decreases ``g`` (or, within round-off of ``g``, decreases ``‖∇g‖``); the per-sample
         damping ``μ`` (0 at first) shrinks ×10 on acceptance and grows ×10 (from 1e-3) on
         rejection.
@@ -315,9 +328,15 @@ class ADMMTeacher:
         }
 
     def _policy_derivatives(self, policy, p_dtype, p_device, x, goal, a):
-        """``π(obs(x, goal)) [S, nu]``, ``J = ∂π/∂x [S, nu, nx]`` and the curvature term
-        ``Σ_k (π_k − a_k) ∇²π_k [S, nx, nx]``, all in float64 (double backward through the
-        policy; zero where the policy has no second-order graph, e.g. ReLU networks)."""
+        """``π(obs(x, goal)) [S, nu]``, ``J = ∂π/∂x [S, nu, nx]`` and, for
+        ``pl_method="newton"``, the curvature term ``Σ_k (π_k − a_k) ∇²π_k [S, nx, nx]``
+        (double backward through the policy; zero where the policy has no second-order graph,
+        e.g. ReLU networks; ``None`` for Gauss–Newton), all in float64.
+
+        ``J`` comes from ``nu`` batched VJPs: on the 7-DOF 3×256 residual policy they measured
+        faster than ``torch.autograd.grad(is_grads_batched=True)``, ``vmap(jacrev)`` (1.2–1.3×
+        slower) and ``vmap(jacfwd)`` (4×), see ``benchmarks/pl_update.py``."""
+        newton = self.pl_method == "newton"
         S, nx = x.shape
         nu = a.shape[-1]
         with torch.enable_grad():
@@ -338,10 +357,16 @@ class ADMMTeacher:
             rows = []
             for k in range(nu):
                 (gk,) = torch.autograd.grad(
-                    pi[:, k].sum(), xr, retain_graph=True, create_graph=True, allow_unused=True
+                    pi[:, k].sum(),
+                    xr,
+                    retain_graph=newton or k < nu - 1,
+                    create_graph=newton,
+                    allow_unused=True,
                 )
                 rows.append(torch.zeros_like(xr) if gk is None else gk)
             J = torch.stack(rows, 1)
+            if not newton:
+                return pi.detach(), J.detach(), None
             h = (J * (pi - a).detach().unsqueeze(-1)).sum(1)  # Σ_k r_k ∇π_k, per sample
             curv = torch.zeros(S, nx, nx, dtype=x.dtype, device=x.device)
             if h.requires_grad:
@@ -377,7 +402,7 @@ class ADMMTeacher:
 
         def select(mask, new, old):
             return [
-                torch.where(mask.view(-1, *[1] * (o.dim() - 1)), n, o)
+                None if o is None else torch.where(mask.view(-1, *[1] * (o.dim() - 1)), n, o)
                 for n, o in zip(new, old, strict=True)
             ]
 
@@ -401,11 +426,14 @@ class ADMMTeacher:
             Ja = J[idx]
             H_gn = 2 * kappa * Ja.transpose(-1, -2) @ Ja + rho_x * eye
             damp = (mu[idx] * H_gn.diagonal(dim1=-2, dim2=-1).mean(-1))[:, None, None] * eye
-            H = H_gn + 2 * kappa * curv[idx] + damp
-            L, info = torch.linalg.cholesky_ex(H)
-            indefinite = info != 0
-            if bool(indefinite.any()):  # Newton matrix not positive definite: Gauss–Newton
-                L[indefinite] = torch.linalg.cholesky(H_gn[indefinite] + damp[indefinite])
+            if curv is None:  # Gauss–Newton: always positive definite
+                L = torch.linalg.cholesky(H_gn + damp)
+            else:
+                H = H_gn + 2 * kappa * curv[idx] + damp
+                L, info = torch.linalg.cholesky_ex(H)
+                indefinite = info != 0
+                if bool(indefinite.any()):  # Newton matrix not positive definite: Gauss–Newton
+                    L[indefinite] = torch.linalg.cholesky(H_gn[indefinite] + damp[indefinite])
             delta = -torch.cholesky_solve(grad[idx].unsqueeze(-1), L).squeeze(-1)
             xa = x[idx]
             # A step the policy cannot resolve (below its input precision): stop the sample.
@@ -417,7 +445,8 @@ class ADMMTeacher:
             ok &= torch.isfinite(gt) & torch.isfinite(trial[5]).all(-1) & ~tiny
             acc, rej = idx[ok], idx[~ok]
             for s, t in zip(state, trial, strict=True):
-                s[acc] = t[ok]
+                if s is not None:  # (the curvature is None for Gauss–Newton)
+                    s[acc] = t[ok]
             mu[acc] = mu[acc] / 10
             mu[rej] = torch.clamp(mu[rej] * 10, min=_MU_FIRST)
             stalled[rej] = (mu[rej] > _MU_STALL) | tiny[~ok]
