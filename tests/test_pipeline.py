@@ -400,7 +400,9 @@ def test_kills_in_every_stage_then_resume_equal_uninterrupted(reference_run, tmp
     # Calls over all processes = an uninterrupted run's + the lost call of each kill (the
     # dump's kill also loses the first TO solve; an evaluation restarts from its first rollout).
     V, P, C, steps = len(VARIANTS), 2, 4, 4 * 4  # variants, ADMM iterations, conditions, steps
-    want = {"to": 1 + V * (P - 1), "pl": V * P, "dual": V * P, "q_bc": V * P, "dumps": 1}
+    # (the last ADMM iteration has no PL and dual updates)
+    want = {"to": 1 + V * (P - 1), "pl": V * (P - 1), "dual": V * (P - 1), "q_bc": V * P}
+    want["dumps"] = 1
     want.update(baseline=1, rollout=1 + V * C, optimisation_steps=V * P * steps)
     for spec, _ in kills:
         stage, n = spec.split(":")
