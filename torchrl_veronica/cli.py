@@ -11,7 +11,9 @@ task (paper Table 2, :mod:`torchrl_veronica.evaluation.compare`); ``veronica swe
 loss.epsilon=0,0.005,0.01 [--run-dir DIR] [--resume] [key=value ...]`` trains one run per value
 and compares them (:mod:`torchrl_veronica.sweep`); ``veronica render RUN_DIR [--variant V]
 [--condition C] [--start I] [--out F]`` writes a GIF of the TO baseline beside a policy
-(:mod:`torchrl_veronica.evaluation.render`).
+(:mod:`torchrl_veronica.evaluation.render`); ``veronica export RUN_DIR --variant V --format
+torchscript|onnx [--seed K] [--out FILE]`` writes a policy that runs without this package
+(:mod:`torchrl_veronica.export`).
 
 Examples:
     >>> main(["train", "no_such_recipe.yaml"])
@@ -104,6 +106,18 @@ def build_parser() -> argparse.ArgumentParser:
     ren.add_argument("--stride", type=int, default=5, help="render every stride-th time step")
     ren.add_argument("--width", type=int, default=240, help="width of each panel (pixels)")
     ren.add_argument("--height", type=int, default=180, help="height of each panel (pixels)")
+    exp = sub.add_parser(
+        "export",
+        help="write a trained policy as a TorchScript or ONNX file that runs without this "
+        "package (observation [B, obs_dim] -> action [B, nu]), with FILE.json describing it",
+    )
+    exp.add_argument("run_dir")
+    exp.add_argument("--variant", required=True, help="a trained variant, e.g. stackelberg")
+    exp.add_argument("--format", default="torchscript", help="torchscript (default) or onnx")
+    exp.add_argument("--seed", type=int, default=None, help="the seed of a multi-seed run")
+    exp.add_argument(
+        "--out", default=None, help="file (default RUN/exports/<variant>[_seed<k>].pt|.onnx)"
+    )
     rep = sub.add_parser(
         "report",
         help="rewrite report.md/report.json/plots of a run (sweep.md/json/plots of a sweep "
@@ -172,6 +186,16 @@ def main(argv: Sequence[str] | None = None) -> int:
             )
             errors = ", ".join(f"{k} {v:.3g} m" for k, v in made["task_error"].items())
             print(f"{made['path']}: {made['frames']} frames; final task error {errors}")
+        elif args.command == "export":
+            from .export import export_policy
+
+            try:
+                made = export_policy(
+                    args.run_dir, args.variant, format=args.format, seed=args.seed, out=args.out
+                )
+            except ImportError as err:  # the onnx format without the export extra
+                raise ValueError(str(err)) from err
+            print(f"{made['path']} (described in {made['metadata_path']})")
         elif args.command == "evaluate":
             pipeline.evaluate_run(
                 args.run_dir, overrides=args.overrides, progress=not args.no_progress

@@ -313,3 +313,65 @@ def test_kuka_task_error_equals_pybullet_link_state_distance(name):
         flipped = state.clone()
         flipped[:, -1] = 1.0 - flipped[:, -1]
         assert torch.equal(task.task_error(flipped, goal), task.task_error(state, goal))
+
+
+# What each observation entry is, by hand from the tasks' docstrings: (name, kind, unit).
+def _joints(names, units):
+    return [(f"q[{n}]", "q", u) for n, u in zip(names, units, strict=True)] + [
+        (f"qd[{n}]", "qd", f"{u}/s") for n, u in zip(names, units, strict=True)
+    ]
+
+
+KUKA3 = ["lbr_iiwa_joint_2", "lbr_iiwa_joint_4", "lbr_iiwa_joint_6"]
+LAYOUTS = {
+    "cartpole_swingup": _joints(["slider_to_cart", "cart_to_pole"], ["m", "rad"]),
+    "kuka3_reach": _joints(KUKA3, ["rad"] * 3) + [(f"q_goal[{j}]", "goal", "rad") for j in KUKA3],
+    "kuka_pick_place": _joints(KUKA3, ["rad"] * 3)
+    + [(f"q_goal[{j}]", "goal", "rad") for j in KUKA3]
+    + [("grasp_flag", "flag", "1")],
+    "hopper_hop": [
+        *_joints(["slide_x", "slide_z", "pitch", "hip", "knee"], ["m"] * 2 + ["rad"] * 3),
+        ("x_target", "goal", "m"),
+    ],
+}
+
+
+@pytest.mark.parametrize("name", TASKS)
+def test_observation_layout_says_where_each_entry_comes_from(name):
+    """Entry i of the layout names what ``observation`` puts at i: the joint's q (state index =
+    its place in the joint list), q̇ (that + nq), the k-th goal entry, or the flag (last state
+    entry); the measured entries are the q and q̇ ones (``measured_mask``)."""
+    task = make_task(name)
+    layout = task.observation_layout()
+    if name in LAYOUTS:
+        assert [(e["name"], e["kind"], e["unit"]) for e in layout] == LAYOUTS[name]
+    assert len(layout) == task.obs_dim
+    state = torch.arange(1, task.state_dim + 1, dtype=task.dtype)[None] / 8
+    goal = -torch.arange(1, task.goal_dim + 1, dtype=task.dtype)[None] / 4
+    obs = task.observation(state, goal)[0]
+    joints = task.bullet.model.joint_names
+    goals = iter(range(task.goal_dim))
+    for i, e in enumerate(layout):
+        if e["kind"] == "q":
+            want = state[0, joints.index(e["joint"])]
+        elif e["kind"] == "qd":
+            want = state[0, len(joints) + joints.index(e["joint"])]
+        elif e["kind"] == "goal":
+            want = goal[0, next(goals)]
+        else:
+            assert e["kind"] == "flag"
+            want = state[0, -1]
+        assert obs[i] == want, (i, e)
+    assert next(goals, None) is None
+    kinds = torch.tensor([e["kind"] in ("q", "qd") for e in layout])
+    assert torch.equal(kinds, task.measured_mask)
+
+
+def test_action_layout_names_the_actuated_joints():
+    assert [(e["joint"], e["unit"]) for e in make_task("cartpole_swingup").action_layout()] == [
+        ("slider_to_cart", "N")
+    ]
+    assert [e["name"] for e in make_task("hopper_hop").action_layout()] == ["tau[hip]", "tau[knee]"]
+    kuka = make_task("kuka5_reach").action_layout()
+    assert [e["joint"][-1] for e in kuka] == ["1", "2", "4", "5", "6"]
+    assert {e["unit"] for e in kuka} == {"N m"}

@@ -87,6 +87,10 @@ class HopperHopTask(Task):
         goal = state[:, 0:1] + _uniform(n, *self.distance_box, generator)
         return state, goal
 
+    def goal_layout(self) -> list[dict[str, str]]:
+        """The target base position ``x*`` (m)."""
+        return [{"name": "x_target", "kind": "goal", "unit": "m", "joint": "slide_x"}]
+
     def goal_state(self, goal: torch.Tensor) -> torch.Tensor:
         if goal.shape[-1] != 1:
             raise ValueError(f"hopper goal must have last dim 1, got shape {tuple(goal.shape)}")

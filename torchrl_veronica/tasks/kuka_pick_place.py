@@ -48,6 +48,15 @@ class KukaPickPlaceTask(KukaReachTask):
         n2 = 2 * self.nq
         return torch.cat([state[..., :n2], goal, state[..., n2:]], dim=-1)
 
+    def state_layout(self) -> list[dict[str, str]]:
+        """``[q, q̇, flag]``: the grasp flag (1: the payload is held) last."""
+        return [*self.joint_state_layout(), {"name": "grasp_flag", "kind": "flag", "unit": "1"}]
+
+    def observation_layout(self) -> list[dict[str, str]]:
+        """``[q, q̇, q_goal, flag]``, as :meth:`observation`."""
+        *joints, flag = self.state_layout()
+        return [*joints, *self.goal_layout(), flag]
+
     @property
     def measured_mask(self) -> torch.Tensor:
         mask = torch.zeros(self.obs_dim, dtype=torch.bool)

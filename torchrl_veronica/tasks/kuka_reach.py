@@ -51,6 +51,11 @@ class KukaReachTask(Task):
         goal = _uniform(n, *self.goal_box, generator)
         return torch.cat([q, qd], -1), goal
 
+    def goal_layout(self) -> list[dict[str, str]]:
+        """The goal joint positions ``q_goal`` (rad), one per active joint."""
+        names = self.bullet.model.joint_names[: self.nq]
+        return [{"name": f"q_goal[{j}]", "kind": "goal", "unit": "rad", "joint": j} for j in names]
+
     def goal_state(self, goal: torch.Tensor) -> torch.Tensor:
         if goal.shape[-1] != self.goal_dim:
             raise ValueError(f"goal must have last dim {self.goal_dim}, got {tuple(goal.shape)}")

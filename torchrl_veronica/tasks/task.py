@@ -209,6 +209,56 @@ class Task:
         goal = goal.to(state).expand(*state.shape[:-1], self.goal_dim)
         return torch.cat([state, goal], dim=-1)
 
+    def observation_layout(self) -> list[dict[str, str]]:
+        """What each observation entry is, in order: ``{"name", "kind", "unit"}`` (and
+        ``"joint"`` for joint entries), ``kind`` one of ``q``, ``qd`` (joint position and
+        velocity), ``goal``, ``flag``; for a policy's users (``veronica export`` writes it).
+
+        Default: :meth:`state_layout` ⊕ :meth:`goal_layout`, as :meth:`observation`.
+
+        Examples:
+            >>> from torchrl_veronica.tasks import make_task
+            >>> [e["name"] for e in make_task("cartpole_swingup").observation_layout()]
+            ['q[slider_to_cart]', 'q[cart_to_pole]', 'qd[slider_to_cart]', 'qd[cart_to_pole]']
+        """
+        return [*self.state_layout(), *self.goal_layout()]
+
+    def state_layout(self) -> list[dict[str, str]]:
+        """The state entries (default: :meth:`joint_state_layout`, the whole state)."""
+        if self.state_dim != 2 * self.bullet.model.nq:
+            raise NotImplementedError(
+                f"task {self.name!r}: state of {self.state_dim} entries is not [q, qd] of the "
+                f"model's {self.bullet.model.nq} joints; override state_layout"
+            )
+        return self.joint_state_layout()
+
+    def joint_state_layout(self) -> list[dict[str, str]]:
+        """``[q, q̇]`` of the model's joints (``bullet.model``): rad or m, rad/s or m/s."""
+        model = self.bullet.model
+        out = []
+        for kind, rate in (("q", ""), ("qd", "/s")):
+            for joint, jtype in zip(model.joint_names, model.joint_types, strict=True):
+                unit = ("m" if jtype == "prismatic" else "rad") + rate
+                out.append({"name": f"{kind}[{joint}]", "kind": kind, "unit": unit, "joint": joint})
+        return out
+
+    def goal_layout(self) -> list[dict[str, str]]:
+        """The goal entries of the observation (default: ``goal[i]``, unit unknown)."""
+        return [{"name": f"goal[{i}]", "kind": "goal", "unit": "?"} for i in range(self.goal_dim)]
+
+    def action_layout(self) -> list[dict[str, str]]:
+        """What each control entry is: ``{"name", "joint", "unit"}`` (N m or N)."""
+        model, act = self.bullet.model, self.bullet.actuated
+        joints = range(model.nq) if act is None else act
+        return [
+            {
+                "name": f"tau[{model.joint_names[j]}]",
+                "joint": model.joint_names[j],
+                "unit": "N" if model.joint_types[j] == "prismatic" else "N m",
+            }
+            for j in joints
+        ]
+
     @property
     def measured_mask(self) -> torch.Tensor:
         """``bool [obs_dim]``: observation entries that are measured state (sensor noise)."""
