@@ -162,13 +162,25 @@ def _objective(policy, task, goal, X, U, b, a, w, rho_x, rho_u):
     return w * bc + rho_x / 2 * (X - b).square().sum() + rho_u / 2 * (U - a).square().sum(), bc
 
 
-@pytest.mark.parametrize("method", ["gauss_newton", "newton"])
+@pytest.mark.parametrize(
+    ("method", "weight"),
+    [("gauss_newton", None), ("newton", None), ("auto", None), ("auto", [4.0, 0.25])],
+)
 @pytest.mark.parametrize("chunk_size", [None, 4])
 @pytest.mark.parametrize(("bc_scale", "w"), [("mean_trajectories", 1 / 6), ("sum", 1.0)])
-def test_pl_update_matches_normal_equations_for_linear_policy(bc_scale, w, chunk_size, method):
+def test_pl_update_matches_normal_equations_for_linear_policy(
+    bc_scale, w, chunk_size, method, weight
+):
+    """Per-action weights c (``action_weight``, e.g. 1/s² of standardized actions) weight the
+    BC rows by √(w c_k) in the reference."""
     rho_x, rho_u = 2.0, 3.0
     _, teacher = _teacher(
-        rho_x=rho_x, rho_u=rho_u, bc_scale=bc_scale, chunk_size=chunk_size, pl_method=method
+        rho_x=rho_x,
+        rho_u=rho_u,
+        bc_scale=bc_scale,
+        chunk_size=chunk_size,
+        pl_method=method,
+        action_weight=weight,
     )
     g = torch.Generator().manual_seed(5)
     lin = torch.nn.Linear(6, 2).double()
@@ -187,7 +199,8 @@ def test_pl_update_matches_normal_equations_for_linear_policy(bc_scale, w, chunk
     a = (v0["action_to"] + v0["dual_action"]).numpy()
     goal = teacher.initial["goal"].numpy()
     n, T = a.shape[:2]
-    sw, sx, su = np.sqrt(w), np.sqrt(rho_x / 2), np.sqrt(rho_u / 2)
+    c = np.ones(2) if weight is None else np.asarray(weight)
+    sw, sx, su = np.sqrt(w * c)[:, None], np.sqrt(rho_x / 2), np.sqrt(rho_u / 2)
     A = np.block(
         [
             [sw * Kx, -sw * np.eye(2)],
@@ -197,7 +210,7 @@ def test_pl_update_matches_normal_equations_for_linear_policy(bc_scale, w, chunk
     )
     d = np.concatenate(
         [
-            np.broadcast_to(-sw * (goal @ Kg.T + k)[:, None], (n, T, 2)),
+            np.broadcast_to(-sw[:, 0] * (goal @ Kg.T + k)[:, None], (n, T, 2)),
             sx * b[:, :T],
             su * a,
         ],
@@ -213,7 +226,8 @@ def test_pl_update_matches_normal_equations_for_linear_policy(bc_scale, w, chunk
     assert out["converged"] and out["iterations"] == 1 and out["max_grad_norm"] < 1e-8
     pi = (np.concatenate([z[..., :4], np.broadcast_to(goal[:, None], (n, T, 2))], -1) @ K.T) + k
     bc = float(np.square(pi - z[..., 4:]).sum())
-    obj = w * bc + rho_x / 2 * np.square(z[..., :4] - b[:, :T]).sum()
+    obj = w * (c * np.square(pi - z[..., 4:])).sum()
+    obj += rho_x / 2 * np.square(z[..., :4] - b[:, :T]).sum()
     obj += rho_u / 2 * np.square(z[..., 4:] - a).sum()
     assert out["q_bc"] == pytest.approx(bc / n, rel=1e-9)
     assert out["objective"] == pytest.approx(obj, rel=1e-9)
@@ -239,6 +253,8 @@ def _tanh_mlp(seed=7, dtype=torch.float64):
         ("newton", 1.0, "mean_trajectories", 1 / 6),
         ("newton", 1.0, "sum", 1.0),
         ("gauss_newton", 10.0, "mean_trajectories", 1 / 6),
+        ("auto", 1.0, "sum", 1.0),  # where Gauss–Newton alone is slow (test below)
+        ("auto", 10.0, "mean_trajectories", 1 / 6),
     ],
 )
 def test_pl_update_is_stationary_point_for_tanh_mlp(bc_scale, w, method, rho_x):
@@ -293,7 +309,7 @@ def test_gauss_newton_pl_update_equals_exact_newton_on_a_nonlinear_policy():
     near the solution, their X^PL then agree to about 2·tol·(1 + ‖∇g(b)‖)/ρx: bound 1e-7,
     against a PL step of order 1. Gauss–Newton needs more (cheaper) iterations."""
     out, x = {}, {}
-    for method in ("gauss_newton", "newton"):
+    for method in ("gauss_newton", "newton", "auto"):
         _, teacher = _teacher(rho_x=10.0, pl_method=method)  # the paper's w = 1/N
         v0 = _with_duals(teacher)
         out[method] = teacher.primal_pl_update(_tanh_mlp())
@@ -304,6 +320,7 @@ def test_gauss_newton_pl_update_equals_exact_newton_on_a_nonlinear_policy():
     assert step > 0.5
     for key in ("state_pl", "action_pl"):
         torch.testing.assert_close(x["gauss_newton"][key], x["newton"][key], atol=1e-7, rtol=0)
+        torch.testing.assert_close(x["auto"][key], x["newton"][key], atol=1e-7, rtol=0)
     assert out["gauss_newton"]["objective"] == pytest.approx(out["newton"]["objective"], rel=1e-12)
 
 
@@ -319,6 +336,12 @@ def test_gauss_newton_is_slow_where_the_bc_curvature_dominates():
     assert not res["gauss_newton"]["converged"] and res["gauss_newton"]["iterations"] == 50
     assert res["newton"]["converged"] and res["newton"]["iterations"] < 50
     assert res["gauss_newton"]["objective"] > res["newton"]["objective"]
+    # auto: Gauss–Newton for 5 iterations, then Newton for the samples it left: converged too
+    _, teacher = _teacher(rho_x=1.0, bc_scale="sum", pl_method="auto")
+    _with_duals(teacher)
+    auto = teacher.primal_pl_update(_tanh_mlp())
+    assert auto["converged"] and 5 < auto["iterations"] < 50
+    assert auto["objective"] == pytest.approx(res["newton"]["objective"], rel=1e-10)
 
 
 def test_pl_update_float32_policy_reaches_float32_precision():
@@ -342,8 +365,15 @@ def test_arguments_and_policy_are_validated():
     for bad in (-1, 2.5):
         with pytest.raises(ValueError, match="pl_max_iterations"):
             _teacher(pl_max_iterations=bad)
-    with pytest.raises(ValueError, match=r"pl_method must be one of \['gauss_newton', 'newton'\]"):
+    with pytest.raises(ValueError, match=r"pl_method must be one of \['auto', 'gauss_newton', "):
         _teacher(pl_method="sgd")
+    for bad in ([1.0, 0.0], [[1.0, 2.0]], [1.0, float("nan")]):
+        with pytest.raises(ValueError, match="action_weight must be None or a vector"):
+            _teacher(action_weight=bad)
+    _, teacher = _teacher(action_weight=[1.0, 2.0, 3.0])
+    _with_duals(teacher)
+    with pytest.raises(ValueError, match="action_weight has 3 entries but the actions have 2"):
+        teacher.primal_pl_update(_linear_policy())
     _, teacher = _teacher()  # deprecated pl_steps / pl_lr are still accepted (and ignored)
     _with_duals(teacher)
 

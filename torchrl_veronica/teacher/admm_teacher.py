@@ -43,8 +43,11 @@ ACTION_TO = "action_to"
 _SUMMARY = (keys.COST, "task_cost", keys.CONVERGED, keys.ITERATIONS)
 #: allowed ``bc_scale`` values: BC weight ``w = 1/N`` (paper) or ``w = 1``.
 BC_SCALES = ("mean_trajectories", "sum")
-#: allowed ``pl_method`` values: Gauss–Newton (π and ∂π/∂x) or exact Newton (also ∇²π).
-PL_METHODS = ("gauss_newton", "newton")
+#: allowed ``pl_method`` values: Gauss–Newton (π and ∂π/∂x), exact Newton (also ∇²π), or
+#: ``auto``: Gauss–Newton, then exact Newton for the samples still unconverged after
+#: ``_AUTO_NEWTON_AFTER`` iterations.
+PL_METHODS = ("auto", "gauss_newton", "newton")
+_AUTO_NEWTON_AFTER = 5
 #: Levenberg–Marquardt: relative damping after a first rejection, and the level past which a
 #: sample counts as stalled (no decrease found: round-off floor reached).
 _MU_FIRST, _MU_STALL = 1e-3, 1e6
@@ -72,10 +75,16 @@ class ADMMTeacher:
         pl_tolerance: stopping tolerance of the primal PL solve: every sample's gradient norm
             must satisfy ``‖∇g(x)‖ ≤ pl_tolerance·(1 + ‖∇g(b)‖)`` (see :meth:`primal_pl_update`).
         pl_max_iterations: at most this many (Gauss–)Newton iterations per PL update.
-        pl_method: ``"gauss_newton"`` (default: the Hessian ``2κJᵀJ + ρx I`` from the policy's
-            Jacobian alone) or ``"newton"`` (adds the policy's curvature
-            ``2κ Σ_k r_k ∇²π_k``, a double backward per state dimension: 10–20× the cost per
-            iteration; ``benchmarks/pl_update.py``).
+        pl_method: ``"auto"`` (default: Gauss–Newton, the Hessian ``2JᵀKJ + ρx I`` from the
+            policy's Jacobian alone, then exact Newton for the few samples it has not
+            converged after 5 iterations), ``"gauss_newton"`` (Gauss–Newton only) or
+            ``"newton"`` (adds the policy's curvature ``2 Σ_k κ_k r_k ∇²π_k`` from the start, a
+            double backward per state dimension: 10–25× the cost per iteration;
+            ``benchmarks/pl_update.py``).
+        action_weight: per-action-dimension weights ``[nu]`` of the BC term (``None``: 1), e.g.
+            ``1/s²`` for a policy trained on actions standardized by ``s``, so that the PL
+            update minimizes the BC loss the policy update minimized. Settable later
+            (``teacher.action_weight = ...``).
         pl_steps, pl_lr: **deprecated, ignored.** Step count and learning rate of the former
             Adam-based PL update; still accepted so that existing callers keep working.
         chunk_size: solve the TO problems (and the PL problems) in batches of this many
@@ -95,7 +104,8 @@ class ADMMTeacher:
         bc_scale: str = "mean_trajectories",
         pl_tolerance: float = 1e-8,
         pl_max_iterations: int = 50,
-        pl_method: str = "gauss_newton",
+        pl_method: str = "auto",
+        action_weight=None,
         pl_steps: int | None = None,
         pl_lr: float | None = None,
         chunk_size: int | None = None,
@@ -125,6 +135,7 @@ class ADMMTeacher:
         if not isinstance(pl_method, str) or pl_method not in PL_METHODS:
             raise ValueError(f"pl_method must be one of {list(PL_METHODS)!r}, got {pl_method!r}")
         self.pl_method = pl_method
+        self.action_weight = action_weight
         if chunk_size is not None and int(chunk_size) < 1:
             raise ValueError(f"chunk_size must be >= 1 or None, got {chunk_size!r}")
         self.chunk_size = None if chunk_size is None else int(chunk_size)
@@ -133,6 +144,32 @@ class ADMMTeacher:
         self.solution: TensorDict | None = None
         self.iteration = 0
         self._pl_change: tuple[float, float] | None = None
+
+    @property
+    def action_weight(self) -> torch.Tensor | None:
+        """Per-action BC weights ``[nu]`` of the primal PL update (``None``: all 1)."""
+        return self._action_weight_value
+
+    @action_weight.setter
+    def action_weight(self, value) -> None:
+        if value is None:
+            self._action_weight_value = None
+            return
+        t = torch.as_tensor(value, dtype=torch.float64).detach().clone().cpu()
+        if t.dim() != 1 or not bool(torch.isfinite(t).all()) or not bool((t > 0).all()):
+            raise ValueError(
+                f"action_weight must be None or a vector [nu] of finite values > 0, got "
+                f"{t.tolist()}"
+            )
+        self._action_weight_value = t
+
+    def _action_weight(self, nu: int, device) -> torch.Tensor:
+        t = self._action_weight_value
+        if t is None:
+            return torch.ones(nu, dtype=torch.float64, device=device)
+        if t.numel() != nu:
+            raise ValueError(f"action_weight has {t.numel()} entries but the actions have {nu}")
+        return t.to(device)
 
     # ------------------------------------------------------------------ setup
     def reset(self, initial: TensorDict) -> None:
@@ -226,32 +263,36 @@ class ADMMTeacher:
         return out
 
     def primal_pl_update(self, policy) -> dict:
-        """Eq. xr_update_main: the exact primal PL update for all N trajectories at once.
+        """Eq. xr_update_main: the primal PL update for all N trajectories at once.
 
-        With ``w`` the BC weight (``bc_scale``), ``a = U^TO + λu`` and ``b = X^TO + λx``, the
-        objective ``w Σ_{i,t<T} ‖π(obs(x_i^t, goal_i)) − u_i^t‖² + ρx/2‖X − b‖² + ρu/2‖U − a‖²``
+        With ``w`` the BC weight (``bc_scale``), ``c_k`` the per-action weights
+        (``action_weight``, default 1; ``w_k = w·c_k``), ``a = U^TO + λu`` and
+        ``b = X^TO + λx``, the objective
+        ``Σ_{i,t<T} Σ_k w_k (π_k(obs(x_i^t, goal_i)) − u_{i,k}^t)² + ρx/2‖X − b‖² + ρu/2‖U − a‖²``
         separates per sample ``(i, t)``. The terminal state only enters the residual, so
         ``x_T = b_T``. Given ``x_t`` the minimizing control is
-        ``u_t = (w·π(o_t) + ρu/2·a_t) / (w + ρu/2)``; substituting it leaves
-        ``g(x) = κ‖π(obs(x)) − a‖² + ρx/2‖x − b‖²`` with ``κ = w·(ρu/2) / (w + ρu/2)``, whose
-        gradient equals the gradient of the full objective w.r.t. ``x_t`` at that ``u_t``.
+        ``u_{t,k} = (w_k·π_k(o_t) + ρu/2·a_{t,k}) / (w_k + ρu/2)``; substituting it leaves
+        ``g(x) = Σ_k κ_k (π_k(obs(x)) − a_k)² + ρx/2‖x − b‖²`` with
+        ``κ_k = w_k·(ρu/2) / (w_k + ρu/2)``, whose gradient equals the gradient of the full
+        objective w.r.t. ``x_t`` at that ``u_t``.
 
         ``g`` is minimized for all ``N·T`` samples at once (a Python loop over iterations
         only) in float64 by Levenberg–Marquardt-damped (Gauss–)Newton steps. With
         ``J = ∂π/∂x`` (through ``task.observation``: one batched vector-Jacobian product per
-        action dimension), ``H_GN = 2κ JᵀJ + ρx I``; ``pl_method="newton"`` adds the exact
-        curvature ``2κ Σ_k (π_k − a_k) ∇²π_k`` (one double backward per state dimension),
-        falling back to ``H_GN`` for samples where that matrix is not positive definite. The
-        step solves ``(H + μ·s I) δ = −∇g`` with ``s = tr(H_GN)/nx``. Gauss–Newton (default)
-        converges linearly at the rate ``‖2κ Σ_k r_k ∇²π_k‖ / λ_min(H_GN)``, which is small
-        whenever ``κ ≪ ρx`` (the paper's ``w = 1/N``: ``κ ≈ 1/N``): a few iterations reach
-        the tolerance at a fraction of the exact method's cost per iteration
-        (``benchmarks/pl_update.py``). Exact Newton pays when the BC residuals are large
-        against ``ρx`` (``bc_scale="sum"``, small ``ρx``). Each sample starts from whichever
-        of ``b`` and the previous ``X^PL`` has the lower ``g``. A step is accepted when it
-        decreases ``g`` (or, within round-off of ``g``, decreases ``‖∇g‖``); the per-sample
-        damping ``μ`` (0 at first) shrinks ×10 on acceptance and grows ×10 (from 1e-3) on
-        rejection.
+        action dimension) and ``K = diag(κ)``, ``H_GN = 2 JᵀKJ + ρx I``; exact Newton adds
+        the curvature ``2 Σ_k κ_k (π_k − a_k) ∇²π_k`` (one double backward per state
+        dimension), falling back to ``H_GN`` for samples where that matrix is not positive
+        definite. The step solves ``(H + μ·s I) δ = −∇g`` with ``s = tr(H_GN)/nx``.
+        Gauss–Newton converges linearly at the rate ``‖2 Σ_k κ_k r_k ∇²π_k‖ / λ_min(H_GN)``,
+        small for most samples when ``κ ≪ ρx`` (the paper's ``w = 1/N``): a few iterations
+        reach the tolerance at a fraction of the exact method's cost per iteration. Samples
+        with large BC residuals on a curved policy converge slowly under Gauss–Newton:
+        ``pl_method="auto"`` (default) hands those still unconverged after 5 iterations to
+        exact Newton, computing the curvature for them only (``benchmarks/pl_update.py``).
+        Each sample starts from whichever of ``b`` and the previous ``X^PL`` has the lower
+        ``g``. A step is accepted when it decreases ``g`` (or, within round-off of ``g``,
+        decreases ``‖∇g‖``); the per-sample damping ``μ`` (0 at first, and again at the
+        switch to Newton) shrinks ×10 on acceptance and grows ×10 (from 1e-3) on rejection.
 
         Stopping rule: a sample has converged when
         ``‖∇g(x)‖₂ ≤ pl_tolerance·(1 + ‖∇g(b)‖₂)`` (``∇g(b)``: the gradient at the TO
@@ -271,8 +312,9 @@ class ADMMTeacher:
 
         Returns:
             ``q_bc``: the paper's ``Q_BC = (1/N) Σ_{i,t} ‖π(x_i^t) − u_i^t‖²`` at the solution
-            (always ``1/N``-scaled, whatever ``bc_scale``); ``objective``: the minimized
-            objective above (BC term weighted by ``w``); ``iterations``: iterations used (max
+            (always ``1/N``-scaled and unweighted, whatever ``bc_scale`` and
+            ``action_weight``); ``objective``: the minimized objective above (BC term weighted
+            by ``w_k``); ``iterations``: iterations used (max
             over chunks); ``max_grad_norm``: ``max ‖∇g‖₂`` over samples; ``converged``: whether
             every sample met the tolerance. All at the float64 solution, before ``X^PL`` and
             ``U^PL`` are stored in the variables' dtype.
@@ -291,7 +333,12 @@ class ADMMTeacher:
         lam_x, lam_u = v.get(keys.DUAL_STATE).to(f64), v.get(keys.DUAL_ACTION).to(f64)
         X_old, U_old = v.get(keys.STATE_PL), v.get(keys.ACTION_PL)
         n, T = U_to.shape[:2]
+        nu = U_to.shape[-1]
         w = 1.0 / n if self.bc_scale == "mean_trajectories" else 1.0
+        weight = self._action_weight(nu, U_to.device)
+        wk = w * weight  # the BC weight of each action dimension
+        hu = 0.5 * self.rho_u
+        kappa = wk * hu / (wk + hu)
         B, A = X_to + lam_x, U_to + lam_u
         goal = self.initial.get(keys.GOAL).to(f64)
         X, U, P = B.clone(), torch.empty_like(A), torch.empty_like(A)
@@ -303,7 +350,7 @@ class ADMMTeacher:
             for i in range(0, n, step):
                 sl = slice(i, i + step)
                 x, pi, gn, ok, it = self._solve_pl(
-                    policy, p_dtype, p_device, w, B[sl, :T], A[sl], goal[sl], X_old[sl, :T]
+                    policy, p_dtype, p_device, kappa, B[sl, :T], A[sl], goal[sl], X_old[sl, :T]
                 )
                 X[sl, :T], P[sl] = x, pi
                 iterations, max_grad = max(iterations, it), max(max_grad, float(gn.max()))
@@ -311,10 +358,11 @@ class ADMMTeacher:
         finally:
             for m, training in flags:
                 m.training = training
-        hu = 0.5 * self.rho_u
-        U = (w * P + hu * A) / (w + hu)
+        U = (wk * P + hu * A) / (wk + hu)
         bc = (P - U).square().sum()
-        total = w * bc + 0.5 * self.rho_x * (B - X).square().sum() + hu * (A - U).square().sum()
+        weighted_bc = (weight * (P - U).square()).sum()
+        total = w * weighted_bc + 0.5 * self.rho_x * (B - X).square().sum()
+        total = total + hu * (A - U).square().sum()
         X, U = X.to(X_old.dtype), U.to(U_old.dtype)
         self._pl_change = (_rms_norm(X - X_old), _rms_norm(U - U_old))
         v.set(keys.STATE_PL, X)
@@ -327,16 +375,15 @@ class ADMMTeacher:
             "converged": converged,
         }
 
-    def _policy_derivatives(self, policy, p_dtype, p_device, x, goal, a):
-        """``π(obs(x, goal)) [S, nu]``, ``J = ∂π/∂x [S, nu, nx]`` and, for
-        ``pl_method="newton"``, the curvature term ``Σ_k (π_k − a_k) ∇²π_k [S, nx, nx]``
-        (double backward through the policy; zero where the policy has no second-order graph,
-        e.g. ReLU networks; ``None`` for Gauss–Newton), all in float64.
+    def _policy_derivatives(self, policy, p_dtype, p_device, x, goal, a, kappa, newton):
+        """``π(obs(x, goal)) [S, nu]``, ``J = ∂π/∂x [S, nu, nx]`` and, with ``newton``, the
+        curvature term ``Σ_k κ_k (π_k − a_k) ∇²π_k [S, nx, nx]`` (double backward through the
+        policy; zero where the policy has no second-order graph, e.g. ReLU networks; ``None``
+        without ``newton``), all in float64.
 
         ``J`` comes from ``nu`` batched VJPs: on the 7-DOF 3×256 residual policy they measured
         faster than ``torch.autograd.grad(is_grads_batched=True)``, ``vmap(jacrev)`` (1.2–1.3×
         slower) and ``vmap(jacfwd)`` (4×), see ``benchmarks/pl_update.py``."""
-        newton = self.pl_method == "newton"
         S, nx = x.shape
         nu = a.shape[-1]
         with torch.enable_grad():
@@ -367,7 +414,7 @@ class ADMMTeacher:
             J = torch.stack(rows, 1)
             if not newton:
                 return pi.detach(), J.detach(), None
-            h = (J * (pi - a).detach().unsqueeze(-1)).sum(1)  # Σ_k r_k ∇π_k, per sample
+            h = (J * (kappa * (pi - a)).detach().unsqueeze(-1)).sum(1)  # Σ_k κ_k r_k ∇π_k
             curv = torch.zeros(S, nx, nx, dtype=x.dtype, device=x.device)
             if h.requires_grad:
                 for j in range(nx):
@@ -378,26 +425,29 @@ class ADMMTeacher:
                         curv[:, j] = hj
         return pi.detach(), J.detach(), 0.5 * (curv + curv.transpose(-1, -2))
 
-    def _solve_pl(self, policy, p_dtype, p_device, w, b, a, goal, x_prev):
-        """Damped Newton / Gauss–Newton on ``g`` (see :meth:`primal_pl_update`) for
-        ``b [n,T,nx]``, ``a [n,T,nu]``; returns ``x``, ``π(x)`` (both ``[n,T,·]``), the final
-        ``‖∇g‖ [S]``, the converged mask ``[S]`` and the iteration count."""
+    def _solve_pl(self, policy, p_dtype, p_device, kappa, b, a, goal, x_prev):
+        """Damped (Gauss–)Newton on ``g`` (see :meth:`primal_pl_update`) for ``b [n,T,nx]``,
+        ``a [n,T,nu]`` and the per-action ``κ [nu]``; returns ``x``, ``π(x)`` (both
+        ``[n,T,·]``), the final ``‖∇g‖ [S]``, the converged mask ``[S]`` and the iteration
+        count."""
         nc, T, nx = b.shape
         nu = a.shape[-1]
         S = nc * T
         b, a = b.reshape(S, nx), a.reshape(S, nu)
         goal = goal.unsqueeze(1).expand(nc, T, goal.shape[-1]).reshape(S, -1)
         x_prev = x_prev.to(b).reshape(S, nx)
-        rho_x, hx, hu = self.rho_x, 0.5 * self.rho_x, 0.5 * self.rho_u
-        kappa = w * hu / (w + hu)
+        rho_x, hx = self.rho_x, 0.5 * self.rho_x
         eye = torch.eye(nx, dtype=b.dtype, device=b.device)
         eps = torch.finfo(p_dtype).eps
+        newton = self.pl_method == "newton"
 
         def evaluate(x, idx):
-            pi, J, curv = self._policy_derivatives(policy, p_dtype, p_device, x, goal[idx], a[idx])
+            pi, J, curv = self._policy_derivatives(
+                policy, p_dtype, p_device, x, goal[idx], a[idx], kappa, newton
+            )
             r, d = pi - a[idx], x - b[idx]
-            g = kappa * r.square().sum(-1) + hx * d.square().sum(-1)
-            grad = 2 * kappa * torch.einsum("sij,si->sj", J, r) + rho_x * d
+            g = (kappa * r.square()).sum(-1) + hx * d.square().sum(-1)
+            grad = 2 * torch.einsum("sij,si->sj", J, kappa * r) + rho_x * d
             return [x, pi, J, curv, g, grad]
 
         def select(mask, new, old):
@@ -423,13 +473,21 @@ class ADMMTeacher:
             if it >= self.pl_max_iterations or not bool(active.any()):
                 break
             idx = active.nonzero().squeeze(-1)
+            if self.pl_method == "auto" and it == _AUTO_NEWTON_AFTER and not newton:
+                # Gauss–Newton has not converged these samples: exact Newton from here on
+                # (their curvature computed now; the others never need it).
+                newton = True
+                state[3] = torch.zeros(S, nx, nx, dtype=b.dtype, device=b.device)
+                state[3][idx] = evaluate(x[idx], idx)[3]
+                curv = state[3]
+                mu[idx] = 0.0
             Ja = J[idx]
-            H_gn = 2 * kappa * Ja.transpose(-1, -2) @ Ja + rho_x * eye
+            H_gn = 2 * Ja.transpose(-1, -2) @ (kappa[:, None] * Ja) + rho_x * eye
             damp = (mu[idx] * H_gn.diagonal(dim1=-2, dim2=-1).mean(-1))[:, None, None] * eye
             if curv is None:  # Gauss–Newton: always positive definite
                 L = torch.linalg.cholesky(H_gn + damp)
             else:
-                H = H_gn + 2 * kappa * curv[idx] + damp
+                H = H_gn + 2 * curv[idx] + damp
                 L, info = torch.linalg.cholesky_ex(H)
                 indefinite = info != 0
                 if bool(indefinite.any()):  # Newton matrix not positive definite: Gauss–Newton
