@@ -296,6 +296,12 @@ class LossConfig:
         step_size: follower step size lr_adv.
         init_std: σ of the initial perturbation (and of the Gaussian regularizer).
         follower: follower optimizer, ``"sgd"`` or ``"adam"``.
+        action_units: the units of Q_BC, of the regularizers' output distance
+            ``‖π(x) − π(x + δ)‖²`` and of the BC term of the primal PL update: ``"raw"`` (the
+            task's, N·m for the arms: the paper's ``‖π(x) − u‖²``) or ``"standardized"`` (each
+            action dimension divided by the demonstrations' standard deviation, the
+            normalized policy's output scale; i.e. the raw loss with weights ``1/s_k²``, so
+            a light wrist weighs as much as a heavy shoulder). Needs ``policy.normalize``.
     """
 
     variants: tuple[str, ...] = ("none", "gaussian", "adversarial", "stackelberg")
@@ -305,6 +311,11 @@ class LossConfig:
     step_size: float = 5e-3
     init_std: float = 1e-3
     follower: str = "sgd"
+    action_units: str = "raw"
+
+
+#: ``loss.action_units`` values (:class:`LossConfig`).
+ACTION_UNITS = ("raw", "standardized")
 
 
 @dataclass
@@ -668,6 +679,13 @@ def _validate(cfg: RecipeConfig) -> None:
         _number(lo, "loss", name, low=0, strict=False)
     _count(lo, "loss", "num_steps")
     _choice(lo, "loss", "follower", _FOLLOWERS)
+    _choice(lo, "loss", "action_units", ACTION_UNITS)
+    _check(
+        lo.action_units == "raw" or p.normalize,
+        "loss.action_units",
+        "'standardized' needs policy.normalize: true (the scales are the normalized policy's)",
+        lo.action_units,
+    )
 
     le = cfg.learner
     _count(le, "learner", "epochs")

@@ -163,6 +163,23 @@ def observation_scale(policy) -> torch.Tensor | None:
     return None
 
 
+def action_scale(policy) -> torch.Tensor | None:
+    """The output scale of a normalized policy (its last ``Destandardize``), else ``None``."""
+    from .modules import Destandardize
+
+    scale = None
+    for module in policy.modules():
+        if type(module) is Destandardize:
+            scale = module.scale.detach().clone()
+    return scale
+
+
+def loss_action_scale(cfg: RecipeConfig, policy) -> torch.Tensor | None:
+    """``action_scale`` of the losses (``loss.action_units``): the policy's output scale, or
+    ``None`` for raw units (or a policy without one)."""
+    return action_scale(policy) if cfg.loss.action_units == "standardized" else None
+
+
 _ADVERSARIAL_KEYS = ("alpha", "epsilon", "num_steps", "step_size", "init_std", "follower")
 #: The ``loss.*`` keys each variant's loss takes (the others do not change its training).
 LOSS_KEYS = {
@@ -182,6 +199,9 @@ def make_loss(cfg: RecipeConfig, policy, variant: str):
     scale = observation_scale(policy)
     if variant != "none" and scale is not None:
         kwargs["observation_scale"] = scale  # ε, σ in the policy's standardized input units
+    a_scale = loss_action_scale(cfg, policy)
+    if a_scale is not None:  # Q_BC and the output distance in standardized action units
+        kwargs["action_scale"] = a_scale
     return VeronicaLoss(policy, regularizer=variant, **kwargs)
 
 
@@ -200,6 +220,23 @@ def q_bc(policy, demos: TensorDict, *, chunk: int = 65536) -> float:
             total += float(((pred - part.get(ACTION).to(pred)) ** 2).sum())
     policy.train()
     return total / max(n, 1)
+
+
+def bc_rmse_per_action(policy, demos: TensorDict, *, chunk: int = 65536) -> list[float]:
+    """Per action dimension, ``sqrt(mean over samples (π_k(o) − u_k)²)`` in the task's units."""
+    flat = demos.reshape(-1)
+    total, n = None, flat.batch_size[0]
+    policy.eval()
+    with torch.no_grad():
+        for i in range(0, n, chunk):
+            part = flat[i : i + chunk]
+            dtype = next(iter(policy.parameters())).dtype
+            td = TensorDict({OBSERVATION: part.get(OBSERVATION).to(dtype)}, part.batch_size)
+            pred = policy(td).get(ACTION)
+            sq = ((pred - part.get(ACTION).to(pred)) ** 2).sum(0).double()
+            total = sq if total is None else total + sq
+    policy.train()
+    return [] if total is None else (total / max(n, 1)).sqrt().tolist()
 
 
 def _make_logger(cfg: RecipeConfig, run_dir: Path, variant: str):
@@ -358,7 +395,11 @@ def stage_settings(cfg: RecipeConfig) -> dict[str, dict | None]:
         out[f"variant/{v}"] = (
             None
             if takes is None
-            else {**training, "learner": learner, "loss": {k: d["loss"][k] for k in takes}}
+            else {
+                **training,
+                "learner": learner,
+                "loss": {k: d["loss"][k] for k in (*takes, "action_units")},
+            }
         )
     return out
 
@@ -512,6 +553,9 @@ def _run_variant(
     policy = build_policy(cfg, task, shared.get("normalization"))
     loss = make_loss(cfg, policy, variant)
     teacher = _make_teacher(cfg, task)
+    a_scale = loss_action_scale(cfg, policy)
+    if a_scale is not None:  # the PL update minimizes the BC loss the policy update did
+        teacher.action_weight = a_scale.double().square().reciprocal()
     teacher.reset(shared["initial"])
     if chain_path.is_file():
         chain = _load(chain_path)
@@ -573,6 +617,7 @@ def _run_variant(
             epochs = learner.fit(buffer, tag=f"iteration{p}")
             chain["pending"] = {
                 "q_bc": q_bc(policy, demos),
+                "bc_rmse_per_action": bc_rmse_per_action(policy, demos),
                 "train_loss": epochs[-1]["loss"],
                 "unconverged": dropped,
                 "demonstrations": int(train.batch_size[0]),

@@ -68,6 +68,32 @@ def _check_scale(value) -> Tensor | None:
     return t
 
 
+def _check_action_scale(value) -> Tensor | None:
+    """``action_scale``: ``None`` or a positive finite vector ``[d_u]`` (detached copy)."""
+    if value is None:
+        return None
+    t = torch.as_tensor(value).detach().clone()
+    if not t.is_floating_point():
+        t = t.to(torch.get_default_dtype())
+    if t.dim() != 1 or t.numel() == 0:
+        raise ValueError(f"action_scale must be a vector [d_u] or None, got shape {tuple(t.shape)}")
+    if not bool(torch.isfinite(t).all()) or not bool((t > 0).all()):
+        raise ValueError(f"action_scale must be finite and > 0, got {t.tolist()}")
+    return t
+
+
+def _scaled_actions(scale: Tensor | None, *actions: Tensor) -> tuple[Tensor, ...]:
+    """``actions / scale`` (each ``[..., d_u]``), checked against the scale's length."""
+    if scale is None:
+        return actions
+    for a in actions:
+        if a is not None and a.shape[-1] != scale.shape[-1]:
+            raise ValueError(
+                f"action_scale has {scale.shape[-1]} entries but the action has {a.shape[-1]}"
+            )
+    return tuple(None if a is None else a / scale.to(a) for a in actions)
+
+
 def _check_num_steps(value) -> int:
     if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 0:
         raise ValueError(f"num_steps must be an integer >= 0, got {value!r}")
@@ -277,19 +303,33 @@ class SmoothnessRegularizer(_ActorLoss):
         *,
         alpha: float = 1.0,
         observation_scale=None,
+        action_scale=None,
         check_finite: bool = True,
     ) -> None:
         super().__init__(actor_network, check_finite=check_finite)
         self.alpha = check_nonnegative("alpha", alpha)
         self.observation_scale = _check_scale(observation_scale)
+        self.action_scale = _check_action_scale(action_scale)
 
     def perturbation_terms(self, policy, obs: Tensor, clean_action: Tensor | None):
-        """:meth:`terms` with δ (and ε, σ) in the units of ``observation_scale``.
+        """:meth:`terms` with δ (and ε, σ) in the units of ``observation_scale`` and the
+        output distance in the units of ``action_scale``.
 
         With a scale ``s``, the regularizer sees ``y = x / s`` and ``π̃(y) = π(s ⊙ y)``, so a
         perturbation ``δ`` of ``y`` is ``s ⊙ δ`` of the observation: for a policy that
-        standardizes its input by ``s``, the ε-ball lives in the network's input space.
+        standardizes its input by ``s``, the ε-ball lives in the network's input space. With
+        an action scale ``c`` it sees ``π̃(y) / c``: ``‖π(x) − π(x + δ)‖²`` is measured per
+        action dimension in units of ``c`` (e.g. the demonstrations' standard deviations, so
+        a light wrist joint weighs as much as a heavy shoulder).
         """
+        ascale = self.action_scale
+        if ascale is not None:
+            inner = policy
+            (clean_action,) = _scaled_actions(ascale, clean_action)
+
+            def policy(o):
+                return _scaled_actions(ascale, inner(o))[0]
+
         scale = self.observation_scale
         if scale is None:
             return self.terms(policy, obs, clean_action)

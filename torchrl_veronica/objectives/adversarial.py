@@ -39,6 +39,8 @@ class AdversarialSmoothness(SmoothnessRegularizer):
         generator: torch.Generator for δ⁰; ``None`` uses torch's global RNG.
         observation_scale: optional ``[d_x]`` scale ``s``: δ, ε and σ are then in units of
             ``x / s`` (the input of a policy that standardizes by ``s``); ``None``: raw units.
+        action_scale: optional ``[d_u]`` scale ``c``: the output distance
+            ``‖π(x) − π(x + δ)‖²`` is measured in units of ``π / c``; ``None``: raw units.
         check_finite: raise on non-finite observations (``ValueError``) or loss
             (``FloatingPointError``).
 
@@ -79,12 +81,14 @@ class AdversarialSmoothness(SmoothnessRegularizer):
         follower: str = "sgd",
         generator=None,
         observation_scale=None,
+        action_scale=None,
         check_finite: bool = True,
     ) -> None:
         super().__init__(
             actor_network,
             alpha=alpha,
             observation_scale=observation_scale,
+            action_scale=action_scale,
             check_finite=check_finite,
         )
         self.epsilon = check_nonnegative("epsilon", epsilon)

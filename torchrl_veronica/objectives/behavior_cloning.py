@@ -10,17 +10,19 @@ from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey
 from torch import Tensor
 
-from ._smoothness_base import _ActorLoss
+from ._smoothness_base import _ActorLoss, _check_action_scale, _scaled_actions
 
 __all__ = ["BehaviorCloningLoss"]
 
 
-def _bc_term(prediction: Tensor, expert: Tensor, expert_key) -> Tensor:
+def _bc_term(prediction: Tensor, expert: Tensor, expert_key, action_scale=None) -> Tensor:
+    """``mean Σ_k ((π_k − u_k) / c_k)²`` (``c = action_scale``, ``None``: 1)."""
     if prediction.shape != expert.shape:
         raise ValueError(
             f"expert action {expert_key!r} has shape {tuple(expert.shape)} but the actor predicts "
             f"{tuple(prediction.shape)}"
         )
+    prediction, expert = _scaled_actions(action_scale, prediction, expert)
     return (prediction - expert).pow(2).sum(-1).mean()
 
 
@@ -35,6 +37,10 @@ class BehaviorCloningLoss(_ActorLoss):
         actor_network: TensorDictModule reading ``"observation"`` and writing ``"action"``.
 
     Keyword Args:
+        action_scale: ``None`` (raw action units) or per-dimension scales ``c [d_u]``: the
+            loss is then ``mean Σ_k ((π_k − u_k) / c_k)²``, i.e. the raw loss with weights
+            ``1/c_k²`` (standardized action units when ``c`` is the demonstrations' standard
+            deviation, as a normalized policy's output scale).
         check_finite: raise on non-finite observations / expert actions (``ValueError``) or
             loss (``FloatingPointError``).
 
@@ -72,8 +78,15 @@ class BehaviorCloningLoss(_ActorLoss):
     default_keys = _AcceptedKeys
     out_keys: ClassVar[list[str]] = ["loss_bc"]
 
-    def __init__(self, actor_network: TensorDictModuleBase, *, check_finite: bool = True) -> None:
+    def __init__(
+        self,
+        actor_network: TensorDictModuleBase,
+        *,
+        action_scale=None,
+        check_finite: bool = True,
+    ) -> None:
         super().__init__(actor_network, check_finite=check_finite)
+        self.action_scale = _check_action_scale(action_scale)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
         """Compute ``loss_bc`` for a batch with ``observation`` and expert ``action``."""
@@ -81,4 +94,5 @@ class BehaviorCloningLoss(_ActorLoss):
         expert = self._get_float(tensordict, self.tensor_keys.action, "action")
         with self.actor_network_params.to_module(self.actor_network):
             prediction = self._clean_action(tensordict, self._policy_fn(tensordict), obs)
-        return self._finish({"loss_bc": _bc_term(prediction, expert, self.tensor_keys.action)})
+        bc = _bc_term(prediction, expert, self.tensor_keys.action, self.action_scale)
+        return self._finish({"loss_bc": bc})

@@ -32,6 +32,8 @@ class GaussianSmoothness(SmoothnessRegularizer):
         generator: torch.Generator for δ; ``None`` uses torch's global RNG.
         observation_scale: optional ``[d_x]`` scale ``s``: δ, ε and σ are then in units of
             ``x / s`` (the input of a policy that standardizes by ``s``); ``None``: raw units.
+        action_scale: optional ``[d_u]`` scale ``c``: the output distance
+            ``‖π(x) − π(x + δ)‖²`` is measured in units of ``π / c``; ``None``: raw units.
         check_finite: raise on non-finite observations (``ValueError``) or loss
             (``FloatingPointError``).
 
@@ -60,12 +62,14 @@ class GaussianSmoothness(SmoothnessRegularizer):
         epsilon: float | None = None,
         generator=None,
         observation_scale=None,
+        action_scale=None,
         check_finite: bool = True,
     ) -> None:
         super().__init__(
             actor_network,
             alpha=alpha,
             observation_scale=observation_scale,
+            action_scale=action_scale,
             check_finite=check_finite,
         )
         self.init_std = check_nonnegative("init_std", init_std)

@@ -23,6 +23,8 @@ class JacobianSmoothness(SmoothnessRegularizer):
 
     Keyword Args:
         alpha: weight α >= 0; ``loss_smooth`` is already multiplied by it.
+        observation_scale, action_scale: optional ``[d_x]`` / ``[d_u]`` scales: the Jacobian
+            is that of ``π(s ⊙ y) / c`` w.r.t. ``y`` (standardized units); ``None``: raw.
         check_finite: raise on non-finite observations (``ValueError``) or loss
             (``FloatingPointError``).
 

@@ -9,7 +9,7 @@ from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey
 
 from .._utils import check_choice
-from ._smoothness_base import SmoothnessRegularizer, _ActorLoss
+from ._smoothness_base import SmoothnessRegularizer, _ActorLoss, _check_action_scale
 from .adversarial import AdversarialSmoothness
 from .behavior_cloning import _bc_term
 from .gaussian import GaussianSmoothness
@@ -35,13 +35,14 @@ _HYPER = (
     "follower",
     "generator",
     "observation_scale",
+    "action_scale",
 )
 _ACCEPTS = {
-    "gaussian": {"alpha", "init_std", "epsilon", "generator", "observation_scale"},
+    "gaussian": {"alpha", "init_std", "epsilon", "generator", "observation_scale", "action_scale"},
     "adversarial": set(_HYPER),
     "stackelberg": set(_HYPER),
-    "jacobian": {"alpha", "observation_scale"},
-    "none": set(),
+    "jacobian": {"alpha", "observation_scale", "action_scale"},
+    "none": {"action_scale"},
 }
 
 
@@ -64,6 +65,9 @@ class VeronicaLoss(_ActorLoss):
             forwarded to the
             regularizer named by ``regularizer`` (``None`` keeps its default); passing one it
             does not take raises ``ValueError``.
+        action_scale: per-action scales ``c [d_u]`` (``None``: raw units) of both Q_BC
+            (``mean Σ_k ((π_k − u_k)/c_k)²``) and the regularizer's output distance; with a
+            regularizer instance, set it there (the BC term then uses the instance's).
         check_finite: raise on non-finite inputs (``ValueError``) or losses
             (``FloatingPointError``).
 
@@ -115,6 +119,7 @@ class VeronicaLoss(_ActorLoss):
         follower: str | None = None,
         generator=None,
         observation_scale=None,
+        action_scale=None,
         check_finite: bool = True,
     ) -> None:
         super().__init__(actor_network, check_finite=check_finite)
@@ -129,6 +134,7 @@ class VeronicaLoss(_ActorLoss):
                 follower=follower,
                 generator=generator,
                 observation_scale=observation_scale,
+                action_scale=action_scale,
             ).items()
             if value is not None
         }
@@ -156,8 +162,14 @@ class VeronicaLoss(_ActorLoss):
                     f"{sorted(_ACCEPTS[regularizer])}"
                 )
             cls = REGULARIZERS[regularizer]
-            reg = None if cls is None else cls(actor_network, check_finite=check_finite, **given)
+            reg_kwargs = {k: v for k, v in given.items() if k != "action_scale" or cls}
+            reg = (
+                None if cls is None else cls(actor_network, check_finite=check_finite, **reg_kwargs)
+            )
         self.regularizer = reg
+        self.action_scale = (
+            reg.action_scale if reg is not None else _check_action_scale(given.get("action_scale"))
+        )
         self.out_keys = ["loss_bc", *(reg.out_keys if reg is not None else [])]
 
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
@@ -167,7 +179,7 @@ class VeronicaLoss(_ActorLoss):
         with self.actor_network_params.to_module(self.actor_network):
             policy = self._policy_fn(tensordict)
             clean = self._clean_action(tensordict, policy, obs)
-            out = {"loss_bc": _bc_term(clean, expert, self.tensor_keys.action)}
+            out = {"loss_bc": _bc_term(clean, expert, self.tensor_keys.action, self.action_scale)}
             if self.regularizer is not None:
                 out.update(self.regularizer.perturbation_terms(policy, obs, clean))
         return self._finish(out)
