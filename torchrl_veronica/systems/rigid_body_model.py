@@ -337,7 +337,13 @@ class RigidBodyModel(torch.nn.Module):
             gravity: world gravity vector (default ``(0, 0, -9.81)``).
 
         Raises:
-            ValueError: unknown joint/link names, unsupported joint types, negative payload mass.
+            ValueError: unknown joint/link names, unsupported joint types (floating, planar,
+                spherical: named), an active mimic joint (named), negative payload mass, a file
+                that is not a URDF.
+
+        Warns:
+            UserWarning: links whose rotational inertia no body has (set to zero, as PyBullet
+                does).
         """
         parsed = parse_urdf(
             path,

@@ -2,22 +2,32 @@
 
 The kinematic tree (joint types, axes, parent links) comes from pytorch-kinematics, the
 ``<inertial>``, ``<dynamics damping>`` and ``<limit effort>`` data from the URDF parser it bundles;
-all origins are rebuilt in float64. Every body frame is the URDF child-link frame of its joint; a
-body's inertia is kept as its mass ``m``, first moment ``h = m c`` and rotational inertia ``I_o``
-about the frame origin, which add up when links are merged. Links attached by fixed joints, and the
-subtrees behind locked joints, are merged into their parent body (they cost nothing at run time).
+all origins are rebuilt in float64. The file is first read as bytes by :func:`read_urdf` (any XML
+declaration and encoding, comments), keeping only what the dynamics need: ``<gazebo>``,
+``<transmission>`` and other extensions, ``<visual>`` / ``<collision>`` (meshes) are dropped;
+mimic joints are refused when active and floating or planar joints always, by name.
+
+Every body frame is the URDF child-link frame of its joint; a body's inertia is kept as its mass
+``m``, first moment ``h = m c`` and rotational inertia ``I_o`` about the frame origin, which add
+up when links are merged. Links attached by fixed joints, and the subtrees behind locked joints,
+are merged into their parent body (they cost nothing at run time).
 """
 
 from __future__ import annotations
 
 import math
 import os
+import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 import pytorch_kinematics as pk
 from pytorch_kinematics.urdf_parser_py.urdf import URDF
+
+#: Joint types of a fixed-base tree the model supports.
+MOVABLE = ("revolute", "continuous", "prismatic")
+_JOINT_CHILDREN = ("origin", "parent", "child", "axis", "limit", "dynamics")
 
 
 def _rpy_matrix(rpy: Sequence[float]) -> np.ndarray:
@@ -83,6 +93,81 @@ class _Inertia:
         )
 
 
+def _physical_inertia(i_c: np.ndarray) -> bool:
+    """Whether a rotational inertia about the centre of mass is a body's: principal moments
+    ``≥ 0`` and each ``≤`` the sum of the other two (PyBullet's test; ``1e-9`` of the trace of
+    slack for round-off, so a thin plate, ``I_z = I_x + I_y``, passes)."""
+    ev = np.linalg.eigvalsh(i_c)
+    slack = 1e-9 * max(float(np.trace(i_c)), 0.0)
+    return bool(ev[0] >= -slack and ev[2] <= ev[0] + ev[1] + slack)
+
+
+def read_urdf(path: str | os.PathLike) -> tuple[str, dict[str, str]]:
+    """A URDF's ``<robot>`` as text the bundled parser reads, and its mimic joints.
+
+    Parses the file's bytes (so an XML declaration with an encoding is fine; comments go);
+    keeps the ``<link>`` (``<inertial>`` only), ``<joint>`` and ``<material>`` elements; fills
+    a ``<limit>``'s missing ``effort`` / ``velocity`` with 0 (effort 0: no torque limit).
+
+    Returns:
+        ``(text, {mimic joint: the joint it mimics})``.
+
+    Raises:
+        ValueError: not XML, not a ``<robot>``, or a floating / planar joint (named).
+
+    Examples:
+        >>> import pybullet_data, os
+        >>> text, mimic = read_urdf(os.path.join(pybullet_data.getDataPath(), "xarm",
+        ...                                      "xarm6_with_gripper.urdf"))
+        >>> sorted(set(mimic.values())), text.startswith("<robot")
+        (['drive_joint'], True)
+    """
+    import xml.etree.ElementTree as ET
+
+    with open(path, "rb") as f:
+        data = f.read()
+    try:
+        root = ET.fromstring(data)
+    except ET.ParseError as err:
+        raise ValueError(f"URDF {os.fspath(path)!r} is not valid XML: {err}") from None
+    if root.tag != "robot":
+        raise ValueError(
+            f"{os.fspath(path)!r} is not a URDF: its root element is <{root.tag}>, not <robot>"
+        )
+    for child in list(root):
+        if child.tag not in ("link", "joint", "material"):
+            root.remove(child)  # <gazebo>, <transmission>, ros2_control, xacro leftovers, ...
+    for link in root.findall("link"):
+        for el in list(link):
+            if el.tag != "inertial":
+                link.remove(el)  # <visual>, <collision> (meshes), <contact>, ...
+    mimic = {}
+    for joint in root.findall("joint"):
+        name, kind = joint.get("name"), joint.get("type")
+        if kind in ("floating", "planar"):
+            raise ValueError(
+                f"joint {name!r} of {os.fspath(path)!r} is {kind}: floating-base robots and "
+                "planar joints are not supported (fixed-base trees of revolute, continuous, "
+                "prismatic and fixed joints only)"
+            )
+        if kind not in (*MOVABLE, "fixed"):
+            raise ValueError(
+                f"joint {name!r} of {os.fspath(path)!r} has type {kind!r}: supported types are "
+                f"{[*MOVABLE, 'fixed']}"
+            )
+        found = joint.find("mimic")
+        if found is not None:
+            mimic[name] = found.get("joint")
+        for el in list(joint):
+            if el.tag not in _JOINT_CHILDREN:
+                joint.remove(el)  # <mimic>, <safety_controller>, <calibration>, ...
+        limit = joint.find("limit")
+        if limit is not None:
+            limit.attrib.setdefault("effort", "0")
+            limit.attrib.setdefault("velocity", "0")
+    return ET.tostring(root, encoding="unicode"), mimic
+
+
 def parse_urdf(
     path: str | os.PathLike,
     *,
@@ -108,13 +193,13 @@ def parse_urdf(
             (``p.changeDynamics(..., jointDamping=d)``).
 
     Raises:
-        ValueError: unknown joint/link names, unsupported joint types, negative payload mass.
+        ValueError: unknown joint/link names, unsupported joint types (floating, planar), an
+            active mimic joint, negative payload mass, a file that is not a URDF.
     """
     path = os.fspath(path)
     if not os.path.isfile(path):
         raise ValueError(f"URDF path {path!r} does not exist")
-    with open(path) as f:
-        text = f.read()
+    text, mimic = read_urdf(path)
     robot = URDF.from_xml_string(text)
     chain = pk.build_chain_from_urdf(text)  # kinematic tree (topology, joint order)
     payload_mass = float(payload_mass)
@@ -127,12 +212,8 @@ def parse_urdf(
 
     joints_by_child = {j.child: j for j in robot.joints}
     links = {link.name: link for link in robot.links}
-    movable = [j.name for j in robot.joints if j.type in ("revolute", "continuous", "prismatic")]
-    bad = [
-        j.name
-        for j in robot.joints
-        if j.type not in ("revolute", "continuous", "prismatic", "fixed")
-    ]
+    movable = [j.name for j in robot.joints if j.type in MOVABLE]
+    bad = [j.name for j in robot.joints if j.type not in (*MOVABLE, "fixed")]
     if bad:
         raise ValueError(
             f"unsupported joint types for {bad}: only revolute/continuous/prismatic/fixed"
@@ -154,6 +235,15 @@ def parse_urdf(
     )
     if len(set(active)) != len(active):
         raise ValueError(f"active_joints has duplicates: {active_joints!r}")
+    mimics = {j: mimic[j] for j in active if j in mimic}
+    if mimics:
+        pairs = ", ".join(f"{k!r} mimics {v!r}" for k, v in mimics.items())
+        raise ValueError(
+            f"{path} has mimic joints ({pairs}), which the model does not support as active "
+            "joints: leave them out of active_joints (they are then locked, at "
+            f"locked_positions or 0); the other movable joints: "
+            f"{[j for j in movable if j not in mimic]}"
+        )
     locked_in = {resolve(k, "locked joint"): float(v) for k, v in (locked_positions or {}).items()}
     clash = set(locked_in) & set(active)
     if clash:
@@ -238,6 +328,7 @@ def parse_urdf(
             )
         damping = [float(v) for v in d_arr]
     inertias = [_Inertia() for _ in range(n)]
+    unphysical: list[str] = []
     for name, link in links.items():
         if name not in body_of:
             raise ValueError(f"link {name!r} is not connected to the root {root.link.name!r}")
@@ -251,8 +342,19 @@ def parse_urdf(
             [[t.ixx, t.ixy, t.ixz], [t.ixy, t.iyy, t.iyz], [t.ixz, t.iyz, t.izz]],
             dtype=np.float64,
         )
+        if not _physical_inertia(i_c):
+            unphysical.append(name)
+            i_c = np.zeros((3, 3))  # as PyBullet does: the simulator is the reference
         local = _Inertia.at_point(float(ine.mass), p_i, r_i @ i_c @ r_i.T)
         inertias[b] = inertias[b] + local.moved(*pose_in_body[name])
+    if unphysical:
+        warnings.warn(
+            f"{path}: the rotational inertia of links {unphysical} is not that of any body (a "
+            "principal moment is negative or exceeds the sum of the other two); it is set to "
+            "zero about their centre of mass, as PyBullet's URDF importer does",
+            UserWarning,
+            stacklevel=3,
+        )
     if payload_mass > 0.0:
         if payload_link is None:
             leaves = [n_ for n_ in links if n_ not in {j.parent for j in robot.joints}]
