@@ -14,6 +14,39 @@ from .rigid_body_model import RigidBodyModel
 #: Active joints (1-based joint numbers of the iiwa) per number of degrees of freedom.
 KUKA_ACTIVE_JOINTS = {3: (2, 4, 6), 5: (1, 2, 4, 5, 6), 7: (1, 2, 3, 4, 5, 6, 7)}
 
+#: Maximum joint torques (N m) of the real KUKA LBR iiwa 14 R820, joints A1 … A7, from KUKA's
+#: technical data sheet of the LBR iiwa (LBR iiwa 7 R800 / 14 R820 specification, "Axis data:
+#: max. torque"): 320, 320, 176, 176, 110, 40, 40. The pybullet_data URDF says 300 on every
+#: joint, which lets a policy put ±200 N m on the 0.3 kg wrist.
+IIWA14_TORQUE_LIMITS = (320.0, 320.0, 176.0, 176.0, 110.0, 40.0, 40.0)
+#: ``torque_limits`` names: the URDF's effort limits, or the real iiwa 14's.
+TORQUE_LIMIT_SOURCES = ("urdf", "iiwa14")
+
+
+def kuka_torque_limits(dof: int, torque_limits) -> tuple[float, ...] | None:
+    """Per-active-joint torque limits (N m) for ``torque_limits`` = ``"urdf"`` (``None``: the
+    URDF's), ``"iiwa14"`` (:data:`IIWA14_TORQUE_LIMITS` of the active joints) or a sequence of
+    ``dof`` positive numbers."""
+    if isinstance(torque_limits, str):
+        if torque_limits not in TORQUE_LIMIT_SOURCES:
+            raise ValueError(
+                f"torque_limits must be one of {list(TORQUE_LIMIT_SOURCES)} or a list of {dof} "
+                f"positive numbers (N m), got {torque_limits!r}"
+            )
+        if torque_limits == "urdf":
+            return None
+        return tuple(IIWA14_TORQUE_LIMITS[k - 1] for k in KUKA_ACTIVE_JOINTS[dof])
+    try:
+        limits = tuple(float(v) for v in torque_limits)
+    except TypeError:
+        limits = ()
+    if len(limits) != dof or not all(0 < v < float("inf") for v in limits):
+        raise ValueError(
+            f"torque_limits must be one of {list(TORQUE_LIMIT_SOURCES)} or a list of {dof} "
+            f"positive numbers (N m), got {torque_limits!r}"
+        )
+    return limits
+
 
 class KukaIiwa(RigidBodyDynamics):
     """Torque-controlled iiwa; inactive joints locked at ``0`` rad (paper Sec. 4).
@@ -32,6 +65,8 @@ class KukaIiwa(RigidBodyDynamics):
             instability since it applies damping explicitly too.
         joint_damping: override of the URDF joint damping (scalar or ``[dof]``); pass the same
             values to the simulator.
+        torque_limits: ``"urdf"`` (default, ±300 N m), ``"iiwa14"`` (the real robot's,
+            :data:`IIWA14_TORQUE_LIMITS`) or ``dof`` numbers (N m): the control box ``±limit``.
 
     Attributes:
         urdf_path, joint_indices (PyBullet indices of the active joints), locked_positions
@@ -46,6 +81,7 @@ class KukaIiwa(RigidBodyDynamics):
         dt: float = 0.01,
         *,
         joint_damping: float | Sequence[float] | None = None,
+        torque_limits: str | Sequence[float] = "urdf",
     ) -> None:
         if isinstance(dof, bool) or dof not in KUKA_ACTIVE_JOINTS:
             raise ValueError(f"dof must be one of {sorted(KUKA_ACTIVE_JOINTS)}, got {dof!r}")
@@ -60,7 +96,9 @@ class KukaIiwa(RigidBodyDynamics):
             payload_offset=(0.0, 0.0, 0.0),
             joint_damping=joint_damping,
         )
-        super().__init__(model, dt)
+        limits = kuka_torque_limits(dof, torque_limits)
+        box = {} if limits is None else {"control_low": [-v for v in limits], "control_high": limits}
+        super().__init__(model, dt, **box)
         self.payload_link = "lbr_iiwa_link_7"
         self.payload_offset = (0.0, 0.0, 0.0)
         self.dof = dof

@@ -85,18 +85,20 @@ def kuka_pick_place(
     position_range: float = POSITION_RANGE,
     velocity_range: float = VELOCITY_RANGE,
     goal_range: float = POSITION_RANGE,
+    torque_limits="urdf",
 ) -> KukaPickPlaceTask:
     """Pick-and-place: ``kuka3_reach`` (same ``T = 300``, ``dt = 0.01`` s, sampling boxes and
     weights; the flag has zero weight) plus a grasp flag drawn per trajectory, 1 with
     probability ``grasp_probability = 0.5``, switching on a ``payload_mass = 5`` kg point mass
-    at the flange.
+    at the flange. ``torque_limits``: ``"urdf"`` (±300 N m), ``"iiwa14"`` (the real robot's
+    320 / 176 / 40 N m on joints 2 / 4 / 6) or three numbers.
     """
     payload_mass = check_nonnegative("payload_mass", payload_mass)
     if not 0.0 <= float(grasp_probability) <= 1.0:
         raise ValueError(f"grasp_probability must be in [0, 1], got {grasp_probability!r}")
     dt = check_positive("dt", dt)
-    free = KukaIiwa(3, dt=dt)
-    loaded = KukaIiwa(3, payload_mass=payload_mass, dt=dt)
+    free = KukaIiwa(3, dt=dt, torque_limits=torque_limits)
+    loaded = KukaIiwa(3, payload_mass=payload_mass, dt=dt, torque_limits=torque_limits)
     n = 3
     bullet = _bullet_info(loaded, flag_index=2 * n)
     return KukaPickPlaceTask(

@@ -137,6 +137,7 @@ def kuka_reach(
     position_range: float = POSITION_RANGE,
     velocity_range: float = VELOCITY_RANGE,
     goal_range: float = POSITION_RANGE,
+    torque_limits="urdf",
 ) -> KukaReachTask:
     """KUKA reaching with ``dof`` active joints, ``dt = 0.01`` s.
 
@@ -159,11 +160,20 @@ def kuka_reach(
     light wrist joints (5, 6) and 2 of 4 problems stayed in that basin after 100 iterations
     (the others reached < 1 cm); warm-start or iterate longer there.
 
+    ``torque_limits``: ``"urdf"`` (default, ±300 N m on every joint), ``"iiwa14"`` (the real
+    iiwa 14's 320 / 320 / 176 / 176 / 110 / 40 / 40 N m on joints 1 … 7,
+    :data:`~torchrl_veronica.systems.kuka.IIWA14_TORQUE_LIMITS`) or ``dof`` numbers.
+
     Joint 7 drives a 0.001 kg m² flange: with the URDF damping (0.5) the explicit Euler step
     (model and PyBullet alike) is unstable above ``dt ≈ 0.0036`` s, so ``kuka7_reach`` lowers
     joint 7's damping to 0.05 (stable below ~0.036 s), in the model and in the simulator.
     """
-    arm = KukaIiwa(dof, dt=check_positive("dt", dt), joint_damping=joint_damping)
+    arm = KukaIiwa(
+        dof,
+        dt=check_positive("dt", dt),
+        joint_damping=joint_damping,
+        torque_limits=torque_limits,
+    )
     n = dof
     return KukaReachTask(
         name=f"kuka{dof}_reach",
