@@ -52,7 +52,7 @@ def iteration_table(run_dir: Path, variants: list[str] | None = None) -> dict:
     initial = task.sample(
         ev.num_initial_conditions, generator=torch.Generator().manual_seed(ev.seed)
     )
-    baseline = torch.load(run_dir / "checkpoints" / "baseline.pt", weights_only=True)
+    baseline = pipeline.load_baseline(run_dir / "checkpoints" / "baseline.pt")
     finals, policies = {}, {}
     for variant in variants or [v for v in cfg.loss.variants if v != "ppo"]:
         final = torch.load(final_checkpoint(run_dir, variant), weights_only=True)

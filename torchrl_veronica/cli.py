@@ -147,6 +147,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         args.overrides = [*args.overrides, *extra]  # key=value given after the flags
     logging.getLogger("torchrl").setLevel(logging.WARNING)  # storage-allocation chatter
     from . import pipeline
+    from ._utils import RunFolderError, describe_os_error
 
     try:
         if args.command == "train":
@@ -223,9 +224,12 @@ def main(argv: Sequence[str] | None = None) -> int:
                 report_sweep(args.run_dir)
             else:
                 pipeline.report_run(args.run_dir)
-    except (FileNotFoundError, FileExistsError, ValueError, KeyError) as err:
+    except (FileNotFoundError, FileExistsError, ValueError, KeyError, RunFolderError) as err:
         msg = err.args[0] if isinstance(err, KeyError) and err.args else err
         print(f"veronica {args.command}: error: {msg}", file=sys.stderr)
+        return 2
+    except OSError as err:  # permission, read-only or full filesystem, a file in the path, ...
+        print(f"veronica {args.command}: error: {describe_os_error(err)}", file=sys.stderr)
         return 2
     return 0
 

@@ -23,7 +23,7 @@ import torch
 from torch.optim.swa_utils import AveragedModel
 from tqdm.auto import tqdm
 
-from ._utils import atomic_torch_save, check_finite
+from ._utils import atomic_torch_save, check_finite, check_settings, load_checkpoint
 
 __all__ = [
     "DIAGNOSTICS",
@@ -89,6 +89,8 @@ class PolicyLearner:
         checkpoint_path: file rewritten atomically after every epoch (``None``: no checkpoints).
         progress: show a tqdm progress bar over epochs.
         seed: base seed for the per-epoch RNG streams.
+        settings: what the update depends on, recorded in the checkpoint; resuming from a
+            checkpoint that recorded others raises ``StaleCheckpointError``.
 
     Examples:
         >>> from tensordict.nn import TensorDictModule
@@ -111,6 +113,7 @@ class PolicyLearner:
         checkpoint_path: str | os.PathLike | None = None,
         progress: bool = False,
         seed: int = 0,
+        settings: dict | None = None,
     ) -> None:
         self.epochs, self.num_averaged_epochs = check_training_settings(
             epochs, lr, weight_decay, grad_clip, averaging_fraction
@@ -124,6 +127,7 @@ class PolicyLearner:
         self.checkpoint_path = Path(checkpoint_path) if checkpoint_path is not None else None
         self.progress = progress
         self.seed = int(seed)
+        self.settings = settings
         self._params = self._trainable_parameters()
 
     def _trainable_parameters(self) -> list[torch.nn.Parameter]:
@@ -164,6 +168,7 @@ class PolicyLearner:
                 "averaged": averaged.state_dict() if averaged is not None else None,
                 "history": history,
                 "rng": torch.get_rng_state(),
+                "settings": self.settings,
             },
             self.checkpoint_path,
         )
@@ -171,9 +176,12 @@ class PolicyLearner:
     def _load(self, tag: str):
         if self.checkpoint_path is None or not self.checkpoint_path.is_file():
             return None
-        ckpt = torch.load(self.checkpoint_path, weights_only=False)
+        ckpt = load_checkpoint(self.checkpoint_path)
         if ckpt.get("tag") != tag:
             return None
+        check_settings(
+            self.checkpoint_path, ckpt.get("settings"), self.settings, stage=f"update {tag}"
+        )
         return ckpt
 
     def fit(self, buffer, *, tag: str = "update") -> list[dict[str, float]]:

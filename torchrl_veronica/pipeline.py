@@ -32,6 +32,7 @@ uninterrupted run.
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import json
 import os
@@ -43,7 +44,15 @@ from pathlib import Path
 import torch
 from tensordict import TensorDict
 
-from ._utils import atomic_torch_save, atomic_write, seed_everything
+from ._utils import (
+    atomic_torch_save,
+    atomic_write,
+    check_settings,
+    load_checkpoint,
+    make_run_folder,
+    run_folder_lock,
+    seed_everything,
+)
 from .config import RecipeConfig, config_to_dict, dump_config, load_config
 from .keys import ACTION, OBSERVATION
 from .learner import DIAGNOSTICS, PolicyLearner, derive_seed
@@ -55,6 +64,7 @@ __all__ = [
     "build_policy",
     "converged_demonstrations",
     "evaluate_run",
+    "load_baseline",
     "load_policies",
     "make_loss",
     "normalization_stats",
@@ -101,7 +111,7 @@ def _log(msg: str) -> None:
 
 
 def _load(path: Path):
-    return torch.load(path, weights_only=False)
+    return load_checkpoint(path)  # tensors and plain data only: never runs code
 
 
 def _make_task(cfg: RecipeConfig):
@@ -314,7 +324,7 @@ def _prepare_run_dir(cfg: RecipeConfig, run_dir: Path, resume: bool) -> RecipeCo
             f"run folder {str(run_dir)!r} already holds a run; pass resume=True (--resume) or "
             "choose another run folder"
         )
-    run_dir.mkdir(parents=True, exist_ok=True)
+    make_run_folder(run_dir)
     dump_config(cfg, saved)
     return cfg
 
@@ -328,8 +338,11 @@ def _write_metrics(run_dir: Path, histories: dict[str, list[dict]]) -> None:
 def _initial_stage(cfg: RecipeConfig, task, run_dir: Path, steps=None) -> dict:
     """Training initial conditions + the first primal TO update, computed once for all variants."""
     path = run_dir / "checkpoints" / "initial.pt"
+    settings = _fingerprints(cfg)["first_solve"]
     if path.is_file():
-        return _load(path)
+        state = _load(path)
+        check_settings(path, state.get("settings"), settings, stage="the first teacher solve")
+        return state
     _log(f"teacher: first box-DDP solve of {cfg.task.num_initial_conditions} problems")
     gen = torch.Generator().manual_seed(derive_seed(cfg.seed, "train_initial_conditions"))
     initial = task.sample(cfg.task.num_initial_conditions, generator=gen)
@@ -347,6 +360,7 @@ def _initial_stage(cfg: RecipeConfig, task, run_dir: Path, steps=None) -> dict:
         "teacher": teacher.state_dict(),
         "solution": solution,
         "normalization": normalization_stats(demos),
+        "settings": settings,
     }
     _log(
         f"teacher: {int(solution.get('converged').sum())}/{solution.batch_size[0]} converged"
@@ -402,6 +416,36 @@ def stage_settings(cfg: RecipeConfig) -> dict[str, dict | None]:
             }
         )
     return out
+
+
+def _fingerprints(cfg: RecipeConfig) -> dict[str, dict | None]:
+    """What each checkpoint records and ``--resume`` checks (:func:`check_settings`): the
+    :func:`stage_settings`, with ``variant/ppo`` (seed, task, policy, ppo) and ``evaluation``
+    (``evaluation.pt``: every setting the evaluated policies depend on, all but
+    ``learner.progress``/``logger``, and the rollouts', not ``evaluation.unstable_factor`` or
+    ``plot_joint``, which only the report reads)."""
+    out = stage_settings(cfg)
+    d = config_to_dict(cfg)
+    if "ppo" in cfg.loss.variants:
+        out["variant/ppo"] = {k: d[k] for k in ("seed", "task", "policy", "ppo")}
+    learner = {k: v for k, v in d["learner"].items() if k not in ("progress", "logger")}
+    report_only = ("unstable_factor", "plot_joint")
+    ev = {k: v for k, v in d["evaluation"].items() if k not in report_only}
+    out["evaluation"] = {**d, "learner": learner, "evaluation": ev}
+    return out
+
+
+def load_baseline(path: str | os.PathLike, settings: dict | None = None) -> TensorDict:
+    """The TO baseline's solve in ``RUN/checkpoints/baseline.pt`` (``solve_baseline``'s
+    ``TensorDict``; older runs saved it bare, newer ones beside the settings it was solved
+    under, which ``settings`` — :func:`stage_settings`'s ``baseline`` — is checked against)."""
+    path = Path(path)
+    saved = _load(path)
+    if isinstance(saved, dict):
+        check_settings(path, saved.get("settings"), settings, stage="the TO baseline")
+        return saved["baseline"]
+    check_settings(path, None, settings, stage="the TO baseline")
+    return saved
 
 
 def _stage_files(stage: str) -> tuple[str, ...]:
@@ -521,6 +565,7 @@ def _shorter_chain(mine: dict, theirs: dict | None, donor_final: Path, final: Pa
                 "file": source.name,
                 "max_iterations": m,
             },
+            "settings": mine,
         },
         final,
     )
@@ -547,8 +592,11 @@ def _run_variant(
     """One ADMM chain (Algorithm 2) for ``variant``; resumable stage by stage."""
     vdir = run_dir / "checkpoints" / variant
     final_path = vdir / "final.pt"
+    settings, stage = _fingerprints(cfg).get(f"variant/{variant}"), f"variant {variant}"
     if final_path.is_file():
-        return _load(final_path)
+        final = _load(final_path)
+        check_settings(final_path, final.get("settings"), settings, stage=stage)
+        return final
     chain_path = vdir / "chain.pt"
     policy = build_policy(cfg, task, shared.get("normalization"))
     loss = make_loss(cfg, policy, variant)
@@ -559,6 +607,8 @@ def _run_variant(
     teacher.reset(shared["initial"])
     if chain_path.is_file():
         chain = _load(chain_path)
+        check_settings(chain_path, chain.get("settings"), settings, stage=stage)
+        chain["settings"] = settings
         policy.load_state_dict(chain["policy"])
         teacher.load_state_dict(chain["teacher"])
     else:
@@ -569,6 +619,7 @@ def _run_variant(
             "history": [],
             "best": None,
             "since_best": 0,
+            "settings": settings,
         }
     learner = PolicyLearner(
         policy,
@@ -582,6 +633,7 @@ def _run_variant(
         checkpoint_path=vdir / "learner.pt",
         progress=progress,
         seed=derive_seed(cfg.seed, variant),
+        settings=settings,
     )
 
     if steps is not None:
@@ -700,6 +752,7 @@ def _run_variant(
                     "history": chain["history"],
                     "iteration_policies": chain["iteration_policies"],
                     **({"model_steps": chain["model_steps"]} if "model_steps" in chain else {}),
+                    "settings": settings,
                 }
                 atomic_torch_save(final, final_path)
                 return final
@@ -791,8 +844,11 @@ def _run_ppo(cfg, task, run_dir: Path, progress: bool) -> dict:
 
     vdir = run_dir / "checkpoints" / "ppo"
     final_path = vdir / "final.pt"
+    settings = _fingerprints(cfg)["variant/ppo"]
     if final_path.is_file():
-        return _load(final_path)
+        final = _load(final_path)
+        check_settings(final_path, final.get("settings"), settings, stage="variant ppo")
+        return final
     trainer = PPOTrainer(
         task,
         **dataclasses.asdict(cfg.ppo),
@@ -803,6 +859,7 @@ def _run_ppo(cfg, task, run_dir: Path, progress: bool) -> dict:
         checkpoint_path=vdir / "trainer.pt",
         logger=_make_logger(cfg, run_dir, "ppo"),
         progress=progress,
+        settings=settings,
     )
     out = trainer.fit()
     final = {
@@ -811,6 +868,7 @@ def _run_ppo(cfg, task, run_dir: Path, progress: bool) -> dict:
         "env_steps": out["env_steps"],
         "model_steps": out["env_steps"],  # one torch-model transition per env step
         "wall_time_s": out["wall_time_s"],  # of the kept batches (a killed batch is redone)
+        "settings": settings,
     }
     _log(
         f"ppo: {out['env_steps']} env steps in {out['wall_time_s']:.0f} s, last batch's mean "
@@ -955,14 +1013,15 @@ def evaluate_run(
         base_cfg.evaluation.num_initial_conditions,
     )
     base_path = (run_dir if same_starts else out_dir) / "checkpoints" / "baseline.pt"
+    fingerprints = _fingerprints(cfg)
     if base_path.is_file():
-        baseline = _load(base_path)
+        baseline = load_baseline(base_path, fingerprints["baseline"])
     else:
         _log(f"evaluation: TO baseline on {ev.num_initial_conditions} held-out problems")
         torch.manual_seed(derive_seed(ev.seed, "baseline_solve"))
         started = time.perf_counter()
         baseline = solve_baseline(task, initial, cfg.teacher)
-        atomic_torch_save(baseline, base_path)
+        atomic_torch_save({"baseline": baseline, "settings": fingerprints["baseline"]}, base_path)
         _record_time(base_path.parents[1], started, "baseline_solve")
     _log(f"evaluation: {len(policies)} variants x {len(ev.conditions)} conditions in PyBullet")
     started = time.perf_counter()
@@ -981,11 +1040,15 @@ def evaluate_run(
     _record_time(out_dir, started, "evaluation")
     if overrides:
         dump_config(cfg, out_dir / "config.yaml")
-        atomic_torch_save(results, out_dir / "evaluation.pt")
+        atomic_torch_save(
+            {**results, "settings": fingerprints["evaluation"]}, out_dir / "evaluation.pt"
+        )
         hist, training = _admm_history(run_dir, cfg), training_cost(run_dir, cfg)
         _write_run_report(cfg, results, hist, out_dir, training, run_dir)
     else:
-        atomic_torch_save(results, run_dir / "evaluation.pt")
+        atomic_torch_save(
+            {**results, "settings": fingerprints["evaluation"]}, run_dir / "evaluation.pt"
+        )
     return results
 
 
@@ -1235,7 +1298,15 @@ def run_recipe(
                 "learner.logger='tensorboard' needs the tensorboard package "
                 "(pip install tensorboard); use learner.logger=csv otherwise"
             )
-    cfg = _prepare_run_dir(cfg, run_dir, resume)
+    # one process per run folder (a missing folder to resume: _prepare_run_dir says so)
+    lock = run_folder_lock(run_dir) if run_dir.is_dir() or not resume else contextlib.nullcontext()
+    with lock:
+        cfg = _prepare_run_dir(cfg, run_dir, resume)
+        return _train(cfg, task, run_dir, resume, progress, share_from)
+
+
+def _train(cfg: RecipeConfig, task, run_dir: Path, resume: bool, progress, share_from) -> dict:
+    """:func:`run_recipe` in a prepared run folder whose lock this process holds."""
     progress = cfg.learner.progress if progress is None else progress
     if cfg.seeds:
         return _run_seeds(cfg, run_dir, resume, progress, share_from)
@@ -1258,8 +1329,12 @@ def run_recipe(
             out = _run_variant(cfg, task, run_dir, variant, shared, progress, steps)
             histories[variant] = out["history"]
         _write_metrics(run_dir, histories)
-    if not (run_dir / "evaluation.pt").is_file():
+    ev_path = run_dir / "evaluation.pt"
+    if not ev_path.is_file():
         evaluate_run(run_dir, progress=progress)
+    else:  # from an earlier attempt: computed under the settings config.yaml now gives?
+        recorded = _load(ev_path).get("settings")
+        check_settings(ev_path, recorded, _fingerprints(cfg)["evaluation"], stage="evaluation")
     report = report_run(run_dir)
     _log(f"done: {run_dir / 'report.md'}")
     return report

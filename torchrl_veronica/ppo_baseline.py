@@ -44,7 +44,7 @@ from tensordict.nn import AddStateIndependentNormalScale, TensorDictModule
 from torch import nn
 from torchrl.envs import Transform, TransformedEnv
 
-from ._utils import atomic_torch_save, check_finite
+from ._utils import atomic_torch_save, check_finite, check_settings, load_checkpoint
 from .keys import (
     ACTION,
     DONE,
@@ -170,6 +170,8 @@ class PPOTrainer:
             same hidden sizes on the same standardized input plus ``t / T``.
         seed: base seed of every RNG stream.
         checkpoint_path: trainer state, rewritten atomically after every batch (``None``: none).
+        settings: recorded in the checkpoint; resuming from one that recorded others raises
+            ``StaleCheckpointError``.
         logger: a TorchRL logger (per-batch scalars) or ``None``.
         progress: print one line every ~10 % of the batches.
     """
@@ -204,6 +206,7 @@ class PPOTrainer:
         checkpoint_path: str | os.PathLike | None = None,
         logger=None,
         progress: bool = False,
+        settings: dict | None = None,
     ) -> None:
         episode = int(num_envs) * task.horizon
         fpb = episode if frames_per_batch is None else int(frames_per_batch)
@@ -240,6 +243,7 @@ class PPOTrainer:
         self.seed = int(seed)
         self.checkpoint_path = Path(checkpoint_path) if checkpoint_path is not None else None
         self.logger, self.progress = logger, progress
+        self.settings = settings
         self._env_options = {
             "terminal_cost": terminal_cost,
             "divergence_cost": divergence_cost,
@@ -357,7 +361,8 @@ class PPOTrainer:
         start, wall = 0, 0.0
         ckpt = None
         if self.checkpoint_path is not None and self.checkpoint_path.is_file():
-            ckpt = torch.load(self.checkpoint_path, weights_only=False)
+            ckpt = load_checkpoint(self.checkpoint_path)
+            check_settings(self.checkpoint_path, ckpt.get("settings"), self.settings, stage="ppo")
             self.load_state_dict(ckpt["trainer"])
             history, start, wall = list(ckpt["history"]), ckpt["batches_done"], ckpt["wall"]
         env = self._make_env()
@@ -400,6 +405,7 @@ class PPOTrainer:
                             "history": history,
                             "batches_done": k + 1,
                             "wall": wall,
+                            "settings": self.settings,
                         },
                         self.checkpoint_path,
                     )

@@ -48,7 +48,9 @@ def rollout_states(run_dir: Path, cfg, task, variant: str, condition: str) -> di
     )
     base_path = run_dir / "checkpoints" / "baseline.pt"
     if base_path.is_file():
-        baseline = torch.load(base_path, weights_only=False)
+        from ..pipeline import load_baseline
+
+        baseline = load_baseline(base_path)
     else:
         torch.manual_seed(derive_seed(ev.seed, "baseline_solve"))
         baseline = solve_baseline(task, initial, cfg.teacher)

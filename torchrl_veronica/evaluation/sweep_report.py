@@ -27,7 +27,7 @@ from pathlib import Path
 
 import torch
 
-from .._utils import atomic_write
+from .._utils import atomic_write, load_checkpoint
 from .report import _label, format_number
 
 __all__ = ["STATS", "build_sweep_report", "plot_sweep_percentiles", "write_sweep_report"]
@@ -164,7 +164,7 @@ def _pooled(run_dir: Path, seeds) -> tuple[dict, torch.Tensor, float]:
         path = d / "evaluation.pt"
         if not path.is_file():
             raise FileNotFoundError(f"{str(path)!r} is missing: sweep point not evaluated")
-        evs.append(torch.load(path, weights_only=False))
+        evs.append(load_checkpoint(path))
     costs: dict = {}
     for ev in evs:
         for cond, per in ev["rollouts"].items():
