@@ -297,3 +297,13 @@ def test_a_second_process_on_a_run_folder_is_refused_while_the_first_runs(run_co
     after = {p: p.stat().st_mtime_ns for p in run_copy.rglob("*") if p.is_file()}
     assert after == {**before, run_copy / LOCK_FILE: after[run_copy / LOCK_FILE]}
     assert main(args) == 0  # released: the resume runs
+
+
+@pytest.mark.parametrize("text", ["", "# only a comment\n"])
+def test_an_empty_recipe_is_refused(tmp_path, capsys, text):
+    recipe = tmp_path / "empty.yaml"
+    recipe.write_text(text)
+    assert main(["train", str(recipe), "--run-dir", str(tmp_path / "run")]) == 2
+    line = _one_error_line(capsys)
+    assert str(recipe) in line and "is empty" in line
+    assert not (tmp_path / "run").exists()

@@ -868,8 +868,10 @@ def _read_yaml(path: Path) -> dict:
         raise ValueError(f"recipe {str(path)!r}, {_yaml_problem(err)}") from None
     except yaml.YAMLError as err:
         raise ValueError(f"recipe {str(path)!r}: invalid YAML: {err}") from None
-    if data is None:
-        return {}
+    if data is None:  # an empty file (or only comments) would silently train the defaults
+        raise ValueError(
+            f"recipe {str(path)!r} is empty: give at least task.name (see recipes/quick.yaml)"
+        )
     if not isinstance(data, dict):
         raise ValueError(
             f"recipe {str(path)!r} must be a YAML mapping of sections, got a "
