@@ -146,3 +146,33 @@ def test_logger_and_validation(tmp_path):
     other = copy.deepcopy(policy)
     with pytest.raises(ValueError, match="share"):
         PolicyLearner(policy, BehaviorCloningLoss(other))
+
+
+def test_resume_refuses_a_checkpoint_of_other_settings(tmp_path):
+    """The per-epoch checkpoint records ``settings``; an update resumed under others (same tag)
+    is refused naming the key, so it never continues from epochs trained differently."""
+    from torchrl_veronica._utils import StaleCheckpointError
+
+    ckpt = tmp_path / "learner.pt"
+    policy = _policy()
+    learner = PolicyLearner(
+        policy,
+        BehaviorCloningLoss(policy),
+        epochs=3,
+        checkpoint_path=ckpt,
+        settings={"learner": {"lr": 1e-3, "epochs": 3}},
+    )
+    with pytest.raises(RuntimeError, match="simulated crash"):
+        learner.fit(FakeBuffer(_data(), 32, fail_after=4), tag="it1")
+    assert torch.load(ckpt, weights_only=True)["settings"]["learner"]["lr"] == 1e-3
+    policy = _policy()
+    other = PolicyLearner(
+        policy,
+        BehaviorCloningLoss(policy),
+        epochs=3,
+        checkpoint_path=ckpt,
+        settings={"learner": {"lr": 1e-2, "epochs": 3}},
+    )
+    with pytest.raises(StaleCheckpointError, match=r"learner\.lr=0\.001.*learner\.lr=0\.01"):
+        other.fit(FakeBuffer(_data(), 32), tag="it1")
+    assert len(other.fit(FakeBuffer(_data(), 32), tag="it2")) == 3  # another update: afresh
