@@ -49,7 +49,9 @@ learner:
   storage: disk
 evaluation:
   num_initial_conditions: 100
-  seed: 10000
+  split: test            # the held-out test starts (seed); develop on evaluation.split=validation
+  seed: 20000
+  validation_seed: 10000  # where settings are chosen (every evaluation up to session 7 used it)
   conditions: [undisturbed, sensor_noise, transition_noise, model_mismatch]
   sensor_noise_zeta: 0.01
   transition_noise_zeta: 0.01

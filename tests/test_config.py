@@ -378,3 +378,23 @@ def test_ray_backend_needs_the_ray_package(monkeypatch):
     with pytest.raises(ValueError, match=r"^teacher\.backend 'ray' needs the ray package"):
         load_config(None, ["teacher.backend=ray"])
     assert load_config(None, ["teacher.backend=local"]).teacher.backend == "local"
+
+
+def test_evaluation_split_picks_the_starts_seed_and_the_report_names_both():
+    """Settings are chosen on the validation starts (``validation_seed``) and the reported
+    numbers come from the test starts (``seed``); the two seeds must differ."""
+    from torchrl_veronica.pipeline import report_settings
+
+    cfg = load_config({"task": {"name": "kuka3_reach"}})
+    ev = cfg.evaluation
+    assert (ev.split, ev.seed, ev.validation_seed, ev.starts_seed) == ("test", 20000, 10000, 20000)
+    assert ev.resolved().seed == 20000
+    val = load_config(cfg, ["evaluation.split=validation"]).evaluation
+    assert val.starts_seed == 10000 and val.resolved().seed == 10000 and val.seed == 20000
+    text = report_settings(load_config(cfg, ["evaluation.split=validation"]))["evaluation starts"]
+    assert text.startswith("100 held-out validation starts, seed 10000")
+    assert "test starts: seed 20000" in text and "validation starts" in text
+    with pytest.raises(ValueError, match=r"evaluation\.split must be 'test' or 'validation'"):
+        load_config(cfg, ["evaluation.split=train"])
+    with pytest.raises(ValueError, match=r"validation_seed must differ from evaluation\.seed"):
+        load_config(cfg, ["evaluation.seed=10000"])

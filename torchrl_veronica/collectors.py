@@ -27,7 +27,7 @@ from tensordict import TensorDict
 
 from .config import CONDITIONS, EvaluationConfig, TeacherConfig
 from .evaluation.metrics import cumulative_cost, local_lipschitz, total_variation
-from .keys import ACTION, FEEDBACK_GAIN, GOAL, OBSERVATION, REWARD, STATE
+from .keys import ACTION, CONVERGED, FEEDBACK_GAIN, GOAL, OBSERVATION, REWARD, STATE
 from .learner import derive_seed
 from .teacher import make_solver
 
@@ -265,6 +265,8 @@ def evaluate_policies(
     results["baseline"] = {k: v for k, v in m.items() if k not in ("states", "actions")}
     results["baseline_mode"] = "open_loop" if open_loop else "tracking"
     results["baseline"]["ddp_cost"] = baseline.get("cost").double()
+    if CONVERGED in baseline.keys():  # which solves set the instability threshold
+        results["baseline"]["converged"] = baseline.get(CONVERGED).bool().reshape(-1)
 
     for condition in cfg.conditions:
         results["rollouts"][condition] = {}

@@ -384,7 +384,14 @@ class EvaluationConfig:
 
     Attributes:
         num_initial_conditions: rollouts per condition (paper: 100).
-        seed: held-out seed for the evaluation initial conditions and noise.
+        split: which held-out starts a run is evaluated on: ``"test"`` (default: drawn with
+            ``seed``, for the numbers one reports, evaluated once at the end) or
+            ``"validation"`` (drawn with ``validation_seed``, for choosing settings while
+            developing a recipe; ``veronica train ... evaluation.split=validation``).
+        seed: the test starts' seed (initial conditions and noise).
+        validation_seed: the validation starts' seed; must differ from ``seed``. 10000 is the
+            seed every evaluation of this project used up to session 7, so choices made then
+            were made on it: it serves as the validation seed since.
         conditions: subset of ``CONDITIONS``.
         sensor_noise_zeta, transition_noise_zeta: ζ of the uniform ℓ∞ noise.
         mass_offset: per-link mass change for ``model_mismatch`` (kg).
@@ -397,7 +404,9 @@ class EvaluationConfig:
     """
 
     num_initial_conditions: int = 100
-    seed: int = 10_000
+    split: str = "test"
+    seed: int = 20_000
+    validation_seed: int = 10_000
     conditions: tuple[str, ...] = CONDITIONS
     sensor_noise_zeta: float = 0.01
     transition_noise_zeta: float = 0.01
@@ -406,6 +415,20 @@ class EvaluationConfig:
     plot_index: int = 0
     plot_joint: int = 0
     baseline: str = "tracking"
+
+    @property
+    def starts_seed(self) -> int:
+        """The seed of the starts (and noise) this evaluation uses: ``seed`` for the test
+        split, ``validation_seed`` for the validation split."""
+        return self.seed if self.split == "test" else self.validation_seed
+
+    def resolved(self) -> EvaluationConfig:
+        """This config with ``seed`` set to :attr:`starts_seed` (what the collectors read)."""
+        return dataclasses.replace(self, seed=self.starts_seed)
+
+
+#: ``evaluation.split`` values (:class:`EvaluationConfig`).
+EVALUATION_SPLITS = ("test", "validation")
 
 
 @dataclass
@@ -703,6 +726,14 @@ def _validate(cfg: RecipeConfig) -> None:
     ev = cfg.evaluation
     _count(ev, "evaluation", "num_initial_conditions")
     _seed("evaluation.seed", ev.seed)
+    _seed("evaluation.validation_seed", ev.validation_seed)
+    _choice(ev, "evaluation", "split", EVALUATION_SPLITS)
+    _check(
+        ev.validation_seed != ev.seed,
+        "evaluation.validation_seed",
+        f"must differ from evaluation.seed ({ev.seed}: the test starts)",
+        ev.validation_seed,
+    )
     _entries("evaluation.conditions", ev.conditions, CONDITIONS)
     for name in ("sensor_noise_zeta", "transition_noise_zeta"):
         _number(ev, "evaluation", name, low=0, strict=False)

@@ -400,7 +400,11 @@ def stage_settings(cfg: RecipeConfig) -> dict[str, dict | None]:
             "teacher": {
                 k: v for k, v in teacher.items() if k not in ("drop_unconverged", "chunk_size")
             },
-            "evaluation": {k: d["evaluation"][k] for k in ("seed", "num_initial_conditions")},
+            # the starts the baseline is solved from (the split's seed)
+            "evaluation": {
+                "seed": cfg.evaluation.starts_seed,
+                "num_initial_conditions": cfg.evaluation.num_initial_conditions,
+            },
         },
     }
     training = {k: d[k] for k in ("seed", "task", "teacher", "admm", "policy")}
@@ -1005,11 +1009,11 @@ def evaluate_run(
         return results
     task = _make_task(cfg)
     policies = load_policies(run_dir, cfg, task)
-    ev = cfg.evaluation
+    ev = cfg.evaluation.resolved()  # seed: the test or the validation starts' (split)
     gen = torch.Generator().manual_seed(ev.seed)
     initial = task.sample(ev.num_initial_conditions, generator=gen)
     same_starts = (ev.seed, ev.num_initial_conditions) == (
-        base_cfg.evaluation.seed,
+        base_cfg.evaluation.starts_seed,
         base_cfg.evaluation.num_initial_conditions,
     )
     base_path = (run_dir if same_starts else out_dir) / "checkpoints" / "baseline.pt"
@@ -1080,7 +1084,11 @@ def report_settings(cfg: RecipeConfig) -> dict:
                 else ""
             )
         ),
-        "evaluation starts": f"{ev.num_initial_conditions} held-out, seed {ev.seed}",
+        "evaluation starts": (
+            f"{ev.num_initial_conditions} held-out {ev.split} starts, seed {ev.starts_seed} "
+            f"(test starts: seed {ev.seed}, evaluated once at the end; validation starts, "
+            f"on which settings are chosen: seed {ev.validation_seed})"
+        ),
         "disturbances": (
             f"sensor noise ζ = {ev.sensor_noise_zeta:g}, transition noise ζ = "
             f"{ev.transition_noise_zeta:g} (uniform, ℓ∞), model mismatch {ev.mass_offset:+g} kg "

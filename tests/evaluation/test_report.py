@@ -1,6 +1,7 @@
 import json
 import re
 
+import pytest
 import torch
 
 from torchrl_veronica.config import VARIANT_LABELS
@@ -115,3 +116,27 @@ def test_settings_are_listed_first_in_the_report():
     assert report["settings"] == settings
     assert md.index("## Settings") < md.index("## Task error")
     assert f"* disturbances: {settings['disturbances']}" in md
+
+
+def test_unconverged_baseline_solves_are_counted_and_left_out_of_the_threshold():
+    """Baseline costs [1, 2, 50] with the 50 from a solve that hit its iteration cap: the
+    threshold is 2 × 2 = 4 (not 2 × 50), a policy rollout of cost 10 is unstable, and the
+    report says one solve did not converge."""
+    base = {
+        "cost": torch.tensor([1.0, 2.0, 50.0]),
+        "task_error": torch.tensor([0.1, 0.2, 0.3]),
+        "converged": torch.tensor([True, True, False]),
+    }
+    pol = {"cost": torch.tensor([1.5, 10.0, 3.9]), "task_error": torch.tensor([0.1, 0.2, 0.3])}
+    results = {"baseline": base, "rollouts": {"undisturbed": {"none": pol}}}
+    report = build_report(results, unstable_factor=2.0)
+    assert report["baseline"]["max_cost"] == 2.0 and report["baseline"]["unconverged"] == 1
+    assert report["results"]["undisturbed"]["none"]["unstable_percent"] == pytest.approx(100 / 3)
+    md = render_markdown(report)
+    assert "1 DDP solves did not converge and are left out of the maximum" in md
+    # without flags (older evaluations): every solve counts, as before
+    del base["converged"]
+    old = build_report(results, unstable_factor=2.0)
+    assert old["baseline"]["max_cost"] == 50.0 and old["baseline"]["unconverged"] == 0
+    assert old["results"]["undisturbed"]["none"]["unstable_percent"] == 0.0
+    assert "did not converge" not in render_markdown(old)

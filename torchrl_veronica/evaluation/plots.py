@@ -16,6 +16,7 @@ import matplotlib.pyplot as plt
 import torch
 
 from .metrics import percentile_curve
+from .report import baseline_threshold_cost
 
 __all__ = [
     "make_plots",
@@ -47,7 +48,7 @@ def plot_cost_percentiles(
     """Cost-percentile curves per condition, all variants + TO baseline, capped at the cap."""
     conditions = list(results["rollouts"])
     base = torch.as_tensor(results["baseline"]["cost"]).double()
-    cap = unstable_factor * float(base.max())
+    cap = unstable_factor * baseline_threshold_cost(results["baseline"])[0]
     fig, axes = plt.subplots(1, len(conditions), figsize=(4 * len(conditions), 3.5), squeeze=False)
     for ax, cond in zip(axes[0], conditions, strict=True):
         pct, val = percentile_curve(base)

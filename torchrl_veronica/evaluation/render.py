@@ -41,7 +41,7 @@ def rollout_states(run_dir: Path, cfg, task, variant: str, condition: str) -> di
     from ..learner import derive_seed
     from ..pipeline import load_policies
 
-    ev = cfg.evaluation
+    ev = cfg.evaluation.resolved()  # the split's starts, as the evaluation drew them
     policies = load_policies(run_dir, cfg, task)
     initial = task.sample(
         ev.num_initial_conditions, generator=torch.Generator().manual_seed(ev.seed)

@@ -66,11 +66,12 @@ def build_report(
     if "baseline" not in results or "rollouts" not in results:
         raise KeyError("results must hold 'baseline' and 'rollouts'")
     base = results["baseline"]
-    baseline_max = float(torch.as_tensor(base["cost"]).max())
+    baseline_max, unconverged = baseline_threshold_cost(base)
     report: dict = {
         "unstable_factor": float(unstable_factor),
         "baseline": {
             "max_cost": baseline_max,
+            "unconverged": unconverged,
             "cost": summarize(torch.as_tensor(base["cost"])),
             "task_error": summarize(torch.as_tensor(base["task_error"])),
             "mode": results.get("baseline_mode", "tracking"),
@@ -102,6 +103,20 @@ def build_report(
     if training:
         report["training"] = {k: dict(v) for k, v in training.items()}
     return report
+
+
+def baseline_threshold_cost(base: dict) -> tuple[float, int]:
+    """The baseline cost that sets the instability threshold, and how many baseline solves
+    did not converge: the maximum cost over the converged DDP solves only (a solve stopped at
+    the iteration cap can cost anything and would loosen the threshold for every variant);
+    all of them when the results carry no ``converged`` flags, or none converged."""
+    cost = torch.as_tensor(base["cost"]).double()
+    flags = base.get("converged")
+    if flags is None:
+        return float(cost.max()), 0
+    ok = torch.as_tensor(flags).bool().reshape(-1)
+    kept = cost[ok] if bool(ok.any()) else cost
+    return float(kept.max()), int((~ok).sum())
 
 
 def _percent(flags) -> float:
@@ -165,7 +180,14 @@ def render_markdown(report: dict) -> str:
         "",
         f"TO baseline ({how}, undisturbed){upright}: task error "
         f"{format_number(b['task_error']['mean'])} ± {format_number(b['task_error']['std'])}, "
-        f"cost max {format_number(b['max_cost'])}. A rollout is unstable when its cost exceeds "
+        f"cost max {format_number(b['max_cost'])}"
+        + (
+            f" over its converged solves ({b['unconverged']} DDP solves did not converge and "
+            "are left out of the maximum)"
+            if b.get("unconverged")
+            else ""
+        )
+        + ". A rollout is unstable when its cost exceeds "
         f"{report['unstable_factor']:g} × the baseline maximum.",
         "",
         *(
