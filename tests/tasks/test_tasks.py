@@ -21,7 +21,22 @@ EXPECTED = {  # name: (nx, nu, ng, obs_dim, T)
     "kuka7_reach": (14, 7, 7, 21, 200),
     "kuka_pick_place": (7, 3, 3, 10, 300),
     "hopper_hop": (10, 2, 1, 11, 80),
+    "urdf_reach": (6, 3, 3, 9, 150),
 }
+# urdf_reach has no default robot: the tests build it on the Franka Panda of pybullet_data.
+PANDA3 = ["panda_joint2", "panda_joint4", "panda_joint6"]
+ARGS = {
+    "urdf_reach": {
+        "urdf": "franka_panda/panda.urdf",
+        "ee_link": "panda_hand",
+        "active_joints": PANDA3,
+    }
+}
+
+
+def _make(name, **kw):
+    return make_task(name, **ARGS.get(name, {}), **kw)
+
 
 # Heights (m) of the iiwa joint origins along the straight-up arm (URDF joint <origin> z/y).
 KUKA_OFFSETS = [0.1575, 0.2025, 0.2045, 0.2155, 0.1845, 0.2155, 0.081]
@@ -29,7 +44,7 @@ KUKA_OFFSETS = [0.1575, 0.2025, 0.2045, 0.2155, 0.1845, 0.2155, 0.081]
 
 @pytest.fixture(scope="module")
 def tasks():
-    return {name: make_task(name) for name in TASKS}
+    return {name: _make(name) for name in TASKS}
 
 
 def test_registry_names_and_dimensions(tasks):
@@ -329,6 +344,7 @@ LAYOUTS = {
     "kuka_pick_place": _joints(KUKA3, ["rad"] * 3)
     + [(f"q_goal[{j}]", "goal", "rad") for j in KUKA3]
     + [("grasp_flag", "flag", "1")],
+    "urdf_reach": _joints(PANDA3, ["rad"] * 3) + [(f"q_goal[{j}]", "goal", "rad") for j in PANDA3],
     "hopper_hop": [
         *_joints(["slide_x", "slide_z", "pitch", "hip", "knee"], ["m"] * 2 + ["rad"] * 3),
         ("x_target", "goal", "m"),
@@ -341,7 +357,7 @@ def test_observation_layout_says_where_each_entry_comes_from(name):
     """Entry i of the layout names what ``observation`` puts at i: the joint's q (state index =
     its place in the joint list), q̇ (that + nq), the k-th goal entry, or the flag (last state
     entry); the measured entries are the q and q̇ ones (``measured_mask``)."""
-    task = make_task(name)
+    task = _make(name)
     layout = task.observation_layout()
     if name in LAYOUTS:
         assert [(e["name"], e["kind"], e["unit"]) for e in layout] == LAYOUTS[name]

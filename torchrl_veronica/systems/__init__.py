@@ -9,6 +9,7 @@ from .rigid_body_dynamics import RigidBodyDynamics
 from .rigid_body_model import RigidBodyModel
 from .simulator_urdf import PAYLOAD_LINK_NAME, write_simulator_urdf
 from .soft_contact import SoftContact
+from .urdf_arm import UrdfArm, resolve_urdf
 
 __all__ = [
     "HOPPER_URDF",
@@ -22,5 +23,7 @@ __all__ = [
     "RigidBodyDynamics",
     "RigidBodyModel",
     "SoftContact",
+    "UrdfArm",
+    "resolve_urdf",
     "write_simulator_urdf",
 ]

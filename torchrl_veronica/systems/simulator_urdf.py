@@ -3,9 +3,10 @@
 Locked joints become ``fixed`` joints at their locked position (PyBullet keeps fixed joints as
 joints, so the PyBullet indices of all joints are unchanged), the payload becomes a fixed child link
 holding a point mass, the damping of the active joints is set to the model's, and mesh paths are
-made absolute. Loading it with ``URDF_USE_INERTIA_FROM_FILE``, zeroing the links' default 0.04
-linear/angular damping and disabling the velocity motors gives a simulator whose torque-controlled
-step equals :meth:`RigidBodyDynamics.step` (tests/systems/test_rigid_body_dynamics.py).
+made absolute (``package://`` ones too, found under the URDF's folder or its parents). Loading
+it with ``URDF_USE_INERTIA_FROM_FILE``, zeroing the links' default 0.04 linear/angular damping
+and disabling the velocity motors gives a simulator whose torque-controlled step equals
+:meth:`RigidBodyDynamics.step` (tests/systems/test_rigid_body_dynamics.py).
 """
 
 from __future__ import annotations
@@ -30,6 +31,18 @@ def _matrix_rpy(r: np.ndarray) -> tuple[float, float, float]:
     if math.hypot(r[2, 1], r[2, 2]) < 1e-12:  # gimbal lock: put everything in yaw
         return 0.0, pitch, math.atan2(-r[0, 1], r[1, 1])
     return math.atan2(r[2, 1], r[2, 2]), pitch, math.atan2(r[1, 0], r[0, 0])
+
+
+def _package_file(base: str, rel: str) -> str | None:
+    """A ``package://rel`` mesh as PyBullet finds it: ``rel`` under the URDF's folder or one of
+    its parents (a ROS package's ``urdf/`` sits beside its ``meshes/``); ``None``: not found."""
+    folder = base
+    for _ in range(4):
+        cand = os.path.join(folder, rel)
+        if os.path.isfile(cand):
+            return cand
+        folder = os.path.dirname(folder)
+    return None
 
 
 def _fmt(v) -> str:
@@ -74,6 +87,10 @@ def write_simulator_urdf(
         fn = mesh.get("filename", "")
         if fn and "://" not in fn and not os.path.isabs(fn):
             mesh.set("filename", os.path.join(base, fn))
+        elif fn.startswith("package://"):
+            found = _package_file(base, fn[len("package://") :])
+            if found is not None:
+                mesh.set("filename", found)
     damping = dict(zip(model.joint_names, model.joint_damping.tolist(), strict=True))
     for joint in robot.findall("joint"):
         name = joint.get("name")
