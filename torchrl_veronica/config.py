@@ -867,12 +867,26 @@ def load_config(
         path = Path(source)
         if not path.is_file():
             raise FileNotFoundError(f"recipe file not found: {str(path)!r}")
-        data = _read_yaml(path)
+        data = _resolve_recipe_urdf(_read_yaml(path), path)
     data = apply_overrides(data, overrides)
     cfg = _build(RecipeConfig, data, "")
     _validate(cfg)
     _validate_task(cfg)
     return cfg
+
+
+def _resolve_recipe_urdf(data: dict, path: Path) -> dict:
+    """A relative ``task.options.urdf`` that names a file beside the recipe, as an absolute
+    path (so the resolved ``config.yaml`` of a run folder still finds it); other relative
+    paths are left to the task (current directory, then pybullet_data)."""
+    task = data.get("task")
+    options = task.get("options") if isinstance(task, dict) else None
+    urdf = options.get("urdf") if isinstance(options, dict) else None
+    if isinstance(urdf, str) and urdf and not os.path.isabs(os.path.expanduser(urdf)):
+        beside = path.resolve().parent / urdf
+        if beside.is_file():
+            options["urdf"] = str(beside)
+    return data
 
 
 def _yaml_problem(err: yaml.MarkedYAMLError) -> str:

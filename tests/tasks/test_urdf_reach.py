@@ -181,3 +181,24 @@ def test_floating_unsupported_and_unstable_urdfs_are_refused(tmp_path):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", UserWarning)
             make_task("urdf_reach", **{**XARM, "dt": 0.01})
+
+
+def test_recipe_relative_urdf_resolves_beside_the_recipe(tmp_path, monkeypatch):
+    """A recipe's relative ``urdf`` names the file beside the recipe (written absolute into
+    the resolved config, so the run folder's config.yaml finds it from anywhere); a path not
+    beside it is left to the task (pybullet_data here)."""
+    from torchrl_veronica.config import dump_config, load_config
+
+    robots = tmp_path / "recipes" / "robots"
+    shutil.copytree(os.path.join(pybullet_data.getDataPath(), "franka_panda"), robots / "panda")
+    recipe = tmp_path / "recipes" / "arm.yaml"
+    opts = ", ".join(f"{k}: {v}" for k, v in {**PANDA, "urdf": "robots/panda/panda.urdf"}.items())
+    recipe.write_text(f"task: {{name: urdf_reach, options: {{{opts}}}}}\n")
+    monkeypatch.chdir(tmp_path)
+    cfg = load_config(recipe)
+    assert cfg.task.options["urdf"] == str(robots / "panda" / "panda.urdf")
+    dump_config(cfg, tmp_path / "run" / "config.yaml")
+    again = load_config(tmp_path / "run" / "config.yaml")
+    assert again.task.options["urdf"] == cfg.task.options["urdf"]
+    recipe.write_text(recipe.read_text().replace("robots/panda/", "franka_panda/"))
+    assert load_config(recipe).task.options["urdf"] == "franka_panda/panda.urdf"
