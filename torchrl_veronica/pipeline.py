@@ -250,6 +250,8 @@ def bc_rmse_per_action(policy, demos: TensorDict, *, chunk: int = 65536) -> list
 
 
 def _make_logger(cfg: RecipeConfig, run_dir: Path, variant: str):
+    """TorchRL's logger of ``learner.logger`` writing under ``RUN/logs/`` (wandb: offline, no
+    account, the run in ``RUN/logs/wandb/``)."""
     kind = cfg.learner.logger
     if kind == "none":
         return None
@@ -257,6 +259,15 @@ def _make_logger(cfg: RecipeConfig, run_dir: Path, variant: str):
         from torchrl.record.loggers import TensorboardLogger
 
         return TensorboardLogger(variant, log_dir=str(run_dir / "logs"))
+    if kind == "wandb":
+        from torchrl.record.loggers import WandbLogger
+
+        save_dir = run_dir / "logs" / "wandb"
+        save_dir.mkdir(parents=True, exist_ok=True)
+        return WandbLogger(
+            variant, offline=True, save_dir=str(save_dir), project="torchrl_veronica",
+            log_env_packages=False, reinit="create_new",
+        )  # fmt: skip
     from torchrl.record.loggers import CSVLogger
 
     return CSVLogger(variant, log_dir=str(run_dir / "logs"))
@@ -531,6 +542,10 @@ def adopt_stages(
 _PREFIX_SELECT = ("last", "validation")
 
 
+#: record entries of work a chain's last iteration does not do (relabeling; PL and dual updates)
+_LAST_ITERATION_SKIPS = ("relabel_", "q_bc_pl", "pl_iterations", "residual_")
+
+
 def _shorter_chain(mine: dict, theirs: dict | None, donor_final: Path, final: Path) -> bool:
     """Write ``final`` as the first ``K = mine.admm.max_iterations`` iterations of a donor chain
     (finished, or stopped after at least K iterations: its ``chain.pt``) whose settings differ
@@ -553,8 +568,12 @@ def _shorter_chain(mine: dict, theirs: dict | None, donor_final: Path, final: Pa
     history = [dict(h) for h in donor["history"][:k]]
     if len(history) < k or any(p not in policies for p in range(1, k + 1)):
         return False
-    # a K-iteration chain does not relabel after its last policy update
-    history[-1] = {key: v for key, v in history[-1].items() if not key.startswith("relabel_")}
+    # a K-iteration chain does not relabel after its last policy update, nor run its PL and
+    # dual updates (they would only feed a primal TO update that never comes)
+    history[-1] = {
+        key: v for key, v in history[-1].items() if not key.startswith(_LAST_ITERATION_SKIPS)
+    }
+    history[-1]["primal_pl_skipped"] = True
     score = _SELECT_SCORE[mine["admm"]["select"]]
     best = min(history, key=score)["iteration"]
     final.parent.mkdir(parents=True, exist_ok=True)
