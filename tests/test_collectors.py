@@ -195,3 +195,34 @@ def test_grasp_traces_set_the_flag_and_match_the_switched_model():
     assert path.stat().st_size > 0
     with pytest.raises(ValueError, match="TensorDict\\[1\\]"):
         grasp_traces(task, {"none": pol}, task.sample(2), EvaluationConfig())
+
+
+def test_pick_and_place_rollouts_report_the_flag_and_the_wrist_torque_std():
+    """Wrist torques alternating ±a_b (a_b = 1, 2, 3, 4 N m) replayed in PyBullet: over the
+    last 100 steps their sample std is a_b·√(100/99) (hand-computed), the flag is the start's,
+    and the report splits the std by free / loaded starts."""
+    from torchrl_veronica.collectors import TAIL_STEPS
+    from torchrl_veronica.evaluation import build_report
+
+    task = make_task("kuka_pick_place", horizon=120)
+    init = task.sample(4, generator=torch.Generator().manual_seed(0))
+    flag = task.bullet.flag_index
+    init["state"][:, flag] = torch.tensor([0.0, 1.0, 0.0, 1.0], dtype=init["state"].dtype)
+    a = torch.tensor([1.0, 2.0, 3.0, 4.0], dtype=task.dtype)
+    sign = (-1.0) ** torch.arange(task.horizon, dtype=task.dtype)
+    actions = torch.zeros(4, task.horizon, 3, dtype=task.dtype)
+    actions[..., 2] = a[:, None] * sign
+    env = make_condition_env(task, 4, "undisturbed", EvaluationConfig(num_initial_conditions=4))
+    try:
+        m = rollout_metrics(task, rollout(env, OpenLoopPolicy(actions), init, task.horizon))
+    finally:
+        env.close()
+    assert TAIL_STEPS == 100
+    torch.testing.assert_close(m["grasp"], torch.tensor([0.0, 1.0, 0.0, 1.0], dtype=torch.float64))
+    want = a.double() * (100 / 99) ** 0.5
+    torch.testing.assert_close(m["wrist_torque_std"], want, rtol=1e-6, atol=0)
+    base = {"cost": m["cost"], "task_error": m["task_error"]}
+    report = build_report({"baseline": base, "rollouts": {"undisturbed": {"none": m}}})
+    entry = report["results"]["undisturbed"]["none"]
+    assert entry["wrist_torque_std_free"]["max"] == pytest.approx(float(want[2]))
+    assert entry["wrist_torque_std_loaded"]["median"] == pytest.approx(float(want[[1, 3]].mean()))

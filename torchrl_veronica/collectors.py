@@ -156,6 +156,10 @@ def rollout(env, policy, initial: TensorDict, max_steps: int) -> TensorDict:
         )
 
 
+#: the final steps over which ``wrist_torque_std`` is taken (the paper's torque figure: the hold)
+TAIL_STEPS = 100
+
+
 def rollout_metrics(task, traj: TensorDict) -> dict[str, torch.Tensor]:
     """Per-rollout metrics of a TensorDict[B, T] rollout.
 
@@ -164,7 +168,10 @@ def rollout_metrics(task, traj: TensorDict) -> dict[str, torch.Tensor]:
     ``[B]``, plus ``states [B, T+1, nx]`` and ``actions [B, T, nu]``; for a task with an
     ``upright(state)`` test (the hopper) also ``upright [B]`` (1.0 where the final state is),
     and for one with a ``reached(state, goal)`` test also ``reached [B]`` (1.0 where the final
-    state succeeded: the hopper standing at its target).
+    state succeeded: the hopper standing at its target). A task with a grasp flag
+    (pick-and-place) adds ``grasp [B]`` (the flag) and ``wrist_torque_std [B]``: the standard
+    deviation of the last joint's torque over the last :data:`TAIL_STEPS` steps (N m; 0 for a
+    steady hold, large for chatter).
     """
     stage = -traj.get(("next", REWARD))
     stage = stage.reshape(*traj.batch_size[:2])
@@ -178,6 +185,10 @@ def rollout_metrics(task, traj: TensorDict) -> dict[str, torch.Tensor]:
         extra["upright"] = task.upright(final).double()
     if hasattr(task, "reached"):  # e.g. the hopper: standing at the target at the end?
         extra["reached"] = task.reached(final, goal.to(final)).double()
+    flag = getattr(getattr(task, "bullet", None), "flag_index", None)
+    if flag is not None:  # pick-and-place: is the hold at the end steady, free and loaded?
+        extra["grasp"] = states[:, 0, flag].double()
+        extra["wrist_torque_std"] = actions[:, -TAIL_STEPS:, -1].double().std(dim=1)
     return {
         **extra,
         "cost": cost.double(),

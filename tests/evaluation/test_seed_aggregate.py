@@ -117,8 +117,12 @@ def test_aggregate_matches_hand_computation(raws, reports, tmp_path):
     for cond in CONDITIONS:
         for variant in VARIANTS:
             cell = agg["results"][cond][variant]
-            # no upright or reached test in these reports
-            stats = set(SEED_STATS) - {"upright_percent", "reached_percent"}
+            # no upright or reached test and no grasp flag in these reports
+            stats = {
+                s
+                for s in SEED_STATS
+                if s not in ("upright_percent", "reached_percent") and "wrist" not in s
+            }
             assert set(cell) == stats
             for stat in stats:
                 per_seed = [

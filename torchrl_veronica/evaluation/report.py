@@ -95,6 +95,12 @@ def build_report(
             for flag in _FLAGS:
                 if flag in m:
                     entry[f"{flag}_percent"] = _percent(m[flag])
+            if "wrist_torque_std" in m and "grasp" in m:  # pick-and-place: free and loaded
+                std = torch.as_tensor(m["wrist_torque_std"]).double()
+                held = torch.as_tensor(m["grasp"]) >= 0.5
+                for name, rows in (("free", ~held), ("loaded", held)):
+                    if bool(rows.any()):
+                        entry[f"wrist_torque_std_{name}"] = summarize(std[rows])
             report["results"][cond][variant] = entry
     if admm_history:
         report["admm"] = admm_history
@@ -117,6 +123,16 @@ def baseline_threshold_cost(base: dict) -> tuple[float, int]:
     ok = torch.as_tensor(flags).bool().reshape(-1)
     kept = cost[ok] if bool(ok.any()) else cost
     return float(kept.max()), int((~ok).sum())
+
+
+def _wrist_cell(entry: dict) -> str:
+    parts = []
+    for name in ("free", "loaded"):
+        s = entry.get(f"wrist_torque_std_{name}")
+        parts.append(
+            "—" if s is None else f"{format_number(s['median'])} / {format_number(s['max'])}"
+        )
+    return " \\| ".join(parts)
 
 
 def _percent(flags) -> float:
@@ -227,6 +243,20 @@ def render_markdown(report: dict) -> str:
                 "",
             ]
             if "reached_percent" in b
+            else []
+        ),
+        *(
+            [
+                "## Wrist torque std over the last 100 steps (N m): median / max, free | loaded",
+                "",
+                *_table(report, _wrist_cell),
+                "",
+            ]
+            if any(
+                "wrist_torque_std_free" in e or "wrist_torque_std_loaded" in e
+                for row in report["results"].values()
+                for e in row.values()
+            )
             else []
         ),
         "## Cumulative cost (median)",

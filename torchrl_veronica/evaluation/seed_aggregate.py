@@ -59,6 +59,10 @@ SEED_STATS = (
     "lipschitz.median",
     "upright_percent",
     "reached_percent",
+    "wrist_torque_std_free.median",
+    "wrist_torque_std_free.max",
+    "wrist_torque_std_loaded.median",
+    "wrist_torque_std_loaded.max",
 )
 #: Baseline statistics aggregated across seeds (``upright_percent``, ``reached_percent``: tasks
 #: with an upright / a reached test).
@@ -66,6 +70,7 @@ BASELINE_STATS = (
     "task_error.mean",
     "cost.median",
     "max_cost",
+    "unconverged",
     "upright_percent",
     "reached_percent",
 )
