@@ -397,4 +397,6 @@ def test_evaluation_split_picks_the_starts_seed_and_the_report_names_both():
     with pytest.raises(ValueError, match=r"evaluation\.split must be 'test' or 'validation'"):
         load_config(cfg, ["evaluation.split=train"])
     with pytest.raises(ValueError, match=r"validation_seed must differ from evaluation\.seed"):
-        load_config(cfg, ["evaluation.seed=10000"])
+        load_config(cfg, ["evaluation.seed=10000", "evaluation.split=validation"])
+    # a run folder from before the split (seed 10000, no validation_seed) still loads
+    assert load_config(cfg, ["evaluation.seed=10000"]).evaluation.starts_seed == 10000

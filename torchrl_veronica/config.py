@@ -552,7 +552,7 @@ _BOX_GAINS = ("after_full_step", "always")
 _BACKENDS = ("local", "ray")
 _POLICY_KINDS = ("mlp", "residual_mlp")
 _FOLLOWERS = ("sgd", "adam")
-_LOGGERS = ("csv", "tensorboard", "none")
+_LOGGERS = ("csv", "tensorboard", "wandb", "none")
 _STORAGES = ("memory", "disk")
 
 
@@ -728,10 +728,11 @@ def _validate(cfg: RecipeConfig) -> None:
     _seed("evaluation.seed", ev.seed)
     _seed("evaluation.validation_seed", ev.validation_seed)
     _choice(ev, "evaluation", "split", EVALUATION_SPLITS)
-    _check(
-        ev.validation_seed != ev.seed,
+    _check(  # (checked where it matters: run folders from before the split had seed 10000)
+        ev.split == "test" or ev.validation_seed != ev.seed,
         "evaluation.validation_seed",
-        f"must differ from evaluation.seed ({ev.seed}: the test starts)",
+        f"must differ from evaluation.seed ({ev.seed}: the test starts) to evaluate on the "
+        "validation split",
         ev.validation_seed,
     )
     _entries("evaluation.conditions", ev.conditions, CONDITIONS)
