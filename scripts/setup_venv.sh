@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Create .venv (once) with the pinned torch first, then the project with its test, dev,
-# crocoddyl (reference solver), ray (teacher.backend: ray) and export (veronica export --format
-# onnx) extras. Idempotent: re-running only installs what changed in pyproject.toml (delete .venv
+# crocoddyl (reference solver), ray (teacher.backend: ray), export (veronica export --format
+# onnx) and loggers (learner.logger: tensorboard | wandb) extras. Idempotent: re-running only installs what changed in pyproject.toml (delete .venv
 # to switch torch builds).
 #
 # TORCH_INDEX_URL picks the torch build (default: pip's configured index; from PyPI on Linux that
@@ -24,6 +24,6 @@ if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
   echo "[setup] installing torch==2.13.0 (from ${TORCH_INDEX_URL:-the default index}) and the" \
     "project (first run takes a few minutes)" >&2
   .venv/bin/python -m pip install -q "torch==2.13.0" ${torch_source[@]+"${torch_source[@]}"} >&2
-  .venv/bin/python -m pip install -q -e ".[test,dev,crocoddyl,ray,export]" >&2
+  .venv/bin/python -m pip install -q -e ".[test,dev,crocoddyl,ray,export,loggers]" >&2
   touch "$stamp"
 fi

@@ -192,7 +192,7 @@ BAD_VALUES = [
     (
         "task.name=moon_lander",
         "task.name must be one of ['cartpole_swingup', 'hopper_hop', 'kuka3_reach', "
-        "'kuka5_reach', 'kuka7_reach', 'kuka_pick_place'], got 'moon_lander'",
+        "'kuka5_reach', 'kuka7_reach', 'kuka_pick_place', 'urdf_reach'], got 'moon_lander'",
     ),
     (
         "task.options={horizon: -5}",
@@ -286,8 +286,8 @@ BAD_VALUES = [
         "learner.averaging_fraction must be a finite number in [0, 1], got 1.5",
     ),
     (
-        "learner.logger=wandb",
-        "learner.logger must be 'csv', 'tensorboard' or 'none', got 'wandb'",
+        "learner.logger=mlflow",
+        "learner.logger must be 'csv', 'tensorboard', 'wandb' or 'none', got 'mlflow'",
     ),
     ("learner.storage=gpu", "learner.storage must be 'memory' or 'disk', got 'gpu'"),
     (

@@ -1,0 +1,126 @@
+"""learner.logger: csv | tensorboard | wandb through TorchRL's loggers; the scalars read back
+from TensorBoard's event files and from wandb's offline run folder equal what the learner
+logged (its per-epoch history)."""
+
+from __future__ import annotations
+
+import json
+import struct
+
+import pytest
+import torch
+from tensordict import TensorDict
+from tensordict.nn import TensorDictModule
+
+from torchrl_veronica.config import load_config
+from torchrl_veronica.learner import PolicyLearner
+from torchrl_veronica.objectives import BehaviorCloningLoss
+from torchrl_veronica.pipeline import _make_logger
+
+
+class _Buffer:
+    def __init__(self, td, batch_size):
+        self.td, self.batch_size = td, batch_size
+
+    def __len__(self):
+        return self.td.shape[0]
+
+    def epoch(self, generator=None):
+        perm = torch.randperm(len(self), generator=generator)
+        for i in range(0, len(self), self.batch_size):
+            yield self.td[perm[i : i + self.batch_size]]
+
+
+def _fit(logger, epochs=4):
+    torch.manual_seed(0)
+    g = torch.Generator().manual_seed(0)
+    obs = torch.randn(64, 3, generator=g)
+    data = TensorDict({"observation": obs, "action": obs[:, :1] * 2 - 1}, batch_size=[64])
+    policy = TensorDictModule(torch.nn.Linear(3, 1), ["observation"], ["action"])
+    learner = PolicyLearner(policy, BehaviorCloningLoss(policy), epochs=epochs, logger=logger)
+    return learner.fit(_Buffer(data, 16), tag="it0")
+
+
+def _logger(kind, tmp_path):
+    cfg = load_config(overrides=[f"learner.logger={kind}"])
+    return _make_logger(cfg, tmp_path, "adversarial")
+
+
+def test_tensorboard_scalars_read_back(tmp_path):
+    pytest.importorskip("tensorboard")
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    logger = _logger("tensorboard", tmp_path)
+    history = _fit(logger)
+    logger.experiment.flush()
+    acc = EventAccumulator(str(tmp_path / "logs" / "adversarial"))
+    acc.Reload()
+    tags = acc.Tags()["scalars"]
+    assert sorted(tags) == sorted(f"it0/{k}" for k in history[0])
+    for key in history[0]:
+        events = acc.Scalars(f"it0/{key}")
+        assert [e.step for e in events] == list(range(len(history)))
+        want = [h[key] for h in history]
+        assert [e.value for e in events] == pytest.approx(want, rel=1e-6)  # stored as float32
+    assert len({h["loss_bc"] for h in history}) == len(history)  # a real curve, not constants
+
+
+def _wandb_records(path):
+    """The records of a ``.wandb`` file (a LevelDB-style log: a 7-byte ``:W&B`` header, then
+    32 KiB blocks of ``crc32, length, type`` chunks: full, or first / middle / last)."""
+    data = open(path, "rb").read()
+    assert data[:4] == b":W&B"
+    pos, block, buf = 7, 32768, b""
+    while pos + 7 <= len(data):
+        left = block - pos % block
+        _crc, n, kind = struct.unpack("<IHB", data[pos : pos + 7])
+        if left < 7 or (kind == 0 and n == 0):  # block padding
+            pos += left
+            continue
+        chunk, pos = data[pos + 7 : pos + 7 + n], pos + 7 + n
+        if kind == 1:
+            yield chunk
+        elif kind == 2:
+            buf = chunk
+        elif kind == 3:
+            buf += chunk
+        elif kind == 4:
+            yield buf + chunk
+
+
+def test_wandb_offline_run_holds_the_logged_keys(tmp_path, monkeypatch):
+    """Offline (no account, nothing sent): the run folder inside ``RUN/logs/wandb`` holds one
+    history row per logged scalar with the learner's value and epoch."""
+    pytest.importorskip("wandb")
+    from wandb.proto import wandb_internal_pb2
+
+    monkeypatch.delenv("WANDB_MODE", raising=False)
+    monkeypatch.setenv("WANDB_SILENT", "true")
+    logger = _logger("wandb", tmp_path)
+    history = _fit(logger)
+    logger.experiment.finish()
+    runs = sorted((tmp_path / "logs" / "wandb" / "wandb").glob("offline-run-*"))
+    assert len(runs) == 1, runs
+    got: dict[str, list] = {}
+    for raw in _wandb_records(next(runs[0].glob("*.wandb"))):
+        rec = wandb_internal_pb2.Record()
+        rec.ParseFromString(raw)
+        if rec.WhichOneof("record_type") != "history":
+            continue
+        row = {
+            it.key or "/".join(it.nested_key): json.loads(it.value_json) for it in rec.history.item
+        }
+        for key, value in row.items():
+            if key.startswith("it0/") and key != "it0/step":
+                got.setdefault(key[4:], []).append((row["it0/step"], value))
+    assert sorted(got) == sorted(history[0])
+    for key, rows in got.items():
+        assert rows == [(e, pytest.approx(h[key], rel=1e-12)) for e, h in enumerate(history)]
+
+
+def test_csv_is_the_default_and_unknown_loggers_are_named(tmp_path):
+    from torchrl.record.loggers import CSVLogger
+
+    assert isinstance(_make_logger(load_config(), tmp_path, "none"), CSVLogger)
+    with pytest.raises(ValueError, match=r"learner\.logger must be 'csv', 'tensorboard', 'wandb'"):
+        load_config(overrides=["learner.logger=mlflow"])
