@@ -18,6 +18,7 @@ task:
     position_weight: 100.0
     payload_mass: 5.0
     grasp_probability: 0.5
+    torque_limits: iiwa14    # the real iiwa 14's 320 / 176 / 40 N m on joints 2 / 4 / 6 (URDF: 300)
 teacher:
   max_iterations: 100
   tolerance: 1.0e-6
@@ -40,6 +41,7 @@ loss:
   step_size: 5.0e-3
   init_std: 1.0e-3
   follower: sgd
+  action_units: standardized   # each joint's torque in units of its demonstrations' std
 learner:
   epochs: 300
   batch_size: 256
