@@ -17,7 +17,10 @@ Usage::
 
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/training_throughput.py \
         [--batch-sizes 256,1024,4096] [--samples 65536] [--epochs 2] [--repeats 3] \
-        [--threads 1] [--storage disk|memory] [--quick]
+        [--threads 1] [--storage disk|memory] [--device cpu|cuda] [--quick]
+
+``--device cuda`` trains on the GPU (the buffer's memory storage there too; disk storage moves
+each minibatch), as ``device: cuda`` in a recipe does.
 
 Measured (shared 2-core CPU VM with other jobs running, torch 2.13 CPU, 1 thread, defaults, disk
 storage, 2026-12-15): µs/sample-epoch at B=256/1024/4096: none 5.97/2.16/1.11, SAR 14.4/5.61/4.34
@@ -104,9 +107,13 @@ class _EpochClock:
             self.ends[step] = time.perf_counter()
 
 
-def time_fit(cfg, normalization, buffer, variant: str, epochs: int) -> tuple[float, float]:
+def time_fit(
+    cfg, normalization, buffer, variant: str, epochs: int, device: str = "cpu"
+) -> tuple[float, float]:
     """One fresh ``PolicyLearner.fit``; (first-epoch s, s per later epoch)."""
-    task = SimpleNamespace(obs_dim=OBS_DIM, control_dim=ACTION_DIM, dtype=torch.float32)
+    task = SimpleNamespace(
+        obs_dim=OBS_DIM, control_dim=ACTION_DIM, dtype=torch.float32, device=torch.device(device)
+    )
     policy = build_policy(cfg, task, normalization)  # same seeded init for every variant
     loss = make_loss(cfg, policy, variant)
     clock = _EpochClock()
@@ -154,6 +161,7 @@ def main() -> None:
     parser.add_argument(
         "--storage", choices=("disk", "memory"), default=None, help="default: the recipe's"
     )
+    parser.add_argument("--device", default="cpu", help="cpu, cuda or cuda:<k>")
     parser.add_argument("--quick", action="store_true", help="M=8192, 1 repeat (~20 s)")
     args = parser.parse_args()
     if args.quick:
@@ -176,7 +184,7 @@ def main() -> None:
         f"kuka3 policy update: 2x64 tanh MLP 9->3 (normalized), eps=eta={cfg.loss.epsilon:g}, "
         f"sigma={cfg.loss.init_std:g}, K={cfg.loss.num_steps}, AdamW lr={cfg.learner.lr:g}; "
         f"M={m}, {args.epochs} epochs per fit ({timed} timed), {args.repeats} round(s), "
-        f"{args.threads} thread(s), {storage} storage, torch {torch.__version__}"
+        f"{args.threads} thread(s), {storage} storage, {args.device}, torch {torch.__version__}"
     )
 
     warm: dict[str, dict[int, list[float]]] = {v: {b: [] for b in batch_sizes} for v in variants}
@@ -185,14 +193,16 @@ def main() -> None:
         buffers = {}
         for b in batch_sizes:
             buffers[b] = DemonstrationBuffer(
-                storage=storage, path=Path(scratch) / str(b), batch_size=b
+                storage=storage, path=Path(scratch) / str(b), batch_size=b, device=args.device
             )
             buffers[b].extend(demos)
         t_start = time.perf_counter()
         for r in range(args.repeats):
             for v in variants:
                 for b in batch_sizes:
-                    first, later = time_fit(cfg, normalization, buffers[b], v, args.epochs)
+                    first, later = time_fit(
+                        cfg, normalization, buffers[b], v, args.epochs, args.device
+                    )
                     warm[v][b].append(1e6 * first / m)
                     steady[v][b].append(1e6 * later / m)
             print(f"  round {r + 1}/{args.repeats} done ({time.perf_counter() - t_start:.0f} s)")

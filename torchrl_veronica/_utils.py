@@ -136,17 +136,19 @@ def _plain(obj, where: str):
     """``obj`` as what ``torch.load(weights_only=True)`` rebuilds: tensors (plain
     ``torch.Tensor``), ``TensorDict`` of them, dicts, lists, tuples, ``str``/``int``/``float``/
     ``bool``/``None``, ``torch.Size``/``dtype``/``device``; numpy arrays and scalars become
-    tensors and Python numbers; anything else raises ``TypeError`` naming ``where``."""
+    tensors and Python numbers; anything else raises ``TypeError`` naming ``where``. Tensors go
+    to the CPU (a run folder trained on a GPU reads the same on any machine)."""
     from tensordict import TensorDict
 
     kind = type(obj)
     if obj is None or kind in (str, int, float, bool, torch.Size, torch.dtype, torch.device):
         return obj
     if isinstance(obj, torch.Tensor):
-        return obj if kind in (torch.Tensor, torch.nn.Parameter) else obj.as_subclass(torch.Tensor)
+        t = obj if kind in (torch.Tensor, torch.nn.Parameter) else obj.as_subclass(torch.Tensor)
+        return t.cpu()
     if kind is TensorDict:
         data = {k: _plain(v, f"{where}[{k!r}]") for k, v in obj.items()}
-        return TensorDict(data, batch_size=obj.batch_size, device=obj.device)
+        return TensorDict(data, batch_size=obj.batch_size, device=obj.device and "cpu")
     if isinstance(obj, np.ndarray):
         return torch.from_numpy(np.ascontiguousarray(obj))
     if isinstance(obj, np.generic):
@@ -336,3 +338,40 @@ def run_folder_lock(path: str | os.PathLike):
                 f"{str(lock)!r}): wait for it to finish or stop it, then resume"
             ) from None
         yield
+
+
+def resolve_device(spec: str) -> torch.device:
+    """A recipe's ``device``: ``cpu``, ``cuda``, ``cuda:<k>``, or ``auto`` (``cuda`` when torch
+    sees a GPU, else ``cpu``).
+
+    Raises:
+        ValueError: a CUDA device torch does not see (named, with what torch sees).
+
+    Examples:
+        >>> resolve_device("cpu")
+        device(type='cpu')
+    """
+    if spec == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    try:
+        dev = torch.device(spec)
+    except (RuntimeError, TypeError):
+        raise ValueError(
+            f"device must be 'auto', 'cpu', 'cuda' or 'cuda:<k>', got {spec!r}"
+        ) from None
+    if dev.type == "cuda":
+        seen = torch.cuda.device_count() if torch.cuda.is_available() else 0
+        if seen == 0 or (dev.index or 0) >= seen:
+            raise ValueError(
+                f"device={spec!r} but torch {torch.__version__} sees "
+                + (
+                    f"{seen} CUDA GPU(s)"
+                    if seen
+                    else "no CUDA GPU (torch.cuda.is_available() "
+                    "is False: a CPU build, no driver, or CUDA_VISIBLE_DEVICES empty)"
+                )
+                + "; use device=cpu or device=auto"
+            )
+    elif dev.type != "cpu":
+        raise ValueError(f"device must be 'auto', 'cpu', 'cuda' or 'cuda:<k>', got {spec!r}")
+    return dev

@@ -437,6 +437,10 @@ class RecipeConfig:
 
     ``seeds``: when non-empty, one full training + evaluation per seed (``RUN/seed<k>/``, each
     with ``seed = k``) and a report across seeds (mean ± sample std); ``seed`` is then unused.
+
+    ``device``: where the teacher (box-DDP), the policy update and the primal PL update run:
+    ``cpu`` (default), ``cuda``, ``cuda:<k>`` or ``auto`` (``cuda`` when torch sees a GPU);
+    the evaluation stays in PyBullet on the CPU.
     """
 
     seed: int = 0
@@ -449,6 +453,7 @@ class RecipeConfig:
     learner: LearnerConfig = field(default_factory=LearnerConfig)
     ppo: PpoConfig = field(default_factory=PpoConfig)
     evaluation: EvaluationConfig = field(default_factory=EvaluationConfig)
+    device: str = "cpu"
 
     def __post_init__(self) -> None:
         _validate(self)
@@ -613,6 +618,12 @@ def _validate(cfg: RecipeConfig) -> None:
     dup = sorted({s for s in cfg.seeds if cfg.seeds.count(s) > 1})
     _check(not dup, "seeds", f"lists {dup} more than once", cfg.seeds)
 
+    _check(
+        isinstance(cfg.device, str) and re.fullmatch(r"auto|cpu|cuda(:\d+)?", cfg.device),
+        "device",
+        "must be 'auto', 'cpu', 'cuda' or 'cuda:<k>'",
+        cfg.device,
+    )
     _count(cfg.task, "task", "num_initial_conditions")
 
     te = cfg.teacher

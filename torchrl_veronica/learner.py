@@ -238,7 +238,10 @@ class PolicyLearner:
         generator = torch.Generator().manual_seed(seed)
         sums: dict[str, float] = {}
         n = 0
+        device = self._params[0].device
         for batch in buffer.epoch(generator=generator):
+            if batch.device != device:  # a disk (CPU) buffer for a GPU policy
+                batch = batch.to(device)
             out = self.loss_module(batch)
             keys = [k for k in out.keys() if isinstance(k, str) and k.startswith("loss_")]
             if not keys:

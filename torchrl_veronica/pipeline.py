@@ -50,6 +50,7 @@ from ._utils import (
     check_settings,
     load_checkpoint,
     make_run_folder,
+    resolve_device,
     run_folder_lock,
     seed_everything,
 )
@@ -123,7 +124,8 @@ def _make_task(cfg: RecipeConfig):
 
 
 def build_policy(cfg: RecipeConfig, task, normalization: dict | None = None) -> torch.nn.Module:
-    """``make_policy`` from the recipe in the task dtype; the same init for every variant.
+    """``make_policy`` from the recipe in the task dtype and device; the same init for every
+    variant.
 
     ``normalization`` (``obs_loc``, ``obs_scale``, ``action_loc``, ``action_scale``) is used
     when ``policy.normalize``; without it the statistics are placeholders that
@@ -146,7 +148,9 @@ def build_policy(cfg: RecipeConfig, task, normalization: dict | None = None) -> 
         activation=cfg.policy.activation,
         **extra,
     )
-    return policy.to(task.dtype)
+    policy = policy.to(task.dtype)
+    device = getattr(task, "device", None)  # initialised on the CPU: the same weights anywhere
+    return policy if device is None else policy.to(device)
 
 
 def normalization_stats(demos: TensorDict) -> dict:
@@ -290,10 +294,13 @@ def _make_teacher(cfg: RecipeConfig, task):
 
 
 def _make_buffer(cfg: RecipeConfig, demos: TensorDict, dtype: torch.dtype):
-    """A ``DemonstrationBuffer`` (memory or temporary disk storage) holding ``demos``."""
+    """A ``DemonstrationBuffer`` (memory or temporary disk storage) holding ``demos``; the
+    memory storage on their device (moved once, not per batch)."""
     from .data import DemonstrationBuffer
 
-    buffer = DemonstrationBuffer(storage=cfg.learner.storage, batch_size=cfg.learner.batch_size)
+    buffer = DemonstrationBuffer(
+        storage=cfg.learner.storage, batch_size=cfg.learner.batch_size, device=demos.device
+    )
     buffer.extend(demos.apply(lambda t: t.to(dtype) if t.is_floating_point() else t))
     return buffer
 
@@ -1317,6 +1324,7 @@ def run_recipe(
         run_dir = _default_run_dir(stem, resume)
     run_dir = Path(run_dir)
     task = _make_task(cfg)  # fail early on an unknown task before touching the folder
+    resolve_device(cfg.device)  # and on a GPU that is not there
     if cfg.learner.logger == "tensorboard":
         import importlib.util
 
@@ -1339,6 +1347,7 @@ def _train(cfg: RecipeConfig, task, run_dir: Path, resume: bool, progress, share
         return _run_seeds(cfg, run_dir, resume, progress, share_from)
     adopt_stages(cfg, run_dir, share_from)
     seed_everything(cfg.seed)
+    task.dynamics.to(resolve_device(cfg.device))  # teacher, policy update, PL update
     steps = _ModelSteps(task)
     admm = [v for v in cfg.loss.variants if v != "ppo"]
     shared = _initial_stage(cfg, task, run_dir, steps) if admm else None

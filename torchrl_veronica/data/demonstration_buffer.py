@@ -48,6 +48,8 @@ class DemonstrationBuffer:
         batch_size: minibatch size of :meth:`epoch` (the last minibatch may be smaller).
         capacity: maximum number of samples (oldest are overwritten beyond it, torchrl's
             round-robin writer); ``None`` grows the storage as needed.
+        device: where the memory storage lives (``None``: the CPU), e.g. the policy's GPU, so
+            that minibatches are not moved one by one; the disk storage stays on the CPU.
 
     Examples:
         >>> from tensordict import TensorDict
@@ -67,6 +69,7 @@ class DemonstrationBuffer:
         path: str | os.PathLike | None = None,
         batch_size: int = 256,
         capacity: int | None = None,
+        device: str | torch.device | None = None,
     ) -> None:
         self.storage_kind = check_choice("storage", storage, ("memory", "disk"))
         if int(batch_size) < 1:
@@ -76,6 +79,7 @@ class DemonstrationBuffer:
         self.batch_size = int(batch_size)
         self.capacity = None if capacity is None else int(capacity)
         self.path = None if path is None else Path(path)
+        self.device = torch.device("cpu" if device is None else device)
         self._dims: dict[str, int] | None = None
         self._dtypes: dict[str, torch.dtype] | None = None
         self._allocated = self.capacity or _MIN_CAPACITY
@@ -85,7 +89,7 @@ class DemonstrationBuffer:
     # ------------------------------------------------------------------ storage
     def _make_buffer(self, capacity: int) -> TensorDictReplayBuffer:
         if self.storage_kind == "memory":
-            storage = LazyTensorStorage(capacity)
+            storage = LazyTensorStorage(capacity, device=self.device)
         else:
             if self.path is None:
                 scratch = Path(tempfile.mkdtemp(prefix="demonstrations-"))
