@@ -38,7 +38,13 @@ def _task(cfg, **kw):
     return task
 
 
-@pytest.mark.parametrize("cfg", [PANDA, XARM], ids=["panda", "xarm6"])
+PANDA_LOCKED = {
+    **PANDA,
+    "locked_positions": {"panda_joint1": 0.5, "panda_joint5": -0.4, "panda_finger_joint1": 0.03},
+}
+
+
+@pytest.mark.parametrize("cfg", [PANDA, PANDA_LOCKED, XARM], ids=["panda", "panda_locked", "xarm6"])
 def test_dynamics_equal_pybullet(cfg):
     """100 steps of gravity compensation plus random torques: the torch model and PyBullet
     (the simulator URDF: locked joints fixed, fingers included) agree to round-off."""
