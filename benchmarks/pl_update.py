@@ -9,8 +9,13 @@ policy, as in ADMM), and then the same PL update (ρx = 10, ρu = 1, the paper's
 ``--repeats`` times. Reported: median wall time, iterations, the final ``max ‖∇g‖`` and how far
 the two solutions are apart against the size of the PL step (``max |X^PL − X^TO|``).
 
+``--run RUN_DIR`` instead takes a finished run's first TO solve (``checkpoints/initial.pt``) and
+its ``--variant``'s iteration-1 policy (the PL update that run did first, in the recipe's
+settings: ρ, tolerance, action units), and adds Gauss–Newton capped at ``--caps`` iterations.
+
 Usage:
     python benchmarks/pl_update.py [--tasks kuka3_reach,kuka7_reach] [--n 8] [--horizon 50]
+    python benchmarks/pl_update.py --run runs/kuka7 --variant none [--caps 1,2,3,5]
 """
 
 from __future__ import annotations
@@ -55,6 +60,39 @@ def _fitted_policy(task, demos: TensorDict, kind: str, hidden: list[int], epochs
     return policy
 
 
+def _run_setup(run_dir: str, variant: str):
+    """The teacher after a run's first solve and the variant's iteration-1 policy."""
+    from pathlib import Path
+
+    from torchrl_veronica._utils import load_checkpoint
+    from torchrl_veronica.config import load_config
+    from torchrl_veronica.pipeline import build_policy, loss_action_scale
+    from torchrl_veronica.policy_loading import run_task
+    from torchrl_veronica.teacher import make_solver
+
+    run = Path(run_dir)
+    cfg = load_config(run / "config.yaml")
+    task = run_task(cfg)
+    shared = load_checkpoint(run / "checkpoints" / "initial.pt")
+    final = load_checkpoint(run / "checkpoints" / variant / "final.pt")
+    policy = build_policy(cfg, task, shared.get("normalization"))
+    policy.load_state_dict(final["iteration_policies"][1])
+    teacher = ADMMTeacher(
+        task,
+        make_solver(task, cfg.teacher),
+        rho_x=cfg.admm.rho_x,
+        rho_u=cfg.admm.rho_u,
+        pl_tolerance=cfg.admm.pl_tolerance,
+        pl_max_iterations=cfg.admm.pl_max_iterations,
+    )
+    scale = loss_action_scale(cfg, policy)
+    if scale is not None:
+        teacher.action_weight = scale.double().square().reciprocal()
+    teacher.reset(shared["initial"])
+    teacher.load_state_dict(shared["teacher"])
+    return f"{cfg.task.name} ({run.name}, {variant})", teacher, policy
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument("--tasks", default="kuka3_reach,kuka7_reach")
@@ -63,6 +101,9 @@ def main() -> None:
     p.add_argument("--epochs", type=int, default=30, help="BC epochs before the PL update")
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--run", default=None, help="a finished run folder (see above)")
+    p.add_argument("--variant", default="none")
+    p.add_argument("--caps", default="1,2,3,5", help="Gauss–Newton iteration caps (--run)")
     args = p.parse_args()
     torch.set_num_threads(args.threads)
     print(f"N = {args.n}, T = {args.horizon}, {args.threads} thread(s), median of {args.repeats}")
@@ -71,7 +112,13 @@ def main() -> None:
         "max |X^PL − X^PL(newton)| | max |U^PL − U^PL(newton)| | PL step max |X^PL − X^TO| |"
     )
     print("|---|---|---|---|---|---|---|---|---|")
-    for name in args.tasks.split(","):
+    setups = []
+    if args.run is not None:
+        setups.append(_run_setup(args.run, args.variant))
+        methods = [*METHODS, *(f"gauss_newton@{c}" for c in args.caps.split(","))]
+    else:
+        methods = list(METHODS)
+    for name in [] if args.run is not None else args.tasks.split(","):
         task = make_task(name, horizon=args.horizon, position_weight=100.0)
         solver = BoxDDP(
             task.dynamics, QuadraticCost(task.Q, task.R, task.Qf), args.horizon, tolerance=1e-6
@@ -81,19 +128,24 @@ def main() -> None:
         teacher.primal_to_update()
         kind, hidden = NETWORKS.get(name, ("mlp", [64, 64]))
         policy = _fitted_policy(task, teacher.demonstrations(), kind, hidden, args.epochs)
+        setups.append((name, teacher, policy))
+    for name, teacher, policy in setups:
         start = teacher.variables.clone()
+        cap_default = teacher.pl_max_iterations
         times, outs, sols = {}, {}, {}
         for _ in range(args.repeats):
-            for method in METHODS:
-                teacher.pl_method = method
+            for method in methods:
+                base, _, cap = method.partition("@")
+                teacher.pl_method = base
+                teacher.pl_max_iterations = int(cap) if cap else cap_default
                 teacher.variables = start.clone()
                 t = time.perf_counter()
                 outs[method] = teacher.primal_pl_update(policy)
                 times.setdefault(method, []).append(time.perf_counter() - t)
                 sols[method] = teacher.variables.clone()
         step = (sols["newton"]["state_pl"] - start["state_to"]).abs().max()
-        samples = args.n * args.horizon
-        for method in METHODS:
+        samples = start["action_pl"].shape[0] * start["action_pl"].shape[1]
+        for method in methods:
             dx = (sols[method]["state_pl"] - sols["newton"]["state_pl"]).abs().max()
             du = (sols[method]["action_pl"] - sols["newton"]["action_pl"]).abs().max()
             wall = statistics.median(times[method])

@@ -210,12 +210,14 @@ class AdmmConfig:
             gradient norm below ``pl_tolerance·(1 + its initial norm)``. 1e-5 is what a float32
             policy reaches (kuka3, N = 64, T = 300: 35 iterations; 1e-6 stalls at the
             50-iteration cap); float64 policies reach 1e-8.
-        pl_method: ``"auto"`` (default: Gauss–Newton, the policy's Jacobian only, then exact
-            Newton for the samples it has not converged after 5 iterations; 3–10× faster than
-            ``"newton"`` on kuka3/kuka7 policies, X^PL within 0.03 % of the PL step;
-            ``benchmarks/pl_update.py``), ``"gauss_newton"`` or ``"newton"`` (the policy's
-            second derivatives from the first iteration). The last ADMM iteration of a chain
-            skips the PL and dual updates: they only feed the next primal TO update.
+        pl_method: ``"gauss_newton"`` (default: the policy's Jacobian only; on a trained
+            kuka7 policy, N = 256, T = 200, 19 s against exact Newton's 569 s, X^PL within
+            0.06 % of the PL step; ``benchmarks/pl_update.py --run``), ``"auto"`` (then exact
+            Newton for the samples Gauss–Newton has not converged after 10 iterations: robust
+            where the BC residuals' curvature dominates, 2× Gauss–Newton's time on kuka7) or
+            ``"newton"`` (the policy's second derivatives from the first iteration). The last
+            ADMM iteration of a chain skips the PL and dual updates: they only feed the next
+            primal TO update.
         relabel_states: DAgger with the DDP expert (beyond the paper; 0 = off): after each
             policy update, this many states per training trajectory that the policy visits in
             the torch model are solved by box-DDP and added to the demonstrations
@@ -253,7 +255,7 @@ class AdmmConfig:
     pl_lr: float = 0.01
     pl_tolerance: float = 1e-5
     pl_max_iterations: int = 50
-    pl_method: str = "auto"
+    pl_method: str = "gauss_newton"
     relabel_states: int = 0
     relabel_warm_start: str = "task"
     relabel_noise: float = 0.0

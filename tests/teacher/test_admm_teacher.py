@@ -336,12 +336,15 @@ def test_gauss_newton_is_slow_where_the_bc_curvature_dominates():
     assert not res["gauss_newton"]["converged"] and res["gauss_newton"]["iterations"] == 50
     assert res["newton"]["converged"] and res["newton"]["iterations"] < 50
     assert res["gauss_newton"]["objective"] > res["newton"]["objective"]
-    # auto: Gauss–Newton for 5 iterations, then Newton for the samples it left: converged too
+    # auto: Gauss–Newton for 10 iterations, then Newton for the samples it left: converged too
     _, teacher = _teacher(rho_x=1.0, bc_scale="sum", pl_method="auto")
     _with_duals(teacher)
     auto = teacher.primal_pl_update(_tanh_mlp())
-    assert auto["converged"] and 5 < auto["iterations"] < 50
-    assert auto["objective"] == pytest.approx(res["newton"]["objective"], rel=1e-10)
+    assert auto["converged"] and 10 < auto["iterations"] < 50
+    # a stationary point to the tolerance, below where Gauss–Newton alone stopped (g is not
+    # convex here: from the Gauss–Newton iterate Newton may end in another local minimum)
+    assert auto["objective"] < res["gauss_newton"]["objective"]
+    assert auto["max_grad_norm"] < 1e-6
 
 
 def test_pl_update_float32_policy_reaches_float32_precision():

@@ -47,7 +47,7 @@ BC_SCALES = ("mean_trajectories", "sum")
 #: ``auto``: Gauss–Newton, then exact Newton for the samples still unconverged after
 #: ``_AUTO_NEWTON_AFTER`` iterations.
 PL_METHODS = ("auto", "gauss_newton", "newton")
-_AUTO_NEWTON_AFTER = 5
+_AUTO_NEWTON_AFTER = 10
 #: Levenberg–Marquardt: relative damping after a first rejection, and the level past which a
 #: sample counts as stalled (no decrease found: round-off floor reached).
 _MU_FIRST, _MU_STALL = 1e-3, 1e6
@@ -75,12 +75,13 @@ class ADMMTeacher:
         pl_tolerance: stopping tolerance of the primal PL solve: every sample's gradient norm
             must satisfy ``‖∇g(x)‖ ≤ pl_tolerance·(1 + ‖∇g(b)‖)`` (see :meth:`primal_pl_update`).
         pl_max_iterations: at most this many (Gauss–)Newton iterations per PL update.
-        pl_method: ``"auto"`` (default: Gauss–Newton, the Hessian ``2JᵀKJ + ρx I`` from the
-            policy's Jacobian alone, then exact Newton for the few samples it has not
-            converged after 5 iterations), ``"gauss_newton"`` (Gauss–Newton only) or
-            ``"newton"`` (adds the policy's curvature ``2 Σ_k κ_k r_k ∇²π_k`` from the start, a
-            double backward per state dimension: 10–25× the cost per iteration;
-            ``benchmarks/pl_update.py``).
+        pl_method: ``"gauss_newton"`` (default: the Hessian ``2JᵀKJ + ρx I`` from the
+            policy's Jacobian alone), ``"auto"`` (Gauss–Newton, then exact Newton for the
+            samples it has not converged after 10 iterations) or ``"newton"`` (adds the
+            policy's curvature ``2 Σ_k κ_k r_k ∇²π_k`` from the start, a double backward per
+            state dimension: 10–25× the cost per iteration). On a trained kuka7 policy (a
+            run's first PL update, N = 256, T = 200) Gauss–Newton took 19 s against exact
+            Newton's 569 s, X^PL within 0.06 % of the PL step (``benchmarks/pl_update.py``).
         action_weight: per-action-dimension weights ``[nu]`` of the BC term (``None``: 1), e.g.
             ``1/s²`` for a policy trained on actions standardized by ``s``, so that the PL
             update minimizes the BC loss the policy update minimized. Settable later
@@ -104,7 +105,7 @@ class ADMMTeacher:
         bc_scale: str = "mean_trajectories",
         pl_tolerance: float = 1e-8,
         pl_max_iterations: int = 50,
-        pl_method: str = "auto",
+        pl_method: str = "gauss_newton",
         action_weight=None,
         pl_steps: int | None = None,
         pl_lr: float | None = None,
@@ -287,8 +288,8 @@ class ADMMTeacher:
         small for most samples when ``κ ≪ ρx`` (the paper's ``w = 1/N``): a few iterations
         reach the tolerance at a fraction of the exact method's cost per iteration. Samples
         with large BC residuals on a curved policy converge slowly under Gauss–Newton:
-        ``pl_method="auto"`` (default) hands those still unconverged after 5 iterations to
-        exact Newton, computing the curvature for them only (``benchmarks/pl_update.py``).
+        ``pl_method="auto"`` hands those still unconverged after 10 iterations to exact
+        Newton, computing the curvature for them only (``benchmarks/pl_update.py``).
         Each sample starts from whichever of ``b`` and the previous ``X^PL`` has the lower
         ``g``. A step is accepted when it decreases ``g`` (or, within round-off of ``g``,
         decreases ``‖∇g‖``); the per-sample damping ``μ`` (0 at first, and again at the
