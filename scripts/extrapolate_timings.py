@@ -75,13 +75,17 @@ def extrapolate(
         for stage in ADMM_STAGES:
             if stage not in per:
                 continue
-            # primal TO is measured from iteration 2 on (iteration 1 shares the first solve)
-            count = per["iterations"] - 1 if stage == "primal_to" else per["iterations"]
+            # primal TO is measured from iteration 2 on (iteration 1 shares the first solve);
+            # since session 8 the last iteration has no PL and dual updates (``runs`` says in
+            # how many iterations a stage ran; older timings lack it and ran every stage
+            # but the first primal TO in every iteration)
+            every = per["iterations"] - 1 if stage == "primal_to" else per["iterations"]
+            count = per.get("runs", {}).get(stage, every)
             if count < 1:
                 continue
             mean = per[stage] / count
             scale = samples_epochs if stage == "policy" else trajectories
-            runs = iters - 1 if stage == "primal_to" else iters
+            runs = iters - (per["iterations"] - count)
             rows.append((f"{variant}: {stage} x {runs}", mean, scale * runs))
     for stage in ("baseline_solve", "evaluation"):
         if stage in timings:

@@ -65,5 +65,18 @@ def test_extrapolation_scales_each_stage_with_its_work(tmp_path, capsys):
     text = capsys.readouterr().out
     assert "| none: policy x 4 | 4.0 |" in text and "not measured, left out: stackelberg" in text
     assert ex.main([str(tmp_path / "nope"), str(tmp_path / "target.yaml")]) == 2
+    # a run of session 8 on: its last iteration had no PL and dual updates (runs), so the
+    # measured PL time is one update's and the target runs 3 in 4 iterations
+    skipped = {
+        **timings,
+        "none": {
+            **timings["none"],
+            "runs": {"policy": 2, "primal_to": 1, "primal_pl": 1, "dual": 1},
+        },
+    }
+    rows = {n: (s, f, x) for n, s, f, x in ex.extrapolate(skipped, measured, target)["rows"]}
+    assert rows["none: primal_pl x 3"] == pytest.approx((2.0, traj * 3, 2.0 * traj * 3))
+    assert rows["none: dual x 3"][0] == pytest.approx(0.2)
+    assert rows["none: primal_to x 3"][0] == pytest.approx(3.0)
     with pytest.raises(ValueError, match="batch_factor"):
         ex.extrapolate(timings, measured, target, batch_factor=0)

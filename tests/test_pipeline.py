@@ -74,7 +74,7 @@ def test_smoke_run_writes_the_run_folder(reference_run):
         assert ("residual_primal" in r and "residual_dual" in r and "q_bc_pl" in r) is not last
     timings = json.loads((d / "timings.json").read_text())
     for v in VARIANTS:
-        assert timings[v]["2"]["primal_pl"] < 0.05 < timings[v]["1"]["primal_pl"], timings[v]
+        assert "primal_pl" not in timings[v]["2"] and timings[v]["1"]["primal_pl"] > 0
     # report.json holds the aggregates of the saved per-rollout metrics (recomputed here)
     report = json.loads((d / "report.json").read_text())
     ev = torch.load(d / "evaluation.pt", weights_only=False)
@@ -328,10 +328,12 @@ def test_stage_timings_cover_every_stage_within_the_run_time(reference_run):
     t = stage_timings(reference_run)
     raw = json.loads((reference_run / "timings.json").read_text())
     for v in VARIANTS:
-        # iteration 1 starts from the shared first solve; iteration 2 re-solves the TO
+        # iteration 1 starts from the shared first solve; iteration 2 re-solves the TO and,
+        # the last, has no PL and dual updates
         assert raw[v]["1"].keys() == {"policy", "primal_pl", "dual"}
-        assert raw[v]["2"].keys() == {"primal_to", "policy", "primal_pl", "dual"}
+        assert raw[v]["2"].keys() == {"primal_to", "policy"}
         assert t[v]["iterations"] == 2
+        assert t[v]["runs"] == {"policy": 2, "primal_pl": 1, "dual": 1, "primal_to": 1}
         assert t[v]["policy"] == pytest.approx(raw[v]["1"]["policy"] + raw[v]["2"]["policy"])
     stages = [t["first_solve"], t["baseline_solve"], t["evaluation"]]
     stages += [t[v][s] for v in VARIANTS for s in ("primal_to", "policy", "primal_pl", "dual")]

@@ -733,7 +733,8 @@ def _run_variant(
                 chain["pending"]["q_bc_pl"] = float(pl["q_bc"]) if isinstance(pl, dict) else None
                 if isinstance(pl, dict):
                     chain["pending"]["pl_iterations"] = int(pl["iterations"])
-            save("pl_done", started)
+            # (a skipped PL update records no time: timings.json lists the stages that ran)
+            save("pl_done", None if chain["pending"].get("primal_pl_skipped") else started)
             started = time.perf_counter()
         if chain["stage"] == "pl_done":
             res = {}
@@ -773,7 +774,8 @@ def _run_variant(
                     else ""
                 )
             )
-            _record_time(run_dir, started, variant, str(p), "dual")
+            if not record.get("primal_pl_skipped"):
+                _record_time(run_dir, started, variant, str(p), "dual")
             if _chain_stopped(cfg, chain, p):
                 _add_steps(chain, steps)
                 final = {
@@ -847,7 +849,9 @@ def stage_timings(run_dir: str | os.PathLike) -> dict:
 
     Returns ``first_solve`` (the shared first primal TO update), per variant the sums over its
     ADMM iterations of ``primal_to``, ``policy`` (the learner's epochs, and DAgger when on),
-    ``primal_pl`` and ``dual`` with ``iterations`` (how many), then ``baseline_solve`` and
+    ``primal_pl`` and ``dual`` with ``iterations`` (how many) and ``runs`` (per stage, in how
+    many iterations it ran: a chain's first iteration has no primal TO update of its own, its
+    last no PL and dual updates), then ``baseline_solve`` and
     ``evaluation`` (every variant under every condition in PyBullet, with the baseline's
     replay), as far as they were recorded.
     """
@@ -858,10 +862,11 @@ def stage_timings(run_dir: str | os.PathLike) -> dict:
         if not isinstance(value, dict):
             out[key] = value
             continue
-        per = {"iterations": len(value)}
+        per: dict = {"iterations": len(value), "runs": {}}
         for stages in value.values():
             for stage, seconds in stages.items():
                 per[stage] = per.get(stage, 0.0) + seconds
+                per["runs"][stage] = per["runs"].get(stage, 0) + 1
         out[key] = per
     return out
 
