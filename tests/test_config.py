@@ -400,3 +400,30 @@ def test_evaluation_split_picks_the_starts_seed_and_the_report_names_both():
         load_config(cfg, ["evaluation.seed=10000", "evaluation.split=validation"])
     # a run folder from before the split (seed 10000, no validation_seed) still loads
     assert load_config(cfg, ["evaluation.seed=10000"]).evaluation.starts_seed == 10000
+
+
+def test_session8_recipe_values():
+    """Pick-and-place on the real iiwa 14's torque limits with standardized action units; the
+    cart-pole companion's DAgger / validation / 2x64 settings (docs/reproduction.md §14)."""
+    from pathlib import Path
+
+    from torchrl_veronica.tasks import make_task
+
+    recipes = Path(__file__).resolve().parents[1] / "recipes"
+    for name in ("kuka_pick_place.yaml", "kuka_pick_place_cpu.yaml"):
+        cfg = load_config(recipes / name)
+        assert cfg.task.options["torque_limits"] == "iiwa14"
+        assert cfg.loss.action_units == "standardized" and cfg.policy.normalize
+        task = make_task(cfg.task.name, **cfg.task.options)
+        assert task.control_high.tolist() == [320.0, 176.0, 40.0]
+    cp = load_config(recipes / "cartpole_swingup_cpu.yaml")
+    assert cp.policy.hidden == (64, 64) and cp.admm.relabel_states == 4
+    assert cp.admm.select == "validation" and cp.loss.action_units == "standardized"
+    assert (cp.evaluation.split, cp.evaluation.seed, cp.evaluation.validation_seed) == (
+        "test",
+        20000,
+        10000,
+    )
+    for path in sorted(recipes.glob("*.yaml")):  # every recipe: test starts, their own seed
+        ev = load_config(path).evaluation
+        assert (ev.split, ev.seed, ev.validation_seed) == ("test", 20000, 10000), path.name
