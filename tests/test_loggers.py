@@ -5,7 +5,11 @@ logged (its per-epoch history)."""
 from __future__ import annotations
 
 import json
+import os
 import struct
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 import torch
@@ -88,14 +92,11 @@ def _wandb_records(path):
             yield buf + chunk
 
 
-def test_wandb_offline_run_holds_the_logged_keys(tmp_path, monkeypatch):
-    """Offline (no account, nothing sent): the run folder inside ``RUN/logs/wandb`` holds one
-    history row per logged scalar with the learner's value and epoch."""
-    pytest.importorskip("wandb")
+def wandb_offline_check(tmp_path) -> None:
+    """The offline run folder inside ``RUN/logs/wandb`` holds one history row per logged scalar
+    with the learner's value and epoch (raises ``AssertionError`` otherwise)."""
     from wandb.proto import wandb_internal_pb2
 
-    monkeypatch.delenv("WANDB_MODE", raising=False)
-    monkeypatch.setenv("WANDB_SILENT", "true")
     logger = _logger("wandb", tmp_path)
     history = _fit(logger)
     logger.experiment.finish()
@@ -113,9 +114,27 @@ def test_wandb_offline_run_holds_the_logged_keys(tmp_path, monkeypatch):
         for key, value in row.items():
             if key.startswith("it0/") and key != "it0/step":
                 got.setdefault(key[4:], []).append((row["it0/step"], value))
-    assert sorted(got) == sorted(history[0])
+    assert sorted(got) == sorted(history[0]), (sorted(got), sorted(history[0]))
     for key, rows in got.items():
         assert rows == [(e, pytest.approx(h[key], rel=1e-12)) for e, h in enumerate(history)]
+
+
+def test_wandb_offline_run_holds_the_logged_keys(tmp_path):
+    """Offline (no account, nothing sent). Run in a fresh interpreter: wandb keeps
+    process-global state (its service, the active run, ``WANDB_MODE``), and inside the full
+    suite's process the records of this run were once missing from its file."""
+    pytest.importorskip("wandb")
+    env = {k: v for k, v in os.environ.items() if not k.startswith("WANDB_")}
+    env["WANDB_SILENT"] = "true"
+    code = (
+        f"import sys; sys.path.insert(0, {str(Path(__file__).parent)!r}); "
+        f"from pathlib import Path; import test_loggers as t; "
+        f"t.wandb_offline_check(Path({str(tmp_path)!r}))"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300
+    )
+    assert out.returncode == 0, out.stderr[-3000:]
 
 
 def test_csv_is_the_default_and_unknown_loggers_are_named(tmp_path):
