@@ -97,7 +97,9 @@ class KukaIiwa(RigidBodyDynamics):
             joint_damping=joint_damping,
         )
         limits = kuka_torque_limits(dof, torque_limits)
-        box = {} if limits is None else {"control_low": [-v for v in limits], "control_high": limits}
+        box = (
+            {} if limits is None else {"control_low": [-v for v in limits], "control_high": limits}
+        )
         super().__init__(model, dt, **box)
         self.payload_link = "lbr_iiwa_link_7"
         self.payload_offset = (0.0, 0.0, 0.0)
