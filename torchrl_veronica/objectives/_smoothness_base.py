@@ -52,34 +52,24 @@ def _check_generator(generator) -> torch.Generator | None:
     return generator
 
 
-def _check_scale(value) -> Tensor | None:
-    """``observation_scale``: ``None`` or a positive finite vector ``[d_x]`` (detached copy)."""
+def _check_scale(value, name: str = "observation_scale", dim: str = "d_x") -> Tensor | None:
+    """``observation_scale`` / ``action_scale``: ``None`` or a positive finite vector
+    ``[dim]`` (detached copy)."""
     if value is None:
         return None
     t = torch.as_tensor(value).detach().clone()
     if not t.is_floating_point():
         t = t.to(torch.get_default_dtype())
     if t.dim() != 1 or t.numel() == 0:
-        raise ValueError(
-            f"observation_scale must be a vector [d_x] or None, got shape {tuple(t.shape)}"
-        )
+        raise ValueError(f"{name} must be a vector [{dim}] or None, got shape {tuple(t.shape)}")
     if not bool(torch.isfinite(t).all()) or not bool((t > 0).all()):
-        raise ValueError(f"observation_scale must be finite and > 0, got {t.tolist()}")
+        raise ValueError(f"{name} must be finite and > 0, got {t.tolist()}")
     return t
 
 
 def _check_action_scale(value) -> Tensor | None:
-    """``action_scale``: ``None`` or a positive finite vector ``[d_u]`` (detached copy)."""
-    if value is None:
-        return None
-    t = torch.as_tensor(value).detach().clone()
-    if not t.is_floating_point():
-        t = t.to(torch.get_default_dtype())
-    if t.dim() != 1 or t.numel() == 0:
-        raise ValueError(f"action_scale must be a vector [d_u] or None, got shape {tuple(t.shape)}")
-    if not bool(torch.isfinite(t).all()) or not bool((t > 0).all()):
-        raise ValueError(f"action_scale must be finite and > 0, got {t.tolist()}")
-    return t
+    """``action_scale``: :func:`_check_scale` for a ``[d_u]`` vector."""
+    return _check_scale(value, "action_scale", "d_u")
 
 
 def _scaled_actions(scale: Tensor | None, *actions: Tensor) -> tuple[Tensor, ...]:
