@@ -66,9 +66,8 @@ def _run_setup(run_dir: str, variant: str):
 
     from torchrl_veronica._utils import load_checkpoint
     from torchrl_veronica.config import load_config
-    from torchrl_veronica.pipeline import build_policy, loss_action_scale
+    from torchrl_veronica.pipeline import build_policy, variant_teacher
     from torchrl_veronica.policy_loading import run_task
-    from torchrl_veronica.teacher import make_solver
 
     run = Path(run_dir)
     cfg = load_config(run / "config.yaml")
@@ -77,17 +76,7 @@ def _run_setup(run_dir: str, variant: str):
     final = load_checkpoint(run / "checkpoints" / variant / "final.pt")
     policy = build_policy(cfg, task, shared.get("normalization"))
     policy.load_state_dict(final["iteration_policies"][1])
-    teacher = ADMMTeacher(
-        task,
-        make_solver(task, cfg.teacher),
-        rho_x=cfg.admm.rho_x,
-        rho_u=cfg.admm.rho_u,
-        pl_tolerance=cfg.admm.pl_tolerance,
-        pl_max_iterations=cfg.admm.pl_max_iterations,
-    )
-    scale = loss_action_scale(cfg, policy)
-    if scale is not None:
-        teacher.action_weight = scale.double().square().reciprocal()
+    teacher = variant_teacher(cfg, task, policy)  # the chain's teacher, as the run built it
     teacher.reset(shared["initial"])
     teacher.load_state_dict(shared["teacher"])
     return f"{cfg.task.name} ({run.name}, {variant})", teacher, policy

@@ -68,3 +68,13 @@ def test_standardized_units_need_a_normalized_policy():
         )
     with pytest.raises(ValueError, match=r"loss\.action_units"):
         load_config({"task": {"name": "kuka3_reach"}}, ["loss.action_units=newton_metres"])
+
+
+def test_the_chain_teacher_weighs_the_pl_bc_term_by_one_over_s_squared():
+    from torchrl_veronica.pipeline import variant_teacher
+
+    cfg, task, _, policy = _setup("standardized")
+    s = action_scale(policy).double()
+    torch.testing.assert_close(variant_teacher(cfg, task, policy).action_weight, 1 / (s * s))
+    raw = load_config(cfg, ["loss.action_units=raw"])
+    assert variant_teacher(raw, task, policy).action_weight is None

@@ -76,6 +76,7 @@ __all__ = [
     "run_recipe",
     "stage_timings",
     "training_cost",
+    "variant_teacher",
 ]
 
 
@@ -291,6 +292,16 @@ def _make_teacher(cfg: RecipeConfig, task):
         pl_method=cfg.admm.pl_method,
         chunk_size=cfg.teacher.chunk_size,
     )
+
+
+def variant_teacher(cfg: RecipeConfig, task, policy):
+    """The ADMM teacher of a variant's chain: the recipe's, with the PL update's BC term in
+    the units the policy update's loss uses (``loss.action_units``: weights ``1/s²``)."""
+    teacher = _make_teacher(cfg, task)
+    a_scale = loss_action_scale(cfg, policy)
+    if a_scale is not None:
+        teacher.action_weight = a_scale.double().square().reciprocal()
+    return teacher
 
 
 def _make_buffer(cfg: RecipeConfig, demos: TensorDict, dtype: torch.dtype):
@@ -630,10 +641,7 @@ def _run_variant(
     chain_path = vdir / "chain.pt"
     policy = build_policy(cfg, task, shared.get("normalization"))
     loss = make_loss(cfg, policy, variant)
-    teacher = _make_teacher(cfg, task)
-    a_scale = loss_action_scale(cfg, policy)
-    if a_scale is not None:  # the PL update minimizes the BC loss the policy update did
-        teacher.action_weight = a_scale.double().square().reciprocal()
+    teacher = variant_teacher(cfg, task, policy)  # its PL update minimizes the same BC loss
     teacher.reset(shared["initial"])
     if chain_path.is_file():
         chain = _load(chain_path)
