@@ -41,18 +41,25 @@ TINY = [
 ]
 
 
-def _train(run_dir, *extra):
+#: the umask the module's finished run is trained under (not the usual 022: the file modes
+#: must follow the umask, not be fixed)
+RUN_UMASK = 0o027
+
+
+def _train(run_dir, *extra, umask=None):
     cmd = [sys.executable, "-m", "torchrl_veronica.cli", "train", str(RECIPE)]
     cmd += ["--run-dir", str(run_dir), "--no-progress", *TINY, *extra]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     env.pop("VERONICA_KILL_AFTER_BATCHES", None)
-    return subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env, cwd=ROOT)
+    return subprocess.run(
+        cmd, capture_output=True, text=True, timeout=300, env=env, cwd=ROOT, umask=umask or -1
+    )
 
 
 @pytest.fixture(scope="module")
 def finished_run(tmp_path_factory):
     run_dir = tmp_path_factory.mktemp("safety") / "run"
-    out = _train(run_dir)
+    out = _train(run_dir, umask=RUN_UMASK)
     assert out.returncode == 0, out.stderr[-3000:]
     return run_dir
 
@@ -307,3 +314,292 @@ def test_an_empty_recipe_is_refused(tmp_path, capsys, text):
     line = _one_error_line(capsys)
     assert str(recipe) in line and "is empty" in line
     assert not (tmp_path / "run").exists()
+
+
+# ---------------------------------------------------------------- file modes (item 5)
+
+
+def test_every_file_and_folder_of_a_run_follows_the_umask(finished_run):
+    """One policy: files ``0o666 & ~umask``, folders ``0o777 & ~umask``, for checkpoints
+    (atomic writes), the demonstrations' memmaps, logs, plots, reports and the lock."""
+    want_file, want_dir = 0o666 & ~RUN_UMASK, 0o777 & ~RUN_UMASK  # 0o640, 0o750
+    modes = {p: p.stat().st_mode & 0o777 for p in [finished_run, *finished_run.rglob("*")]}
+    kinds = {p.suffix for p in modes if p.is_file()}
+    assert {".pt", ".memmap", ".csv", ".png", ".json", ".md", ".yaml", ".jsonl"} <= kinds
+    wrong = {
+        str(p.relative_to(finished_run)): oct(m)
+        for p, m in modes.items()
+        if m != (want_dir if p.is_dir() else want_file)
+    }
+    assert wrong == {}
+
+
+def test_the_file_mode_helpers_read_the_umask(tmp_path):
+    from torchrl_veronica._utils import atomic_write, file_mode, folder_mode, make_temp_dir
+
+    old = os.umask(0o077)
+    try:
+        assert (file_mode(), folder_mode()) == (0o600, 0o700)
+        path = atomic_write(tmp_path / "a.txt", lambda p: p.write_text("x"))
+        assert path.stat().st_mode & 0o777 == 0o600
+        os.umask(0o002)
+        assert (file_mode(), folder_mode()) == (0o664, 0o775)
+        assert atomic_write(path, lambda p: p.write_text("y")).stat().st_mode & 0o777 == 0o664
+        assert make_temp_dir(tmp_path / "d").stat().st_mode & 0o777 == 0o775
+    finally:
+        os.umask(old)
+
+
+# ---------------------------------------------------------------- disk space (item 4)
+
+
+def _fake_disk(monkeypatch, free):
+    """``shutil.disk_usage`` reporting ``free`` bytes free everywhere."""
+    usage = shutil.disk_usage("/")
+    fake = type(usage)(usage.total, usage.total - free, free)
+    monkeypatch.setattr(shutil, "disk_usage", lambda path: fake)
+
+
+def _temp_names(folder):
+    return sorted(str(p) for p in Path(folder).rglob("*") if ".tmp" in p.name)
+
+
+def test_too_little_space_for_the_first_solve_is_refused_before_it(tmp_path, capsys):
+    from torchrl_veronica.config import load_config
+    from torchrl_veronica.pipeline import _make_task, first_solve_bytes
+
+    run_dir = tmp_path / "run"
+    args = ["train", str(RECIPE), "--run-dir", str(run_dir), *TINY]
+    mp = pytest.MonkeyPatch()
+    _fake_disk(mp, 10_000)
+    try:
+        assert main(args) == 2
+    finally:
+        mp.undo()
+    line = _one_error_line(capsys)
+    cfg = load_config(RECIPE, TINY)
+    need = first_solve_bytes(cfg, _make_task(cfg))
+    assert str(run_dir) in line and "not enough disk space" in line and "first teacher" in line
+    assert f"about {need} bytes" in line and "10000 bytes (9.8 KiB) free" in line
+    assert "--resume" in line
+    # refused before the solve: nothing of it written, no temporary file, no timing
+    assert sorted(p.name for p in run_dir.iterdir()) == [".lock", "config.yaml"]
+    assert main([*args, "--resume"]) == 0  # space freed: the remedy given works
+    assert (run_dir / "report.json").is_file() and _temp_names(run_dir) == []
+
+
+def test_first_solve_bytes_bounds_what_it_writes(finished_run):
+    """The estimate checked before the first solve covers the demonstrations' dump (the
+    capacity is 1024 samples of 4-byte state 6, observation 9, action 3, goal 3, cost, and
+    8-byte trajectory id, time index and torchrl index: 112 bytes) and initial.pt."""
+    from torchrl_veronica.config import load_config
+    from torchrl_veronica.pipeline import _make_task, first_solve_bytes
+
+    storage = finished_run / "demonstrations" / "initial" / "replay_buffer" / "storage"
+    memmaps = sum(p.stat().st_size for p in storage.glob("*.memmap"))
+    assert memmaps == 1024 * (4 * (6 + 9 + 3 + 3 + 1) + 3 * 8)
+    written = sum(p.stat().st_size for p in (finished_run / "demonstrations").rglob("*"))
+    written += (finished_run / "checkpoints" / "initial.pt").stat().st_size
+    cfg = load_config(finished_run / "config.yaml")
+    assert written <= first_solve_bytes(cfg, _make_task(cfg)) <= 3 * written
+
+
+def test_too_little_space_for_the_evaluation_is_refused_before_it(run_copy, capsys):
+    (run_copy / "evaluation.pt").unlink()
+    report = (run_copy / "report.json").read_text()
+    args = ["train", str(RECIPE), "--run-dir", str(run_copy), "--resume", *TINY]
+    mp = pytest.MonkeyPatch()
+    _fake_disk(mp, 1 << 20)
+    try:
+        assert main(args) == 2
+    finally:
+        mp.undo()
+    line = _one_error_line(capsys)
+    assert "not enough disk space for evaluation" in line and str(run_copy) in line
+    assert "1048576 bytes (1.0 MiB) free" in line
+    assert not (run_copy / "evaluation.pt").exists() and _temp_names(run_copy) == []
+    assert main(args) == 0 and (run_copy / "report.json").read_text() == report
+
+
+def test_a_checkpoint_larger_than_the_free_space_is_refused_and_the_old_one_kept(
+    tmp_path, monkeypatch
+):
+    from torchrl_veronica._utils import DiskSpaceError, payload_bytes
+
+    path = tmp_path / "final.pt"
+    atomic_torch_save({"w": torch.zeros(10)}, path)
+    big = {"w": torch.zeros(1 << 18)}  # 1 MiB of float32
+    assert 1 << 20 < payload_bytes(big) < (1 << 20) + (80 << 10)
+    _fake_disk(monkeypatch, 1 << 19)
+    with pytest.raises(DiskSpaceError, match=r"'final.pt'.*524288 bytes \(512.0 KiB\) free"):
+        atomic_torch_save(big, path)
+    assert torch.equal(load_checkpoint(path)["w"], torch.zeros(10))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["final.pt"]
+
+
+@pytest.mark.parametrize("writer", ["torch_save", "text"])
+def test_enospc_while_writing_is_a_disk_space_error_and_leaves_nothing(
+    tmp_path, monkeypatch, writer
+):
+    """The disk fills up mid-write (``OSError(ENOSPC)`` after half the bytes): the named error
+    with what was needed and is free, the temporary file removed, the old copy kept."""
+    import errno
+
+    from torchrl_veronica._utils import DiskSpaceError, atomic_write
+
+    path = tmp_path / ("evaluation.pt" if writer == "torch_save" else "report.json")
+    atomic_write(path, lambda p: p.write_text("old"))
+    real_save = torch.save
+
+    def fill_up(obj, f, *args, **kwargs):
+        f.write(b"x" * 100)
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    if writer == "torch_save":
+        monkeypatch.setattr(torch, "save", fill_up)
+        with pytest.raises(DiskSpaceError) as err:
+            atomic_torch_save({"w": torch.zeros(1000)}, path)
+        assert "about 70560 bytes (68.9 KiB)" in str(err.value)  # 4000 + 1024 + 65536
+    else:
+        with pytest.raises(DiskSpaceError) as err:
+            atomic_write(path, lambda p: fill_up(None, open(p, "wb")))
+        assert "more than is free" in str(err.value)
+    monkeypatch.setattr(torch, "save", real_save)
+    msg = str(err.value)
+    assert str(tmp_path) in msg and repr(path.name) in msg and "bytes" in msg and "free" in msg
+    assert ".tmp" not in msg and "--resume" in msg
+    assert path.read_text() == "old" and sorted(p.name for p in tmp_path.iterdir()) == [path.name]
+
+
+def _buffer(n=4, t=15):
+    from tensordict import TensorDict
+
+    from torchrl_veronica.data import DemonstrationBuffer
+
+    g = torch.Generator().manual_seed(0)
+    td = TensorDict(
+        {
+            "observation": torch.randn(n, t, 9, generator=g),
+            "action": torch.randn(n, t, 3, generator=g),
+            "goal": torch.randn(n, t, 3, generator=g),
+            "state": torch.randn(n, t, 6, generator=g),
+            "trajectory_id": torch.arange(n).repeat_interleave(t).view(n, t),
+            "time_index": torch.arange(t).repeat(n, 1),
+            "cost": torch.rand(n, t, generator=g),
+        },
+        [n, t],
+    )
+    buf = DemonstrationBuffer(batch_size=16)
+    buf.extend(td)
+    return buf
+
+
+def test_dumping_demonstrations_without_space_is_refused_before_any_write(tmp_path, monkeypatch):
+    from torchrl_veronica._utils import DiskSpaceError
+
+    buf = _buffer()
+    # 1024 slots x (22 floats x 4 bytes + 3 int64) + 64 KiB
+    assert buf.nbytes() == 1024 * (88 + 24) + (64 << 10)
+    _fake_disk(monkeypatch, 100_000)
+    with pytest.raises(DiskSpaceError) as err:
+        buf.dumps(tmp_path / "demonstrations" / "initial")
+    msg = str(err.value)
+    assert str(tmp_path / "demonstrations") in msg and f"about {buf.nbytes()} bytes" in msg
+    assert "100000 bytes (97.7 KiB) free" in msg
+    assert list((tmp_path / "demonstrations").iterdir()) == []
+
+
+def test_enospc_while_dumping_demonstrations_removes_the_partial_folder(tmp_path, monkeypatch):
+    import errno
+
+    from torchrl.data import TensorDictReplayBuffer
+
+    from torchrl_veronica._utils import DiskSpaceError
+    from torchrl_veronica.data import DemonstrationBuffer
+
+    buf, path = _buffer(), tmp_path / "demonstrations" / "initial"
+    buf.dumps(path)
+    before = sorted(str(p.relative_to(path)) for p in path.rglob("*"))
+    real = TensorDictReplayBuffer.dumps
+
+    def fill_up(self, where):
+        real(self, where)  # most of it written, then the disk is full
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(where))
+
+    monkeypatch.setattr(TensorDictReplayBuffer, "dumps", fill_up)
+    with pytest.raises(DiskSpaceError, match="not enough disk space for the demonstrations"):
+        _buffer(8).dumps(path)
+    assert sorted(p.name for p in path.parent.iterdir()) == ["initial"]  # no .initial.tmp-*
+    assert sorted(str(p.relative_to(path)) for p in path.rglob("*")) == before
+    assert len(DemonstrationBuffer.loads(path)) == 60  # the previous copy, intact
+
+
+def test_disk_storage_without_space_is_refused_before_the_memmap(tmp_path, monkeypatch):
+    from torchrl_veronica._utils import DiskSpaceError
+    from torchrl_veronica.data import DemonstrationBuffer
+
+    _fake_disk(monkeypatch, 50_000)
+    buf = DemonstrationBuffer(storage="disk", path=tmp_path / "scratch", batch_size=16)
+    with pytest.raises(DiskSpaceError, match=r"disk storage.*about 180224 bytes"):
+        buf.extend(_buffer().as_tensordict())
+    assert len(buf) == 0
+
+
+# ---------------------------------------------------------------- orphan temporary files
+
+
+def _dead_pid():
+    proc = subprocess.Popen([sys.executable, "-c", "pass"])
+    proc.wait()
+    return proc.pid
+
+
+def test_temporary_files_a_killed_run_left_are_removed_on_resume(run_copy, capsys):
+    """What ``atomic_write``, ``make_temp_dir`` and ``DemonstrationBuffer.dumps`` leave when
+    killed is removed by the next ``--resume`` (it holds the run lock); a temporary name of a
+    process that still runs, and files that are no temporary, stay."""
+    dead = _dead_pid()
+    alive = os.getppid()  # a running process: this one's parent
+    ck, demos = run_copy / "checkpoints", run_copy / "demonstrations"
+    orphans = [
+        ck / f".initial.pt.tmp-{dead}-k3j_x9q2",  # atomic_write
+        run_copy / ".report.json.a1b2c3d4.tmp",  # atomic_write before names had the pid
+        demos / f".initial.tmp-{dead}-0a9z8y7x",  # dumps' folder
+        demos / ".initial.tmp-abcdefgh",  # dumps' folder before names had the pid
+        demos / ".initial.old-0123abcd",  # dumps' previous copy, "initial" is there
+    ]
+    for p in orphans[:2]:
+        p.write_bytes(b"half a checkpoint")
+    for p in orphans[2:]:
+        (p / "replay_buffer").mkdir(parents=True)
+        (p / "replay_buffer" / "state.memmap").write_bytes(bytes(4096))
+    kept = [
+        ck / "none" / f".final.pt.tmp-{alive}-livewrit",  # a live writer's
+        run_copy / "notes.tmp",
+        run_copy / ".my.old-notes",
+        ck / "initial.pt",
+    ]
+    for p in kept[:3]:
+        p.write_text("keep me")
+    want = (run_copy / "report.json").read_text()
+    from torchrl_veronica.pipeline import run_recipe
+
+    run_recipe(RECIPE, run_dir=run_copy, resume=True, overrides=TINY)
+    assert [p for p in orphans if p.exists()] == [] and all(p.exists() for p in kept)
+    err = capsys.readouterr().err
+    assert "removed what an interrupted run left half-written" in err and "and 2 more" in err
+    assert (run_copy / "report.json").read_text() == want
+
+
+def test_a_dumped_folders_previous_copy_stays_while_it_is_the_only_one(tmp_path):
+    """Killed between the two renames of ``dumps``: only ``.initial.old-*`` holds the
+    demonstrations (``loads`` falls back to it), so the clean-up keeps it."""
+    from torchrl_veronica._utils import clean_orphan_temp_files
+    from torchrl_veronica.data import DemonstrationBuffer
+
+    path = tmp_path / "initial"
+    _buffer().dumps(path)
+    old = tmp_path / ".initial.old-89abcdef"
+    os.replace(path, old)
+    assert clean_orphan_temp_files(tmp_path) == [] and old.is_dir()
+    assert len(DemonstrationBuffer.loads(path)) == 60

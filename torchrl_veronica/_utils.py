@@ -8,6 +8,8 @@ import contextlib
 import errno
 import os
 import random
+import re
+import shutil
 import tempfile
 import warnings
 from collections.abc import Callable
@@ -67,20 +69,73 @@ def check_choice(name: str, value, choices) -> object:
     return value
 
 
-def atomic_write(path: str | os.PathLike, write: Callable[[Path], None]) -> Path:
+def _umask() -> int:
+    """The process's umask (Linux: read from ``/proc``, without changing it)."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError):
+        pass
+    mask = os.umask(0o022)  # elsewhere: set and restore (not thread-safe, but brief)
+    os.umask(mask)
+    return mask
+
+
+def file_mode() -> int:
+    """The mode of every file a run writes: ``0o666 & ~umask`` (``0o644`` under the usual
+    umask ``022``), as ``open()`` and ordinary tools create files. Folders get
+    :func:`folder_mode`."""
+    return 0o666 & ~_umask()
+
+
+def folder_mode() -> int:
+    """The mode of every folder a run creates: ``0o777 & ~umask`` (``0o755`` under ``022``)."""
+    return 0o777 & ~_umask()
+
+
+def temp_prefix(path: Path) -> str:
+    """The name prefix of ``path``'s temporary sibling while it is written:
+    ``.<name>.tmp-<pid>-`` (:func:`clean_orphan_temp_files` reads the writer's pid from it)."""
+    return f".{path.name}.tmp-{os.getpid()}-"
+
+
+def make_temp_dir(path: Path) -> Path:
+    """A fresh temporary sibling folder of ``path`` (:func:`temp_prefix`), with the run's
+    :func:`folder_mode` (``mkdtemp`` alone gives ``0o700``)."""
+    tmp = Path(tempfile.mkdtemp(prefix=temp_prefix(path), dir=path.parent))
+    with contextlib.suppress(OSError):
+        tmp.chmod(folder_mode())
+    return tmp
+
+
+def atomic_write(
+    path: str | os.PathLike, write: Callable[[Path], None], *, nbytes: int | None = None
+) -> Path:
     """Write a file atomically: ``write(tmp_path)`` then ``os.replace`` onto ``path``.
 
-    A crash mid-write leaves the previous copy of ``path`` intact. A write refused by the
-    filesystem (no permission, read-only, full, a file where a folder should be) raises
-    :class:`RunFolderError` naming ``path`` and what to do.
+    A crash mid-write leaves the previous copy of ``path`` intact (and a temporary
+    ``.<name>.tmp-<pid>-*`` that the next run start removes). The file gets
+    :func:`file_mode`. With ``nbytes`` (what ``write`` will write, about), free space is
+    checked first. A write refused by the filesystem (no permission, read-only, full, a file
+    where a folder should be) raises :class:`RunFolderError` naming ``path`` and what to do;
+    a full disk (``ENOSPC``, before or while writing) :class:`DiskSpaceError`.
     """
     path = Path(path)
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+        if nbytes is not None:
+            check_free_space(path.parent, nbytes, repr(path.name))
+        fd, tmp = tempfile.mkstemp(prefix=temp_prefix(path), dir=path.parent)
     except OSError as err:
-        raise _folder_error(err, path) from err
-    os.close(fd)
+        raise _folder_error(err, path, nbytes) from err
+    try:
+        os.fchmod(fd, file_mode())
+    except OSError:  # a filesystem without modes (FAT, some mounts): keep its default
+        pass
+    finally:
+        os.close(fd)
     tmp_path = Path(tmp)
     try:
         write(tmp_path)
@@ -88,15 +143,21 @@ def atomic_write(path: str | os.PathLike, write: Callable[[Path], None]) -> Path
             os.fsync(f.fileno())
         os.replace(tmp_path, path)
     except OSError as err:
-        raise _folder_error(err, path) from err
+        raise _folder_error(err, path, nbytes) from err
     finally:
         if tmp_path.exists():
             tmp_path.unlink()
     return path
 
 
-def _folder_error(err: OSError, path: Path) -> OSError:
-    """``err`` as a :class:`RunFolderError` naming ``path`` when the filesystem refused it."""
+def _folder_error(
+    err: OSError, path: Path, nbytes: int | None = None, what: str | None = None
+) -> OSError:
+    """``err`` as a :class:`RunFolderError` naming ``path`` when the filesystem refused it
+    (a full disk: :class:`DiskSpaceError` with ``what``, the bytes needed and free)."""
+    if err.errno in (errno.ENOSPC, errno.EDQUOT):
+        what = what or repr(path.name)
+        return DiskSpaceError(space_message(path.parent, nbytes, free_space(path.parent), what))
     if err.errno in _OS_REMEDIES or isinstance(err, FileExistsError):
         return RunFolderError(describe_os_error(err, path))
     return err
@@ -121,6 +182,73 @@ class RunFolderLockedError(RunFolderError):
 
 class StaleCheckpointError(RunFolderError):
     """A checkpoint computed under other settings than the run's ``config.yaml`` now gives."""
+
+
+class DiskSpaceError(RunFolderError):
+    """Too little free space for what a stage writes: found before writing
+    (:func:`check_free_space`) or as ``ENOSPC`` while writing (the partial file removed)."""
+
+
+def free_space(path: str | os.PathLike) -> int:
+    """Free bytes (``shutil.disk_usage``) on the filesystem of ``path`` or its nearest
+    existing parent; ``-1`` when even that cannot be read."""
+    p = Path(path).absolute()
+    while not p.exists() and p != p.parent:
+        p = p.parent
+    try:
+        return int(shutil.disk_usage(p).free)
+    except OSError:
+        return -1
+
+
+def _bytes(n: int) -> str:
+    for unit, size in (("GiB", 1 << 30), ("MiB", 1 << 20), ("KiB", 1 << 10)):
+        if n >= size:
+            return f"{n} bytes ({n / size:.1f} {unit})"
+    return f"{n} bytes"
+
+
+def space_message(folder: Path, needed: int | None, free: int, what: str) -> str:
+    """The one line of a :class:`DiskSpaceError`: what, where, bytes needed and free, remedy."""
+    need = f"about {_bytes(needed)}" if needed is not None else "more than is free"
+    have = f"{_bytes(free)} free" if free >= 0 else "free space unknown"
+    return (
+        f"not enough disk space for {what} in {str(folder)!r}: it needs {need}, {have}: free "
+        "some space (or use another --run-dir), then run the command again (`veronica train "
+        "RECIPE --run-dir RUN_DIR --resume` continues a run where it stopped)"
+    )
+
+
+def check_free_space(folder: str | os.PathLike, needed: int, what: str) -> None:
+    """Raise :class:`DiskSpaceError` unless ``folder``'s filesystem has ``needed`` bytes free.
+
+    Examples:
+        >>> check_free_space(tempfile.gettempdir(), 1, "one byte")
+    """
+    free = free_space(folder)
+    if 0 <= free < needed:
+        raise DiskSpaceError(space_message(Path(folder), int(needed), free, what))
+
+
+def payload_bytes(obj) -> int:
+    """About what ``torch.save(obj)`` writes: every tensor storage once, plus 1 KiB per tensor
+    and 64 KiB for the archive's records (an upper estimate)."""
+    from tensordict import TensorDictBase
+
+    seen: dict[int, int] = {}
+    count = 0
+    stack = [obj]
+    while stack:
+        o = stack.pop()
+        if isinstance(o, torch.Tensor):
+            storage = o.untyped_storage()
+            seen[storage.data_ptr()] = storage.nbytes()
+            count += 1
+        elif isinstance(o, (dict, TensorDictBase)):
+            stack.extend(o.values())
+        elif isinstance(o, (list, tuple)):
+            stack.extend(o)
+    return sum(seen.values()) + 1024 * count + (64 << 10)
 
 
 def _remedy(path: Path) -> str:
@@ -167,9 +295,15 @@ def _plain(obj, where: str):
 
 def atomic_torch_save(obj, path: str | os.PathLike) -> Path:
     """``torch.save`` through :func:`atomic_write` of ``obj`` as plain data (:func:`_plain`),
-    so that :func:`load_checkpoint` reads it without running code."""
+    so that :func:`load_checkpoint` reads it without running code; free space for
+    :func:`payload_bytes` is checked first (:class:`DiskSpaceError`)."""
     obj = _plain(obj, f"{str(path)!r}")
-    return atomic_write(path, lambda p: torch.save(obj, p))
+
+    def write(p: Path) -> None:
+        with open(p, "wb") as f:  # a file object: a full disk raises OSError(ENOSPC)
+            torch.save(obj, f)
+
+    return atomic_write(path, write, nbytes=payload_bytes(obj))
 
 
 def load_checkpoint(path: str | os.PathLike):
@@ -338,6 +472,56 @@ def run_folder_lock(path: str | os.PathLike):
                 f"{str(lock)!r}): wait for it to finish or stop it, then resume"
             ) from None
         yield
+
+
+#: What a killed writer leaves: ``.<name>.tmp-<pid>-<random>`` (a file of :func:`atomic_write`
+#: or a folder of :func:`make_temp_dir`), or, written before names carried the pid, a
+#: ``.<name>.<random>.tmp`` file or ``.<name>.tmp-<random>`` folder.
+_TEMP_NAME = re.compile(r"^\..+\.tmp-(?:(\d+)-)?\w+$|^\..+\.\w{8}\.tmp$")
+#: The previous copy of a folder ``DemonstrationBuffer.dumps`` replaces: ``.<name>.old-<hex>``.
+_OLD_NAME = re.compile(r"^\.(.+)\.old-[0-9a-f]{8}$")
+
+
+def _writer_alive(pid: int) -> bool:
+    """Whether process ``pid`` of this machine runs (this process: no, it writes nothing yet)."""
+    if pid == os.getpid():
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's process
+        return True
+    return True
+
+
+def clean_orphan_temp_files(run_dir: str | os.PathLike) -> list[Path]:
+    """Remove the temporary files and folders that killed writers left in ``run_dir``
+    (recursively); return them. Call it only while holding :func:`run_folder_lock`.
+
+    A name that carries the pid of a process still running here is kept (a ``veronica
+    evaluate`` or ``report`` writing into the folder takes no lock); a dumped folder's
+    previous copy (``.<name>.old-*``) only once ``<name>`` itself is there (until then it is
+    the copy ``DemonstrationBuffer.loads`` falls back to).
+    """
+    removed = []
+    for folder, dirs, files in os.walk(run_dir):
+        here = Path(folder)
+        for name in [*dirs, *files]:
+            temp, old = _TEMP_NAME.match(name), _OLD_NAME.match(name)
+            if temp and temp.group(1) and _writer_alive(int(temp.group(1))):
+                continue
+            if not temp and not (old and (here / old.group(1)).exists()):
+                continue
+            path = here / name
+            if name in dirs:
+                shutil.rmtree(path, ignore_errors=True)
+                dirs.remove(name)
+            else:
+                with contextlib.suppress(FileNotFoundError):
+                    path.unlink()
+            removed.append(path)
+    return removed
 
 
 def resolve_device(spec: str) -> torch.device:

@@ -47,9 +47,13 @@ from tensordict import TensorDict
 from ._utils import (
     atomic_torch_save,
     atomic_write,
+    check_free_space,
     check_settings,
+    clean_orphan_temp_files,
     load_checkpoint,
     make_run_folder,
+    make_temp_dir,
+    payload_bytes,
     resolve_device,
     run_folder_lock,
     seed_everything,
@@ -364,6 +368,29 @@ def _write_metrics(run_dir: Path, histories: dict[str, list[dict]]) -> None:
     atomic_write(run_dir / "metrics.jsonl", lambda p: p.write_text(text))
 
 
+def _sample_bytes(task) -> int:
+    """Bytes of one demonstration sample: state, observation, action, goal and cost in the
+    task's dtype, ``trajectory_id`` and ``time_index`` (int64)."""
+    item = torch.finfo(task.dtype).bits // 8
+    dims = task.state_dim + task.obs_dim + task.control_dim + task.goal_dim + 1
+    return item * dims + 16
+
+
+def first_solve_bytes(cfg: RecipeConfig, task) -> int:
+    """About what the first teacher solve writes (checked before it starts): the
+    demonstrations' dump, exact from N, T and the task's sizes (:func:`storage_bytes`), and
+    ``initial.pt`` (the ADMM variables, the solution with its feedback gains: an upper
+    estimate)."""
+    from .data.demonstration_buffer import storage_bytes
+
+    n, t = cfg.task.num_initial_conditions, task.horizon
+    nx, nu, ng = task.state_dim, task.control_dim, task.goal_dim
+    item = torch.finfo(task.dtype).bits // 8
+    demos = storage_bytes(n * t, _sample_bytes(task))
+    initial = item * n * (4 * (t + 1) * nx + 5 * t * nu + t * nu * nx + 2 * (nx + ng))
+    return demos + initial + (96 << 10)
+
+
 def _initial_stage(cfg: RecipeConfig, task, run_dir: Path, steps=None) -> dict:
     """Training initial conditions + the first primal TO update, computed once for all variants."""
     path = run_dir / "checkpoints" / "initial.pt"
@@ -372,6 +399,8 @@ def _initial_stage(cfg: RecipeConfig, task, run_dir: Path, steps=None) -> dict:
         state = _load(path)
         check_settings(path, state.get("settings"), settings, stage="the first teacher solve")
         return state
+    what = "the first teacher solve (checkpoints/initial.pt, demonstrations/initial)"
+    check_free_space(run_dir, first_solve_bytes(cfg, task), what)
     _log(f"teacher: first box-DDP solve of {cfg.task.num_initial_conditions} problems")
     gen = torch.Generator().manual_seed(derive_seed(cfg.seed, "train_initial_conditions"))
     initial = task.sample(cfg.task.num_initial_conditions, generator=gen)
@@ -492,7 +521,6 @@ def _stage_files(stage: str) -> tuple[str, ...]:
 def _link_or_copy(src: Path, dst: Path) -> None:
     """Hard-link (else copy) ``src`` (a file or a folder) to ``dst``, appearing atomically."""
     import shutil
-    import tempfile
 
     def one(a, b):
         try:
@@ -501,7 +529,7 @@ def _link_or_copy(src: Path, dst: Path) -> None:
             shutil.copy2(a, b)
 
     dst.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{dst.name}.", dir=dst.parent))
+    tmp = make_temp_dir(dst)
     try:
         if src.is_dir():
             shutil.copytree(src, tmp / "x", copy_function=one)
@@ -674,6 +702,14 @@ def _run_variant(
         settings=settings,
     )
 
+    # its checkpoints: the teacher's state, one policy per iteration and the learner's (Adam)
+    need = payload_bytes(shared["teacher"]) + payload_bytes(policy.state_dict()) * (
+        cfg.admm.max_iterations + 6
+    )
+    if cfg.admm.relabel_states:  # the relabelled demonstrations the chain accumulates
+        relabeled = cfg.task.num_initial_conditions * cfg.admm.relabel_states * task.horizon
+        need += relabeled * _sample_bytes(task) * cfg.admm.max_iterations
+    check_free_space(vdir.parent, need, f"the checkpoints of variant {variant!r}")
     if steps is not None:
         steps.lap()  # count the chain's own model steps from here
     validation = (
@@ -1015,6 +1051,20 @@ def _evaluation_overrides(overrides: Iterable[str]) -> tuple[list[str], str]:
     return overrides, name
 
 
+def evaluation_bytes(cfg: RecipeConfig, task, num_policies: int, base_path: Path) -> int:
+    """About what an evaluation writes (checked before it starts): the TO baseline's
+    ``baseline.pt`` unless there, ``evaluation.pt`` (per-rollout metrics of every policy and
+    condition, float64, and traces) and 4 MiB for the report and its plots."""
+    n, t = cfg.evaluation.num_initial_conditions, task.horizon
+    nx, nu = task.state_dim, task.control_dim
+    item = torch.finfo(task.dtype).bits // 8
+    conditions = len(cfg.evaluation.conditions)
+    baseline = 0 if base_path.is_file() else item * n * ((t + 1) * nx + t * nu * (nx + 2))
+    rollouts = 8 * 16 * n * (num_policies + 1) * conditions
+    traces = item * ((t + 1) * nx + t * nu) * (num_policies + 1) * conditions
+    return baseline + rollouts + traces + (4 << 20)
+
+
 def evaluate_run(
     run_dir: str | os.PathLike, *, overrides: Iterable[str] = (), progress: bool = True
 ) -> dict:
@@ -1057,6 +1107,7 @@ def evaluate_run(
     )
     base_path = (run_dir if same_starts else out_dir) / "checkpoints" / "baseline.pt"
     fingerprints = _fingerprints(cfg)
+    check_free_space(out_dir, evaluation_bytes(cfg, task, len(policies), base_path), "evaluation")
     if base_path.is_file():
         baseline = load_baseline(base_path, fingerprints["baseline"])
     else:
@@ -1350,6 +1401,11 @@ def run_recipe(
     lock = run_folder_lock(run_dir) if run_dir.is_dir() or not resume else contextlib.nullcontext()
     with lock:
         cfg = _prepare_run_dir(cfg, run_dir, resume)
+        removed = clean_orphan_temp_files(run_dir)  # under the lock: no other run writes
+        if removed:
+            names = ", ".join(str(p.relative_to(run_dir)) for p in removed[:3])
+            more = f" and {len(removed) - 3} more" if len(removed) > 3 else ""
+            _log(f"removed what an interrupted run left half-written: {names}{more}")
         return _train(cfg, task, run_dir, resume, progress, share_from)
 
 

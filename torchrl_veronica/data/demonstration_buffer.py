@@ -25,14 +25,41 @@ from torchrl.data import (
     TensorDictReplayBuffer,
 )
 
-from .._utils import check_choice
+from .._utils import (
+    _folder_error,
+    check_choice,
+    check_free_space,
+    make_run_folder,
+    make_temp_dir,
+)
 from .demonstration_schema import DEMONSTRATION_KEYS, validate_demonstrations
 
-__all__ = ["DemonstrationBuffer"]
+__all__ = ["DemonstrationBuffer", "storage_bytes"]
 
 _META = "demonstration_buffer.json"
 _RB = "replay_buffer"
 _MIN_CAPACITY = 1024
+#: torchrl's sampler/writer state and metadata files of a dumped buffer, and a filesystem
+#: block per memory-mapped file (an upper estimate)
+_DUMP_OVERHEAD = 64 << 10
+
+
+def _allocation(num_samples: int, allocated: int = _MIN_CAPACITY) -> int:
+    """The storage capacity :meth:`DemonstrationBuffer.extend` grows to for ``num_samples``."""
+    return allocated if num_samples <= allocated else max(2 * allocated, num_samples)
+
+
+def storage_bytes(num_samples: int, sample_bytes: int, *, allocated: int | None = None) -> int:
+    """Bytes a buffer of ``num_samples`` samples of ``sample_bytes`` each writes when dumped
+    (or holds in disk storage): its whole capacity, which grows by doubling from 1024, plus
+    torchrl's index (8 bytes a sample) and metadata.
+
+    Examples:
+        >>> storage_bytes(60, 88)  # 60 samples fill 1024 slots of 88 + 8 bytes
+        163840
+    """
+    capacity = _allocation(int(num_samples)) if allocated is None else int(allocated)
+    return capacity * (int(sample_bytes) + 8) + _DUMP_OVERHEAD
 
 
 def _dtype_name(dtype: torch.dtype) -> str:
@@ -84,6 +111,7 @@ class DemonstrationBuffer:
         self._dtypes: dict[str, torch.dtype] | None = None
         self._allocated = self.capacity or _MIN_CAPACITY
         self._scratch: Path | None = None
+        self._sample_bytes = 0
         self._rb = self._make_buffer(self._allocated)
 
     # ------------------------------------------------------------------ storage
@@ -122,6 +150,7 @@ class DemonstrationBuffer:
         """Remove every sample (dims and dtypes may change on the next :meth:`extend`)."""
         old_scratch = self._scratch
         self._dims = self._dtypes = None
+        self._sample_bytes = 0
         self._allocated = self.capacity or _MIN_CAPACITY
         self._rb = self._make_buffer(self._allocated)
         if old_scratch is not None and old_scratch != self._scratch:
@@ -153,10 +182,22 @@ class DemonstrationBuffer:
                 k: int(flat.get(k).shape[-1]) for k, (_, f) in DEMONSTRATION_KEYS.items() if f
             }
             self._dtypes = {k: flat.get(k).dtype for k in DEMONSTRATION_KEYS}
+        flat = flat.to("cpu").exclude("index")
+        if not self._sample_bytes:
+            self._sample_bytes = sum(
+                t[0].numel() * t.element_size()
+                for t in flat.values(include_nested=True, leaves_only=True)
+            )
         n = len(self) + flat.numel()
-        if self.capacity is None and n > self._allocated:
+        grows = self.capacity is None and n > self._allocated
+        if self.storage_kind == "disk" and (grows or len(self) == 0):
+            # a new memory-mapped storage: on a full disk its writes would die of SIGBUS
+            capacity = self.capacity or _allocation(n, self._allocated)
+            need = storage_bytes(n, self._sample_bytes, allocated=capacity)
+            check_free_space(self._scratch.parent, need, "the demonstrations' disk storage")
+        if grows:
             self._grow(n)
-        self._rb.extend(flat.to("cpu").exclude("index"))
+        self._rb.extend(flat)
 
     def epoch(self, generator: torch.Generator | None = None) -> Iterator[TensorDictBase]:
         """Yield minibatches ``[≤ batch_size]`` covering every stored sample exactly once.
@@ -192,11 +233,26 @@ class DemonstrationBuffer:
             else {k: _dtype_name(v) for k, v in self._dtypes.items()},
         }
 
+    def nbytes(self) -> int:
+        """About what :meth:`dumps` writes (:func:`storage_bytes`)."""
+        return storage_bytes(len(self), self._sample_bytes, allocated=self._allocated)
+
     def dumps(self, path: str | os.PathLike) -> Path:
-        """Write the buffer to folder ``path`` atomically (temp sibling folder, then rename)."""
+        """Write the buffer to folder ``path`` atomically (temp sibling folder, then rename).
+
+        Free space for :meth:`nbytes` is checked first: the storage is written through memory
+        maps, which a full disk would kill with SIGBUS instead of an error. A refusal by the
+        filesystem (``ENOSPC`` included) removes the temporary folder and raises the named
+        :class:`~torchrl_veronica._utils.RunFolderError` (``DiskSpaceError`` when full).
+        """
         path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.tmp-", dir=path.parent))
+        make_run_folder(path.parent)
+        what = f"the demonstrations {path.name!r}"
+        check_free_space(path.parent, self.nbytes(), what)
+        try:
+            tmp = make_temp_dir(path)
+        except OSError as err:
+            raise _folder_error(err, path, self.nbytes(), what) from err
         try:
             if len(self):
                 self._rb.dumps(tmp / _RB)
@@ -211,6 +267,9 @@ class DemonstrationBuffer:
                 shutil.rmtree(old, ignore_errors=True)
             else:
                 os.replace(tmp, path)
+        except OSError as err:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise _folder_error(err, path, self.nbytes(), what) from err
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)
             raise
@@ -252,4 +311,9 @@ class DemonstrationBuffer:
             buf._rb.loads(path / _RB)
             buf._dims = {k: int(v) for k, v in meta["dims"].items()}
             buf._dtypes = {k: getattr(torch, v) for k, v in meta["dtypes"].items()}
+            one = buf._rb.storage.get(torch.zeros(1, dtype=torch.long)).exclude("index")
+            buf._sample_bytes = sum(
+                t[0].numel() * t.element_size()
+                for t in one.values(include_nested=True, leaves_only=True)
+            )
         return buf
