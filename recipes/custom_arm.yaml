@@ -58,4 +58,6 @@ evaluation:
   sensor_noise_zeta: 0.01
   transition_noise_zeta: 0.01
   mass_offset: -0.25
+  mass_floor: 0.001       # panda_link7 (0.2 kg) and the fingers (0.1 kg) would weigh < 0: floored
+                          # at 1 g, as the simulator did silently before issue 25
   plot_joint: 0

@@ -79,5 +79,7 @@ evaluation:
   sensor_noise_zeta: 0.01
   transition_noise_zeta: 0.01
   mass_offset: -0.25
+  mass_floor: 0.001       # the 0.2 kg foot would weigh -0.05 kg: floored at 1 g, as the simulator
+                          # did silently before issue 25 (the measured results unchanged)
   baseline: open_loop
   plot_joint: 1

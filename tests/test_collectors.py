@@ -78,7 +78,11 @@ def test_open_loop_replay_matches_model_and_cost(task, initial):
 
 
 def test_constant_policy_has_zero_variation_and_mismatch_changes_outcome(task, initial):
-    cfg = EvaluationConfig(num_initial_conditions=B, conditions=("undisturbed", "model_mismatch"))
+    cfg = EvaluationConfig(
+        num_initial_conditions=B,
+        conditions=("undisturbed", "model_mismatch"),
+        mass_offset=-0.05,  # half the 0.1 kg pole (-0.25 would leave it without mass)
+    )
     policy = _constant_policy(task)
     actions = torch.full((B, task.horizon, 1), 1.5, dtype=task.dtype)
     baseline = TensorDict({"action": actions, "cost": torch.zeros(B)}, [B])

@@ -103,6 +103,31 @@ class TrackingPolicy(OpenLoopPolicy):
         return td
 
 
+def model_mismatch_masses(task, cfg: EvaluationConfig) -> dict[str, tuple[float, float]]:
+    """``{link: (URDF mass, simulated mass)}`` (kg) under the ``model_mismatch`` condition
+    (``evaluation.mass_offset``, floored by ``evaluation.mass_floor`` when set:
+    :func:`~torchrl_veronica.systems.offset_link_masses`); ``{}`` when the condition is not
+    evaluated. Checked before a run trains, so a bad offset fails in seconds, not at the end.
+
+    Raises:
+        ValueError: the offset leaves a link without mass (naming the link, its mass and the
+            allowed offsets) and no ``evaluation.mass_floor`` is set.
+    """
+    from .systems import offset_link_masses
+
+    if "model_mismatch" not in cfg.conditions or getattr(task, "bullet", None) is None:
+        return {}
+    try:
+        return offset_link_masses(
+            task.bullet.model,
+            cfg.mass_offset,
+            cfg.mass_floor,
+            names=("evaluation.mass_offset", "evaluation.mass_floor"),
+        )
+    except ValueError as err:
+        raise ValueError(f"task {task.name!r}, condition model_mismatch: {err}") from None
+
+
 def make_condition_env(task, num_envs: int, condition: str, cfg: EvaluationConfig, share=None):
     """``BulletTaskEnv`` for ``condition`` (with its disturbance transform); ``share``: see
     :func:`evaluate_policies`."""
@@ -113,7 +138,9 @@ def make_condition_env(task, num_envs: int, condition: str, cfg: EvaluationConfi
     if condition not in CONDITIONS:
         raise ValueError(f"condition must be one of {list(CONDITIONS)}, got {condition!r}")
     mass_offset = cfg.mass_offset if condition == "model_mismatch" else 0.0
-    env = BulletTaskEnv(task, num_envs, mass_offset=mass_offset, seed=cfg.seed)
+    env = BulletTaskEnv(
+        task, num_envs, mass_offset=mass_offset, mass_floor=cfg.mass_floor, seed=cfg.seed
+    )
     if condition == "sensor_noise":
         from .envs import SensorNoise
 

@@ -396,7 +396,13 @@ class EvaluationConfig:
             were made on it: it serves as the validation seed since.
         conditions: subset of ``CONDITIONS``.
         sensor_noise_zeta, transition_noise_zeta: ζ of the uniform ℓ∞ noise.
-        mass_offset: per-link mass change for ``model_mismatch`` (kg).
+        mass_offset: per-link mass change for ``model_mismatch`` (kg); every link must keep
+            a positive mass (checked against the task's URDF before a run trains).
+        mass_floor: ``null`` (default) or a floor (kg, > 0) of the offset link masses, for an
+            offset that would leave a light link without mass (``max(m + offset, floor)``);
+            the report states which links it floors. Before issue 25 the simulator floored
+            every link at 0.001 kg silently; ``recipes/hopper.yaml`` and
+            ``recipes/custom_arm.yaml`` keep that as ``mass_floor: 0.001``.
         unstable_factor: a rollout is unstable when its cost exceeds this × the baseline max.
         plot_index: which initial condition the control plots show.
         plot_joint: state index used as the "joint angle" axis of the control plot.
@@ -413,6 +419,7 @@ class EvaluationConfig:
     sensor_noise_zeta: float = 0.01
     transition_noise_zeta: float = 0.01
     mass_offset: float = -0.25
+    mass_floor: float | None = None
     unstable_factor: float = 2.0
     plot_index: int = 0
     plot_joint: int = 0
@@ -752,6 +759,8 @@ def _validate(cfg: RecipeConfig) -> None:
     for name in ("sensor_noise_zeta", "transition_noise_zeta"):
         _number(ev, "evaluation", name, low=0, strict=False)
     _number(ev, "evaluation", "mass_offset")
+    if ev.mass_floor is not None:
+        _number(ev, "evaluation", "mass_floor", low=0, strict=True)
     _number(ev, "evaluation", "unstable_factor", low=0, strict=True)
     _check(
         0 <= ev.plot_index < ev.num_initial_conditions,

@@ -1076,7 +1076,7 @@ def evaluate_run(
     to ``RUN/evaluations/<overrides>/``; the run's own results are left untouched. A multi-seed
     run evaluates every seed so and writes the report across seeds there too.
     """
-    from .collectors import evaluate_policies, solve_baseline
+    from .collectors import evaluate_policies, model_mismatch_masses, solve_baseline
 
     run_dir = Path(run_dir)
     cfg_path = run_dir / "config.yaml"
@@ -1097,6 +1097,7 @@ def evaluate_run(
             _write_seed_report(cfg, out_dir, {s: _seed_dir(run_dir, s) / sub for s in cfg.seeds})
         return results
     task = _make_task(cfg)
+    model_mismatch_masses(task, cfg.evaluation)
     policies = load_policies(run_dir, cfg, task)
     ev = cfg.evaluation.resolved()  # seed: the test or the validation starts' (split)
     gen = torch.Generator().manual_seed(ev.seed)
@@ -1146,6 +1147,22 @@ def evaluate_run(
     return results
 
 
+def _mass_floor_note(cfg: RecipeConfig) -> str:
+    """``evaluation.mass_floor`` in words, with the links it floors (``""`` when unset)."""
+    from .collectors import model_mismatch_masses
+
+    ev = cfg.evaluation
+    if ev.mass_floor is None:
+        return ""
+    masses = model_mismatch_masses(_make_task(cfg), ev)
+    floored = [
+        f"{k} {m:g} → {new:g} kg" for k, (m, new) in masses.items() if m + ev.mass_offset < new
+    ]
+    return f", floored at {ev.mass_floor:g} kg (evaluation.mass_floor" + (
+        f": {', '.join(floored)})" if floored else ": no link floored)"
+    )
+
+
 def report_settings(cfg: RecipeConfig) -> dict:
     """What a report's numbers depend on, in words (listed in ``report.md``)."""
     ev, lo = cfg.evaluation, cfg.loss
@@ -1182,7 +1199,7 @@ def report_settings(cfg: RecipeConfig) -> dict:
         "disturbances": (
             f"sensor noise ζ = {ev.sensor_noise_zeta:g}, transition noise ζ = "
             f"{ev.transition_noise_zeta:g} (uniform, ℓ∞), model mismatch {ev.mass_offset:+g} kg "
-            "per link"
+            "per link" + _mass_floor_note(cfg)
         ),
         "regularizers": (
             f"α = {lo.alpha:g}; AR/SAR: ε = {lo.epsilon:g}, K = {lo.num_steps}, "
@@ -1389,6 +1406,9 @@ def run_recipe(
     run_dir = Path(run_dir)
     task = _make_task(cfg)  # fail early on an unknown task before touching the folder
     resolve_device(cfg.device)  # and on a GPU that is not there
+    from .collectors import model_mismatch_masses
+
+    model_mismatch_masses(task, cfg.evaluation)  # and on links the mismatch leaves massless
     if cfg.learner.logger == "tensorboard":
         import importlib.util
 

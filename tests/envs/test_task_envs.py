@@ -141,10 +141,19 @@ def test_model_mismatch_changes_simulator_not_model(kuka3):
 
 
 def test_mass_offset_floor_and_bad_values(cartpole):
-    env = BulletTaskEnv(cartpole, 1, mass_offset=-0.25)
-    # slideBar (base, massless) untouched; cart 1 kg -> 0.75; pole 0.1 kg -> floor
+    # cartpole_swingup.urdf: slideBar 0 kg (massless, untouched), cart 1 kg, pole 0.1 kg
+    env = BulletTaskEnv(cartpole, 1, mass_offset=-0.0999)
+    assert env.link_masses() == pytest.approx([0.0, 0.9001, 0.0001], abs=1e-12)
+    env.close()
+    for offset in (-0.1, -0.25):  # the pole at 0 or -0.15 kg: refused, naming it
+        with pytest.raises(ValueError, match=r"'pole' \(0.1 kg -> .*must be > -0.1 kg"):
+            BulletTaskEnv(cartpole, 1, mass_offset=offset)
+    # floored explicitly: cart 1 kg -> 0.75; pole 0.1 kg -> the floor
+    env = BulletTaskEnv(cartpole, 1, mass_offset=-0.25, mass_floor=MIN_LINK_MASS)
     assert env.link_masses() == pytest.approx([0.0, 0.75, MIN_LINK_MASS])
     env.close()
+    with pytest.raises(ValueError, match="mass_floor must be > 0"):
+        BulletTaskEnv(cartpole, 1, mass_offset=-0.25, mass_floor=0.0)
     with pytest.raises(ValueError, match="mass_offset"):
         BulletTaskEnv(cartpole, 1, mass_offset=float("nan"))
     with pytest.raises(ValueError, match="mass_offset"):

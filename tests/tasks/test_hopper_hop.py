@@ -116,7 +116,11 @@ def test_bullet_env_flight_equals_model_and_ground_carries_the_weight(task):
 
 
 def test_mass_mismatch_and_noise_transforms(task):
-    light = BulletTaskEnv(task, 2, mass_offset=-0.25, seed=0)
+    # hopper.urdf: torso 3, thigh 1, shank 0.6, foot 0.2 kg: -0.25 kg would leave the foot
+    # at -0.05 kg, refused unless floored explicitly (recipes/hopper.yaml: mass_floor 0.001)
+    with pytest.raises(ValueError, match=r"'foot' \(0.2 kg -> -0.05 kg\).*> -0.2 kg"):
+        BulletTaskEnv(task, 2, mass_offset=-0.25, seed=0)
+    light = BulletTaskEnv(task, 2, mass_offset=-0.25, mass_floor=MIN_LINK_MASS, seed=0)
     masses = light.link_masses()
     # world, sliders, heel and toe are massless; torso, thigh, shank 0.25 kg lighter, the
     # 0.2 kg foot floored at MIN_LINK_MASS

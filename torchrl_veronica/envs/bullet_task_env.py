@@ -23,9 +23,11 @@ to integrate exactly the model of ``task.dynamics``:
   re-applied at each (the model's sub-steps).
 
 ``mass_offset`` adds to every robot link mass (``-0.25``: the paper's model mismatch, each
-link 0.25 kg lighter, as editing the URDF's ``<mass>``: inertias unchanged), floored at
-:data:`MIN_LINK_MASS`; the task's model is left unchanged. URDF joint limits stay active in
-the simulator (the model has none), so trajectories that reach a limit differ from the model.
+link 0.25 kg lighter, as editing the URDF's ``<mass>``: inertias unchanged); an offset that
+leaves a link without mass is an error unless ``mass_floor`` floors the masses explicitly
+(:func:`~torchrl_veronica.systems.offset_link_masses`); the task's model is left unchanged.
+URDF joint limits stay active in the simulator (the model has none), so trajectories that
+reach a limit differ from the model.
 """
 
 from __future__ import annotations
@@ -39,12 +41,14 @@ import numpy as np
 import pybullet as pb
 import torch
 
-from ..systems import PAYLOAD_LINK_NAME, write_simulator_urdf
+from ..systems import PAYLOAD_LINK_NAME, offset_link_masses, write_simulator_urdf
 from ..tasks import Task
 from .task_env_base import _RESET, TaskEnvBase, batch_size_arg
 
 MIN_LINK_MASS = 1e-3
-"""Smallest link mass (kg) ``mass_offset`` may leave in the simulator."""
+"""The floor (kg) the simulator applied to every offset link mass, silently, before issue 25;
+the recipes whose offset needs it (``hopper``, ``custom_arm``) set ``evaluation.mass_floor`` to
+it, so that their results are unchanged and their reports say so."""
 
 GRAVITY = -9.81
 
@@ -83,7 +87,10 @@ class BulletTaskEnv(TaskEnvBase):
         task: the task; ``task.bullet`` says which URDF, joints, locks and payload to use.
         num_envs: number ``B`` of robots simulated side by side (an int, ``[B]`` or
             ``torch.Size([B])``).
-        mass_offset: kg added to every robot link mass in the simulator only (paper: -0.25).
+        mass_offset: kg added to every robot link mass in the simulator only (paper: -0.25);
+            a link must keep a positive mass.
+        mass_floor: floor (kg) of the offset masses; ``None`` (default): none, an offset that
+            leaves a link at or below 0 kg is a ``ValueError`` naming it.
         dtype: floating dtype of the env's tensors (default: the dynamics' dtype); PyBullet
             itself computes in float64.
         seed: seed of the env's sampler of initial conditions (default: from torch's RNG).
@@ -103,6 +110,7 @@ class BulletTaskEnv(TaskEnvBase):
         num_envs: int | list[int] | torch.Size,
         *,
         mass_offset: float = 0.0,
+        mass_floor: float | None = None,
         dtype: torch.dtype | None = None,
         seed: int | None = None,
         spacing: float = 2.0,
@@ -117,7 +125,10 @@ class BulletTaskEnv(TaskEnvBase):
         num_envs = batch_size_arg(num_envs, "num_envs")
         super().__init__(task, num_envs, dtype=dtype, device="cpu", seed=seed)
         info = task.bullet
+        if mass_offset:  # a link left without mass: refused before PyBullet connects
+            offset_link_masses(info.model, mass_offset, mass_floor)
         self.mass_offset = mass_offset
+        self.mass_floor = mass_floor
         self._joints = [int(j) for j in info.joint_indices]
         if len(self._joints) * 2 + (info.flag_index is not None) != task.state_dim:
             raise ValueError(
@@ -143,7 +154,7 @@ class BulletTaskEnv(TaskEnvBase):
                 info.model,
                 os.path.join(tmp, "robot.urdf"),
                 mass_offset=mass_offset,
-                min_mass=MIN_LINK_MASS,
+                mass_floor=mass_floor,
             )
             with open(path) as f:
                 self._urdf_text = f.read()

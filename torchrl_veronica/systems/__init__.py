@@ -7,7 +7,7 @@ from .hopper import HOPPER_URDF, PlanarHopper
 from .kuka import KUKA_ACTIVE_JOINTS, KukaIiwa
 from .rigid_body_dynamics import RigidBodyDynamics
 from .rigid_body_model import RigidBodyModel
-from .simulator_urdf import PAYLOAD_LINK_NAME, write_simulator_urdf
+from .simulator_urdf import PAYLOAD_LINK_NAME, offset_link_masses, write_simulator_urdf
 from .soft_contact import SoftContact
 from .urdf_arm import UrdfArm, resolve_urdf
 
@@ -24,6 +24,7 @@ __all__ = [
     "RigidBodyModel",
     "SoftContact",
     "UrdfArm",
+    "offset_link_masses",
     "resolve_urdf",
     "write_simulator_urdf",
 ]

@@ -49,12 +49,79 @@ def _fmt(v) -> str:
     return " ".join(repr(float(x)) for x in v)
 
 
+def _urdf_masses(robot: ET.Element) -> dict[str, float]:
+    """``{link: mass}`` (kg) of the URDF's links that have mass."""
+    out = {}
+    for link in robot.findall("link"):
+        mass_el = link.find("inertial/mass")
+        if mass_el is not None and float(mass_el.get("value", "0")) > 0.0:
+            out[link.get("name")] = float(mass_el.get("value"))
+    return out
+
+
+def offset_link_masses(
+    model: RigidBodyModel,
+    mass_offset: float,
+    mass_floor: float | None = None,
+    *,
+    names: tuple[str, str] = ("mass_offset", "mass_floor"),
+) -> dict[str, tuple[float, float]]:
+    """``{link: (URDF mass, simulated mass)}`` (kg) of every link of ``model``'s URDF that has
+    mass, each ``mass_offset`` heavier (the model-mismatch experiment; links without mass and
+    the payload are not changed).
+
+    A link must keep a positive mass: an offset that leaves one at or below 0 kg is an error,
+    unless ``mass_floor`` (kg, > 0) is given, which then floors every offset mass explicitly
+    (``max(m + offset, mass_floor)``). ``names``: the setting names the messages use.
+
+    Raises:
+        ValueError: a non-finite offset, a floor that is not a number > 0, or a link left
+            without mass (naming each such link, its mass and the allowed offsets).
+
+    Examples:
+        >>> from torchrl_veronica.tasks import make_task
+        >>> model = make_task("cartpole_swingup").bullet.model
+        >>> offset_link_masses(model, -0.05)["pole"]
+        (0.1, 0.05)
+        >>> offset_link_masses(model, -0.25, 0.001)["pole"]
+        (0.1, 0.001)
+    """
+    key, floor_key = names
+    try:
+        off = float(mass_offset)
+    except (TypeError, ValueError):
+        raise ValueError(f"{key} must be a number (kg), got {mass_offset!r}") from None
+    if not math.isfinite(off):
+        raise ValueError(f"{key} must be finite, got {mass_offset!r}")
+    if mass_floor is not None:
+        mass_floor = check_positive(floor_key, mass_floor)
+    if not isinstance(model, RigidBodyModel) or model.urdf_path is None:
+        raise ValueError("model must be a RigidBodyModel built by RigidBodyModel.from_urdf")
+    masses = _urdf_masses(ET.parse(model.urdf_path).getroot())
+    if not masses:
+        return {}
+    if mass_floor is not None:
+        return {k: (m, max(m + off, mass_floor)) for k, m in masses.items()}
+    bad = {k: m for k, m in masses.items() if m + off <= 0.0}
+    if bad:
+        lightest = min(masses, key=masses.get)
+        links = ", ".join(f"{k!r} ({m:g} kg -> {m + off:+g} kg)" for k, m in bad.items())
+        raise ValueError(
+            f"{key}={off:g} kg leaves {len(bad)} link(s) of {os.path.basename(model.urdf_path)!r}"
+            f" without mass: {links}; every link's mass must stay > 0 kg, so {key} must be > "
+            f"{-masses[lightest]:g} kg (the lightest link, {lightest!r}, weighs "
+            f"{masses[lightest]:g} kg), or set {floor_key} (kg) to floor the offset masses "
+            "explicitly (the report then states it)"
+        )
+    return {k: (m, m + off) for k, m in masses.items()}
+
+
 def write_simulator_urdf(
     model: RigidBodyModel,
     path: str | os.PathLike | None = None,
     *,
     mass_offset: float = 0.0,
-    min_mass: float = 1e-3,
+    mass_floor: float | None = None,
     joint_limits: bool = True,
 ) -> str:
     """Write the simulator URDF of ``model``; return its path.
@@ -64,21 +131,20 @@ def write_simulator_urdf(
         path: output file; ``None`` = a fresh file in the temp directory.
         mass_offset: added to the mass of every link of the robot that has mass (e.g. ``-0.25``
             for the model-mismatch experiment); inertia tensors are kept; the payload is not
-            changed.
-        min_mass: floor of the offset masses (kg).
+            changed (:func:`offset_link_masses`).
+        mass_floor: floor (kg) of the offset masses; ``None``: an offset that leaves a link
+            without mass is an error.
         joint_limits: keep the URDF position limits of the active joints. PyBullet enforces them
             (a constraint the smooth model lacks, so trajectories that reach a limit differ);
             ``False`` writes ``lower > upper``, which PyBullet reads as "no limit".
 
     Raises:
-        ValueError: model without a source URDF, non-finite ``mass_offset``, ``min_mass <= 0``.
+        ValueError: model without a source URDF, a bad ``mass_offset`` or ``mass_floor``
+            (:func:`offset_link_masses`).
     """
     if not isinstance(model, RigidBodyModel) or model.urdf_path is None:
         raise ValueError("model must be a RigidBodyModel built by RigidBodyModel.from_urdf")
-    mass_offset = float(mass_offset)
-    if not math.isfinite(mass_offset):
-        raise ValueError(f"mass_offset must be finite, got {mass_offset!r}")
-    min_mass = check_positive("min_mass", min_mass)
+    masses = offset_link_masses(model, mass_offset, mass_floor) if mass_offset else {}
     src = model.urdf_path
     base = os.path.dirname(os.path.abspath(src))
     tree = ET.parse(src)
@@ -122,12 +188,9 @@ def write_simulator_urdf(
             if not joint_limits and limit is not None and joint.get("type") != "continuous":
                 limit.set("lower", "1.0")
                 limit.set("upper", "-1.0")
-    if mass_offset != 0.0:
-        for link in robot.findall("link"):
-            mass_el = link.find("inertial/mass")
-            if mass_el is not None and float(mass_el.get("value", "0")) > 0.0:
-                new = max(float(mass_el.get("value")) + mass_offset, min_mass)
-                mass_el.set("value", repr(new))
+    for link in robot.findall("link"):
+        if link.get("name") in masses:
+            link.find("inertial/mass").set("value", repr(masses[link.get("name")][1]))
     if model.payload_mass > 0.0:
         check_nonnegative("payload_mass", model.payload_mass)
         link = ET.SubElement(robot, "link", name=PAYLOAD_LINK_NAME)
