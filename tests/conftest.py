@@ -1,5 +1,13 @@
+import os
+
 import pytest
 import torch
+
+# One intra-op thread, here and in the subprocesses the tests start: the tests' batches are
+# small, and on a loaded 2-core machine two spinning threads per process cost more than they
+# gain (the seeds/relabel run: 20 s against 53 s at load 12).
+torch.set_num_threads(1)
+os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
 @pytest.fixture(autouse=True)
