@@ -35,8 +35,8 @@ def ray_session():
         ray.shutdown()
 
 
-#: A finished run of two variants in seconds (the recipe of tests/test_pipeline.py's reference
-#: run, undisturbed evaluation only): shared by the tests that read a run folder.
+#: A finished run of two variants in seconds, evaluated under the four conditions: shared by
+#: the tests that read a run folder (tests/test_pipeline.py's reference run among them).
 TINY_RUN = [
     "task.options={horizon: 15}",
     "task.num_initial_conditions=4",
@@ -49,14 +49,14 @@ TINY_RUN = [
     "admm.max_iterations=2",
     "admm.patience=5",
     "evaluation.num_initial_conditions=4",
-    "evaluation.conditions=[undisturbed]",
+    "evaluation.conditions=[undisturbed, sensor_noise, transition_noise, model_mismatch]",
 ]
 
 
 @pytest.fixture(scope="session")
 def tiny_run(tmp_path_factory):
-    """A finished ``recipes/quick.yaml`` run (kuka3_reach, ``none`` and ``stackelberg``); do not
-    modify it (copy it first)."""
+    """A finished ``recipes/quick.yaml`` run (kuka3_reach, ``none`` and ``stackelberg``,
+    :data:`TINY_RUN`), made once per session; do not modify it (copy it first)."""
     import os
     import subprocess
     import sys

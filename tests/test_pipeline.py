@@ -9,6 +9,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from conftest import TINY_RUN
 
 from torchrl_veronica.learner import KILL_AFTER_BATCHES_ENV
 from torchrl_veronica.pipeline import run_recipe
@@ -16,24 +17,12 @@ from torchrl_veronica.pipeline import run_recipe
 ROOT = Path(__file__).resolve().parents[1]
 RECIPE = ROOT / "recipes" / "quick.yaml"
 VARIANTS = ("none", "stackelberg")
-# 4 problems x 15 steps = 60 samples / 16 = 4 batches per epoch, 4 epochs, 2 ADMM iterations:
-# 32 optimisation steps per variant.
-TINY = [
-    "task.options={horizon: 15}",
-    "task.num_initial_conditions=4",
-    "teacher.max_iterations=2",
-    "teacher.drop_unconverged=false",  # keep 4 x 15 samples (2 DDP iterations do not converge)
-    f"loss.variants=[{', '.join(VARIANTS)}]",
-    "learner.epochs=4",
-    "learner.batch_size=16",
-    "learner.progress=false",
-    "admm.max_iterations=2",
-    "admm.patience=5",
-    "evaluation.num_initial_conditions=4",
-]
-
-
+# conftest.TINY_RUN without its conditions: 4 problems x 15 steps = 60 samples / 16 = 4 batches
+# per epoch, 4 epochs, 2 ADMM iterations: 32 optimisation steps per variant (2 DDP iterations do
+# not converge: teacher.drop_unconverged=false keeps the 4 x 15 samples).
+TINY = [o for o in TINY_RUN if not o.startswith("evaluation.conditions=")]
 CONDITIONS = "evaluation.conditions=[undisturbed, sensor_noise, transition_noise, model_mismatch]"
+assert [*TINY, CONDITIONS] == TINY_RUN
 
 
 def _train(run_dir, *extra, env=None):
@@ -45,11 +34,10 @@ def _train(run_dir, *extra, env=None):
 
 
 @pytest.fixture(scope="module")
-def reference_run(tmp_path_factory):
-    run_dir = tmp_path_factory.mktemp("runs") / "reference"
-    out = _train(run_dir)
-    assert out.returncode == 0, out.stderr[-3000:]
-    return run_dir
+def reference_run(tiny_run):
+    """The uninterrupted run of ``[*TINY, CONDITIONS]`` (conftest's session-wide ``tiny_run``,
+    shared with the other tests that read a run folder: copy it before writing into it)."""
+    return tiny_run
 
 
 def test_smoke_run_writes_the_run_folder(reference_run):
@@ -132,13 +120,21 @@ def test_kill_mid_epoch_then_resume_equals_uninterrupted(reference_run, tmp_path
     )
 
 
+def _copy(run, tmp_path):
+    import shutil
+
+    shutil.copytree(run, tmp_path / "copy")
+    return tmp_path / "copy"
+
+
 def test_run_folder_errors(reference_run, tmp_path):
+    run = _copy(reference_run, tmp_path)
     with pytest.raises(FileExistsError, match="--resume"):
-        run_recipe(RECIPE, run_dir=reference_run, overrides=[*TINY, CONDITIONS])
+        run_recipe(RECIPE, run_dir=run, overrides=[*TINY, CONDITIONS])
     with pytest.raises(ValueError, match=r"learner\.epochs"):
         run_recipe(
             RECIPE,
-            run_dir=reference_run,
+            run_dir=run,
             resume=True,
             overrides=[*TINY, CONDITIONS, "learner.epochs=5"],
         )
@@ -237,11 +233,12 @@ def test_seeds_relabel_and_unconverged_counts(tmp_path):
         )
 
 
-def test_evaluate_with_overrides_writes_a_sub_folder_and_keeps_the_run(reference_run):
+def test_evaluate_with_overrides_writes_a_sub_folder_and_keeps_the_run(reference_run, tmp_path):
     """`veronica evaluate RUN evaluation.k=v` re-evaluates the saved policies into
     RUN/evaluations/<k=v>/; at the run's own settings it reproduces the run's numbers."""
     from torchrl_veronica.cli import main
 
+    reference_run = _copy(reference_run, tmp_path)
     report_path = reference_run / "report.json"
     before = report_path.stat().st_mtime_ns
     report = json.loads(report_path.read_text())
@@ -252,13 +249,31 @@ def test_evaluate_with_overrides_writes_a_sub_folder_and_keeps_the_run(reference
         for v in VARIANTS:
             assert again["results"][cond][v] == report["results"][cond][v], (cond, v)
     assert "ζ = 0.01" in (same / "report.md").read_text()
+    # The override reaches the sensor noise and nothing else. Reference for ζ = 0: the
+    # undisturbed rollouts (no noise at all), bit for bit; for ζ = 0.2: the other three
+    # conditions as the run evaluated them, and controls that vary more than twice as much as at
+    # ζ = 0.01 (20x the noise on the policy input).
+    assert main(["evaluate", str(reference_run), "evaluation.sensor_noise_zeta=0"]) == 0
+    zero = torch.load(
+        reference_run / "evaluations" / "sensor_noise_zeta=0" / "evaluation.pt", weights_only=True
+    )["rollouts"]
+    for v in VARIANTS:
+        _same(zero["sensor_noise"][v], zero["undisturbed"][v], v)
+    own = torch.load(reference_run / "evaluation.pt", weights_only=True)["rollouts"]
+    assert not torch.equal(own["sensor_noise"]["none"]["cost"], own["undisturbed"]["none"]["cost"])
     assert main(["evaluate", str(reference_run), "evaluation.sensor_noise_zeta=0.2"]) == 0
-    strong = json.loads(
-        (reference_run / "evaluations" / "sensor_noise_zeta=0.2" / "report.json").read_text()
-    )
+    strong_dir = reference_run / "evaluations" / "sensor_noise_zeta=0.2"
+    strong = json.loads((strong_dir / "report.json").read_text())
     assert "ζ = 0.2" in strong["settings"]["disturbances"]
-    te = [strong["results"]["sensor_noise"][v]["task_error"]["mean"] for v in VARIANTS]
-    assert te != [report["results"]["sensor_noise"][v]["task_error"]["mean"] for v in VARIANTS]
+    rollouts = torch.load(strong_dir / "evaluation.pt", weights_only=True)["rollouts"]
+    for cond in ("undisturbed", "transition_noise", "model_mismatch"):
+        _same(rollouts[cond], own[cond], cond)
+    for v in VARIANTS:
+        tv = (
+            rollouts["sensor_noise"][v]["total_variation"],
+            own["sensor_noise"][v]["total_variation"],
+        )
+        assert float(tv[0].mean()) > 2 * float(tv[1].mean()), (v, tv)  # measured: 3.5x
     assert report_path.stat().st_mtime_ns == before  # the run's own report is untouched
     assert main(["evaluate", str(reference_run), "learner.epochs=3"]) == 2
 
@@ -274,6 +289,7 @@ def multi_seed_reference(tmp_path_factory):
     return ref
 
 
+@pytest.mark.slow  # subprocess kill/resume runs: CI (VERONICA_SLOW=1)
 def test_multi_seed_run_killed_in_its_second_seed_resumes_to_the_same_report(
     multi_seed_reference, tmp_path
 ):
@@ -345,6 +361,59 @@ def test_stage_timings_cover_every_stage_within_the_run_time(reference_run):
     assert sum(stages) <= elapsed
 
 
+def test_stage_timings_are_the_time_spent_in_each_stage(tmp_path, monkeypatch):
+    """Against a clock that only the stages move: each stage's function (the teacher's TO, PL
+    and dual updates, the learner's epochs, the baseline solve, the evaluation) advances it by
+    its own known amount, so ``timings.json`` must hold exactly those amounts, each under its
+    own stage, iteration and variant (a timer started too early or read too late, or a stage
+    booked under another's name, gives other numbers)."""
+    from types import SimpleNamespace
+
+    from torchrl_veronica import collectors, pipeline
+    from torchrl_veronica.learner import PolicyLearner
+    from torchrl_veronica.pipeline import stage_timings
+    from torchrl_veronica.teacher import ADMMTeacher
+
+    clock = {"now": 0.0}
+    cost = {"primal_to_update": 1000.0, "fit": 100.0, "primal_pl_update": 10.0,
+            "dual_update": 1.0, "solve_baseline": 0.5, "evaluate_policies": 0.25}  # fmt: skip
+
+    def advancing(owner, name):
+        original = getattr(owner, name)
+
+        def timed(*args, **kwargs):
+            out = original(*args, **kwargs)
+            clock["now"] += cost[name]
+            return out
+
+        monkeypatch.setattr(owner, name, timed)
+
+    for owner, name in [
+        (ADMMTeacher, "primal_to_update"), (ADMMTeacher, "primal_pl_update"),
+        (ADMMTeacher, "dual_update"), (PolicyLearner, "fit"),
+        (collectors, "solve_baseline"), (collectors, "evaluate_policies"),
+    ]:  # fmt: skip
+        advancing(owner, name)
+    fake = SimpleNamespace(
+        perf_counter=lambda: clock["now"], monotonic=pipeline.time.monotonic,
+        strftime=pipeline.time.strftime,
+    )  # fmt: skip
+    monkeypatch.setattr(pipeline, "time", fake)
+    over = [o for o in TINY if not o.startswith("loss.variants")]
+    over += ["loss.variants=[none, stackelberg]", "evaluation.conditions=[undisturbed]"]
+    run_recipe(RECIPE, run_dir=tmp_path / "run", overrides=over, progress=False)
+    raw = json.loads((tmp_path / "run" / "timings.json").read_text())
+    chain = {"1": {"policy": 100.0, "primal_pl": 10.0, "dual": 1.0},  # iteration 1: shared TO
+             "2": {"primal_to": 1000.0, "policy": 100.0}}  # the last: no PL, no dual  # fmt: skip
+    assert raw == {
+        "first_solve": 1000.0, "none": chain, "stackelberg": chain,
+        "baseline_solve": 0.5, "evaluation": 0.25,
+    }  # fmt: skip
+    t = stage_timings(tmp_path / "run")
+    assert t["none"]["primal_to"] == 1000.0 and t["stackelberg"]["policy"] == 200.0
+    assert t["none"]["runs"] == {"policy": 2, "primal_pl": 1, "dual": 1, "primal_to": 1}
+
+
 def _same(a, b, where=""):
     """Nested dicts / lists / TensorDicts of tensors and numbers, bit for bit."""
     if isinstance(a, torch.Tensor):
@@ -361,6 +430,7 @@ def _same(a, b, where=""):
         assert a == b, where
 
 
+@pytest.mark.slow  # subprocess kill/resume runs: CI (VERONICA_SLOW=1)
 def test_kills_in_every_stage_then_resume_equal_uninterrupted(reference_run, tmp_path):
     """SIGKILLed inside the first TO solve, the demonstrations' dump, the PL update, the dual
     update, a warm-started TO update, right after a policy update, the TO baseline solve and the
@@ -428,6 +498,7 @@ def test_kills_in_every_stage_then_resume_equal_uninterrupted(reference_run, tmp
         assert (run_dir / name).read_text() == (reference_run / name).read_text(), name
 
 
+@pytest.mark.slow  # subprocess kill/resume runs: CI (VERONICA_SLOW=1)
 def test_multi_seed_run_killed_while_writing_a_seed_report_resumes_it(
     multi_seed_reference, tmp_path
 ):
@@ -478,7 +549,8 @@ def test_teacher_chunk_size_chunks_the_first_solve_with_the_same_result():
 def test_policies_in_model_script_matches_a_hand_rollout(reference_run):
     """``scripts/policies_in_model.py``: each variant's cost and task error from the run's
     held-out starts in the torch model equal a hand loop of ``task.dynamics.step`` with the
-    clipped policy output and the task's stage and terminal costs."""
+    clipped policy output and the cost of eq. TO written out (x̂ᵀQx̂ + uᵀRu, x̂_Tᵀ Q_f x̂_T with
+    x̂ = x − x_goal and x_goal = (q_goal, 0): the arm at rest at its goal)."""
     import importlib.util
 
     from tensordict import TensorDict
@@ -500,6 +572,8 @@ def test_policies_in_model_script_matches_a_hand_rollout(reference_run):
     for variant, policy in pipeline.load_policies(reference_run, cfg, task).items():
         policy.eval()
         x, goal = start["state"], start["goal"]
+        xg = torch.cat([goal, torch.zeros_like(goal)], -1)
+        Q, R, Qf = (w.to(x) for w in (task.Q, task.R, task.Qf))
         cost = torch.zeros(x.shape[0], dtype=torch.float64)
         with torch.no_grad():
             for _ in range(task.horizon):
@@ -507,9 +581,11 @@ def test_policies_in_model_script_matches_a_hand_rollout(reference_run):
                 td = TensorDict({"observation": obs}, batch_size=[x.shape[0]])
                 u = policy(td)["action"].to(x)
                 u = torch.maximum(torch.minimum(u, task.control_high.to(x)), task.control_low.to(x))
-                cost += task.stage_cost(x, u, goal).double()
+                e = x - xg
+                cost += torch.einsum("bi,ij,bj->b", e, Q, e).double()
+                cost += torch.einsum("bi,ij,bj->b", u, R, u).double()
                 x = task.dynamics.step(x, u)
-            cost += task.terminal_cost(x, goal).double()
+            cost += torch.einsum("bi,ij,bj->b", x - xg, Qf, x - xg).double()
         assert got[variant]["cost_median"] == pytest.approx(float(cost.median()), rel=1e-4)
         assert got[variant]["cost_mean"] == pytest.approx(float(cost.mean()), rel=1e-4)
         err = float(task.task_error(x, goal).double().mean())

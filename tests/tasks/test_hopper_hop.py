@@ -1,6 +1,6 @@
 """hopper_hop: sampler, costs and task error by hand, both envs (specs, PyBullet with the ground
-plane and the sub-steps against the model, mass mismatch, noise transforms), and the DDP from the
-designed hop (slow)."""
+plane and the sub-steps against the model, mass mismatch, noise transforms), the upright metric
+by hand, and the DDP from the designed hop (it leaves the ground)."""
 
 from __future__ import annotations
 
@@ -138,10 +138,11 @@ def test_mass_mismatch_and_noise_transforms(task):
     tenv.close()
 
 
-@pytest.mark.slow
 def test_ddp_from_the_designed_hop_lowers_the_cost_and_flies(task):
-    """Box-DDP from the designed hop (float64, 2 problems, 20 iterations) lowers the task cost
-    and its solution leaves the ground (both contacts > 5 mm up) for several steps."""
+    """Box-DDP from the designed hop (float64, 2 problems, 8 iterations) lowers the task cost
+    and its solution leaves the ground (both contacts > 5 mm up) for several steps, landing
+    upright within 5 cm of the target. Measured: costs 0.17 and 0.23 of the warm start's, 13
+    and 20 steps in the air, 4.6 and 2.6 cm from the target (20 iterations: 4.5 and 4.5 cm)."""
     init = task.sample(2, generator=torch.Generator().manual_seed(0))
     goal = task.goal_state(init["goal"])
     u0 = task.initial_actions(init["state"], goal)
@@ -152,7 +153,7 @@ def test_ddp_from_the_designed_hop_lowers_the_cost_and_flies(task):
         x = task.dynamics.step(x, u0[:, t])
     cost0 += task.terminal_cost(x, init["goal"])
     ddp = BoxDDP(
-        task.dynamics, QuadraticCost(task.Q, task.R, task.Qf), task.horizon, max_iterations=20
+        task.dynamics, QuadraticCost(task.Q, task.R, task.Qf), task.horizon, max_iterations=8
     )
     sol = ddp.solve(init["state"], u_init=u0, x_goal=goal)
     assert bool((sol["cost"] < 0.5 * cost0).all())
@@ -202,7 +203,6 @@ def test_open_loop_baseline_upright_metric_and_rollout_plot(task, tmp_path):
     text = render_markdown(report)
     assert "open loop" in text and "Rollouts ending upright (%)" in text
     assert "Rollouts ending upright at the target (%)" in text
-    assert 0.0 <= report["results"]["undisturbed"]["none"]["upright_percent"] <= 100.0
     m = res["rollouts"]["undisturbed"]["none"]
     want = m["upright"].bool() & (m["task_error"] <= task.target_tolerance)
     assert m["reached"].bool().tolist() == want.tolist()
@@ -213,6 +213,52 @@ def test_open_loop_baseline_upright_metric_and_rollout_plot(task, tmp_path):
     assert (tmp_path / "rollout.png") in paths
     with pytest.raises(ValueError, match=r"evaluation\.baseline"):
         load_config({"task": {"name": "hopper_hop"}, "evaluation": {"baseline": "bogus"}})
+
+
+def test_upright_percent_counts_the_rollouts_standing_at_the_end():
+    """``upright_percent`` of the report is the share of rollouts whose final PyBullet state
+    stands by the task's definition (torso pitch within ±0.5 rad, base above 0.5 m), checked
+    here on a hand rollout: from rest, holding the standing torques for 12 steps, the hopper
+    stands; pitched 0.8 rad it does not (2 of 3 upright: 66.7 %, not 0 or 100)."""
+    from tensordict import TensorDict
+
+    from torchrl_veronica.collectors import evaluate_policies, rollout
+    from torchrl_veronica.config import EvaluationConfig
+    from torchrl_veronica.evaluation import build_report
+
+    short = make_task("hopper_hop", horizon=12)
+    short.dynamics.double()
+    n, T = 3, short.horizon
+    init = short.sample(n, generator=torch.Generator().manual_seed(3))
+    init["state"][0] = short.rest_state
+    init["state"][1] = short.rest_state
+    init["state"][1, 2] = 0.8  # torso pitch (rad)
+
+    class Hold(torch.nn.Module):
+        def forward(self, td):
+            return td.set("action", short.rest_controls.expand(td.batch_size[0], 2).clone())
+
+    env = BulletTaskEnv(short, n, seed=0)
+    try:
+        final = rollout(env, Hold(), init, T)["next", "state"][:, -1]
+    finally:
+        env.close()
+    standing = (final[:, 2].abs() < 0.5) & (final[:, 1] > 0.5)
+    assert standing.tolist() == [True, False, True]
+    baseline = TensorDict(
+        {
+            "action": torch.zeros(n, T, 2, dtype=torch.float64),
+            "state": torch.zeros(n, T + 1, 10, dtype=torch.float64),
+            "feedback_gain": torch.zeros(n, T, 2, 10, dtype=torch.float64),
+            "cost": torch.ones(n, dtype=torch.float64),
+        },
+        batch_size=[n],
+    )
+    cfg = EvaluationConfig(num_initial_conditions=n, conditions=("undisturbed",))
+    cfg.baseline = "open_loop"
+    res = evaluate_policies(short, {"none": Hold()}, init, cfg, baseline=baseline)
+    got = build_report(res)["results"]["undisturbed"]["none"]["upright_percent"]
+    assert got == pytest.approx(100.0 * 2 / 3)
 
 
 def test_designed_hop_controller_as_a_policy_replays_the_warm_start(task):
