@@ -305,3 +305,89 @@ def test_relabel_times_stop_where_the_rollout_falls():
     torch.testing.assert_close(
         plain, torch.randint(1, T, (3, 5), generator=torch.Generator().manual_seed(3))
     )
+
+
+def _linear_quadratic_task(horizon: int):
+    """The task protocol around two double integrators (x = [p1, p2, v1, v2], u = [a1, a2],
+    ``tests/teacher/teacher_linear_system.py``): linear dynamics, a quadratic cost towards the
+    origin, no control limits, so the expert's optimum is finite-horizon LQR."""
+    import importlib.util
+    from pathlib import Path
+
+    from torchrl_veronica.tasks.task import Task
+
+    path = Path(__file__).parent / "teacher" / "teacher_linear_system.py"
+    spec = importlib.util.spec_from_file_location("teacher_linear_system", path)
+    linear = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(linear)
+
+    class LQTask(Task):
+        def _sample(self, n, generator):
+            x = 2.0 * torch.rand(n, 4, generator=generator, dtype=torch.float64) - 1.0
+            return x, torch.zeros(n, 0, dtype=torch.float64)
+
+        def goal_state(self, goal):
+            return goal.new_zeros(*goal.shape[:-1], 4)
+
+        def task_error(self, state, goal):
+            return state.norm(dim=-1)
+
+    q = torch.tensor([1.0, 2.0, 0.1, 0.2], dtype=torch.float64)
+    r = torch.tensor([0.5, 0.3], dtype=torch.float64)
+    return LQTask("lq", linear.double_integrator(), horizon, torch.diag(q), torch.diag(r),
+                  10.0 * torch.diag(q), 0, bullet=None)  # fmt: skip
+
+
+def _riccati_controls(A, B, Q, R, Qf, x0, horizon):
+    """Finite-horizon discrete LQR from each row of ``x0`` (numpy, float64): ``[M, T, nu]``."""
+    P, gains = Qf, []
+    for _ in range(horizon):
+        K = np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
+        P = Q + A.T @ P @ A - A.T @ P @ B @ K
+        gains.append(K)
+    x, us = x0, []
+    for K in gains[::-1]:
+        us.append(-x @ K.T)
+        x = x @ A.T + us[-1] @ B.T
+    return np.stack(us, 1)
+
+
+def test_relabels_are_the_lqr_controls_from_states_on_the_policys_rollout():
+    """On a linear-quadratic task every relabel is the Riccati LQR solution from its start
+    (the expert's exact optimum, computed independently of box-DDP), and every start is a state
+    of the closed-loop rollout ``x' = (A + B K) x`` of the linear policy ``u = K x``, computed by
+    hand, at a time in [1, T)."""
+    task = _linear_quadratic_task(horizon=8)
+    K = torch.tensor([[-1.0, 0.0, -0.5, 0.0], [0.0, -0.3, 0.0, -0.2]], dtype=torch.float64)
+    linear = torch.nn.Linear(4, 2, bias=False, dtype=torch.float64)
+    linear.weight.data.copy_(K)
+    policy = TensorDictModule(linear, ["observation"], ["action"])
+    solver = make_solver(task, TeacherConfig(max_iterations=5, mu_init=0.0))
+    relabeler = DaggerRelabeler(task, solver, states_per_trajectory=3)
+    init = task.sample(5, generator=torch.Generator().manual_seed(2))
+    demos, stats = relabeler.relabel(policy, init, generator=torch.Generator().manual_seed(7))
+    assert stats["relabeled"] == 15 and stats["unconverged"] == 0
+    A, B = task.dynamics.A.numpy(), task.dynamics.B.numpy()
+    x, visited = init["state"].numpy(), []
+    for _ in range(task.horizon):
+        x = x @ (A + B @ K.numpy()).T
+        visited.append(x)
+    visited = np.stack(visited[:-1], 1)  # [N, T-1, nx]: times 1 .. T-1
+    # (the demonstrations are stored in torch's default dtype, float32: compare in it)
+    x0 = demos["state"][:, 0].numpy()
+    hit = (visited.astype(np.float32)[None] == x0[:, None, None]).all(-1)  # [M, N, T-1]
+    assert (hit.reshape(15, -1).sum(1) == 1).all()  # every start is one visited state
+    rows = np.array([np.argwhere(h)[0, 0] for h in hit])  # the rollout of each start
+    assert sorted(rows.tolist()) == sorted([0, 1, 2, 3, 4] * 3)  # three from each rollout
+    start = np.stack([visited[tuple(np.argwhere(h)[0])] for h in hit])  # in float64
+    Q, R, Qf = (w.double().numpy() for w in (task.Q, task.R, task.Qf))
+    want = _riccati_controls(A, B, Q, R, Qf, start, task.horizon)
+    got = demos["action"].double().numpy()
+    np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-7)  # float32 round-off
+    assert np.abs(want).max() > 0.1  # real controls, not the zero guess
+    # and the labels' states are the rollout of those controls from the start
+    xs = [start]
+    for t in range(task.horizon - 1):
+        xs.append(xs[-1] @ A.T + want[:, t] @ B.T)
+    np.testing.assert_allclose(demos["state"].double().numpy(), np.stack(xs, 1), rtol=1e-6,
+                               atol=1e-7)  # fmt: skip

@@ -26,7 +26,11 @@ HYPER = {
     "stackelberg": ADV,
     "jacobian": dict(alpha=0.1),
 }
-TOL = dict(rtol=1e-6, atol=1e-9)
+#: Float64 round-off of vmapped against separate kernels. Measured (2 epochs, the six variants):
+#: weights within 4e-13 (the Adam follower; 2.4e-16 for the others), the histories' entries
+#: within 3.3e-14 relative. A real mismatch (another minibatch, δ⁰ or clip) is orders above.
+TOL = dict(rtol=1e-10, atol=1e-12)
+HISTORY_TOL = dict(rel=1e-12, abs=1e-15)
 
 
 def _demos(n=N_SAMPLES, seed=0) -> TensorDict:
@@ -113,7 +117,7 @@ def _assert_equal(got, want):
         for ge, we in zip(gh[k], wh[k], strict=True):
             assert ge.keys() == we.keys()
             for key in we:
-                assert ge[key] == pytest.approx(we[key], rel=1e-6, abs=1e-12), key
+                assert ge[key] == pytest.approx(we[key], **HISTORY_TOL), key
 
 
 @pytest.mark.parametrize(

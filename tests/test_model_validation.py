@@ -22,23 +22,39 @@ def _linear_policy(task, scale: float) -> TensorDictModule:
     return TensorDictModule(lin, ["observation"], ["action"])
 
 
+def _goal_state(name: str, task, goal: torch.Tensor) -> torch.Tensor:
+    """The state the cost tracks, by the tasks' documented definitions (not their code): the
+    arm at its goal joint angles at rest; the hopper standing at rest at its target x*."""
+    if name == "hopper_hop":
+        return torch.cat([goal, task.rest_state.to(goal).expand(goal.shape[0], 10)[:, 1:]], -1)
+    return torch.cat([goal, torch.zeros_like(goal)], -1)  # kuka3: q = q_goal, q̇ = 0
+
+
 def test_summary_equals_a_hand_rollout_in_the_model():
-    """Σ_t stage_cost(x_t, clip(π(o_t))) + terminal cost, x_{t+1} = dynamics.step, by hand in
-    a Python loop over time, against the batched TorchTaskEnv summary; also the hopper's
-    upright / reached shares against its own tests on the hand final states."""
+    """Σ_t x̂ᵀQx̂ + uᵀRu + x̂_Tᵀ Q_f x̂_T (x̂ = x − x_goal, the paper's eq. TO written out here
+    from the task's weights), with u = clip(π(o_t)) and x_{t+1} = dynamics.step, by hand in a
+    Python loop over time, against the batched TorchTaskEnv summary; also the hopper's
+    upright / reached shares by their definitions (pitch within ±0.5 rad, base above 0.5 m;
+    and within 5 cm of x*) on the hand final states."""
     for name, options in (("kuka3_reach", {"horizon": 12}), ("hopper_hop", {"horizon": 6})):
         task = make_task(name, **options)
         starts = validation_starts(task, 5, seed=3)
         policy = _linear_policy(task, 0.3)
         x, g = starts.get("state"), starts.get("goal")
-        cost = torch.zeros(x.shape[0], dtype=x.dtype)
+        xg = _goal_state(name, task, g)
+        Q, R, Qf = (w.to(x) for w in (task.Q, task.R, task.Qf))
+        cost = torch.zeros(x.shape[0], dtype=torch.float64)
         with torch.no_grad():
             for _ in range(task.horizon):
-                u = policy.module(task.observation(x, g))
+                u = policy.module(torch.cat([x, g], -1))  # the observation: state ⊕ goal
                 u = torch.minimum(torch.maximum(u, task.control_low), task.control_high)
-                cost = cost + task.stage_cost(x, u, g)
+                e = x - xg
+                cost += (
+                    torch.einsum("bi,ij,bj->b", e, Q, e) + torch.einsum("bi,ij,bj->b", u, R, u)
+                ).double()
                 x = task.dynamics.step(x, u)
-            cost = cost + task.terminal_cost(x, g)
+            cost += torch.einsum("bi,ij,bj->b", x - xg, Qf, x - xg).double()
+        assert float(cost.std()) > 1e-3 * float(cost.mean())  # the starts differ
         got = model_rollout_summary(task, policy, starts)
         assert got["cost_mean"] == pytest.approx(float(cost.mean()), rel=1e-5)
         assert got["cost_median"] == pytest.approx(float(cost.median()), rel=1e-5)
@@ -46,12 +62,10 @@ def test_summary_equals_a_hand_rollout_in_the_model():
             float(task.task_error(x, g).mean()), rel=1e-5, abs=1e-9
         )
         if name == "hopper_hop":
-            assert got["upright_percent"] == pytest.approx(
-                100 * float(task.upright(x).double().mean())
-            )
-            assert got["reached_percent"] == pytest.approx(
-                100 * float(task.reached(x, g).double().mean())
-            )
+            upright = (x[:, 2].abs() < 0.5) & (x[:, 1] > 0.5)
+            reached = upright & ((x[:, 0] - g[:, 0]).abs() <= 0.05)
+            assert got["upright_percent"] == pytest.approx(100 * float(upright.double().mean()))
+            assert got["reached_percent"] == pytest.approx(100 * float(reached.double().mean()))
         else:
             assert "upright_percent" not in got
 

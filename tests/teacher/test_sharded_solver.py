@@ -40,17 +40,39 @@ def kuka3():
     return task, initial.apply(lambda t: t.double())
 
 
+#: What the README claims of a sharded float64 solve against the in-process one (the batched
+#: kernels round differently for other batch sizes): states and controls within 1e-10 (relative,
+#: absolute below 1; controls reach 300 N m), costs within 1e-13 relative; the gains (entries up
+#: to 3e3) as the states. Measured here: 3.2e-11 relative at most, costs 9e-16.
+CLAIMED = {
+    "cost": dict(rtol=1e-13, atol=0),
+    "task_cost": dict(rtol=1e-13, atol=0),
+}
+
+
 def _assert_same(out: TensorDict, ref: TensorDict) -> None:
-    """Equal up to float round-off (the batched kernels see other batch sizes), and the same
-    iteration counts and convergence flags exactly."""
+    """Equal up to the README's round-off (``CLAIMED``), and the same iteration counts and
+    convergence flags exactly."""
     assert set(out.keys()) == set(ref.keys()) and out.batch_size == ref.batch_size
     for key in ref.keys():
         a, b = out.get(key), ref.get(key)
         assert a.dtype == b.dtype and a.shape == b.shape, key
         if a.is_floating_point():
-            torch.testing.assert_close(a, b, rtol=1e-8, atol=1e-8, msg=key)
+            assert a.dtype == torch.float64, key
+            tol = CLAIMED.get(key, dict(rtol=1e-10, atol=1e-10))
+            torch.testing.assert_close(a, b, **tol, msg=key)
         else:
             assert torch.equal(a, b), key
+
+
+def _assert_equal_to_shares(out: TensorDict, solve, n: int, num_workers: int) -> None:
+    """Bit for bit the in-process solves of the same contiguous shares (the same batch sizes
+    as the workers': nothing is left to round differently)."""
+    parts = [solve(share) for share in contiguous_shares(n, num_workers)]
+    ref = torch.cat(parts)
+    assert set(out.keys()) == set(ref.keys()) and len(parts) == min(n, num_workers)
+    for key in ref.keys():
+        assert torch.equal(out.get(key), ref.get(key)), key
 
 
 def test_contiguous_shares_cover_the_batch_in_order():
@@ -67,6 +89,7 @@ def test_sharded_solve_equals_in_process_solve(kuka3, ray_session):
     assert int(ref["iterations"].max()) > 1  # a real optimization, not the warm start
     out = ShardedSolver(ddp, num_workers=3).solve(x0, x_goal=goal)
     _assert_same(out, ref)
+    _assert_equal_to_shares(out, lambda s: ddp.solve(x0[s], x_goal=goal[s]), N, 3)
 
 
 def test_warm_starts_and_admm_targets_travel_with_their_problems(kuka3, ray_session):
@@ -90,6 +113,9 @@ def test_warm_starts_and_admm_targets_travel_with_their_problems(kuka3, ray_sess
     ref = ddp.solve(x0, u_init=u_init, targets=targets, x_goal=goal)
     out = ShardedSolver(ddp, num_workers=3).solve(x0, u_init=u_init, targets=targets, x_goal=goal)
     _assert_same(out, ref)
+    _assert_equal_to_shares(
+        out, lambda s: ddp.solve(x0[s], u_init=u_init[s], targets=targets[s], x_goal=goal[s]), N, 3
+    )
     # the residual terms were really there: the objective differs from the task cost
     assert bool((ref["cost"] > ref["task_cost"]).all())
 
@@ -161,6 +187,10 @@ def test_fddp_initial_states_travel_with_their_problems(kuka3, ray_session):
     assert sharded.multiple_shooting
     out = sharded.solve(x0, u_init=first["action"], x_goal=goal, x_init=x_init)
     _assert_same(out, ref)
+    U = first["action"]
+    _assert_equal_to_shares(
+        out, lambda s: ddp.solve(x0[s], u_init=U[s], x_goal=goal[s], x_init=x_init[s]), N, 3
+    )
 
 
 def test_one_share_passes_x_init_through_without_ray(kuka3):
