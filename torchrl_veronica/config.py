@@ -273,9 +273,19 @@ ADMM_SELECT = ("q_bc", "last", "validation")
 class PolicyConfig:
     """Network passed to ``make_policy`` (Appendix C: 2x8 cart-pole, 2x64 KUKA-3).
 
-    ``normalize``: standardize observations and actions inside the policy with the mean and
-    std of the first demonstrations (saved with the policy); the smoothness losses then measure
-    ε and σ in the standardized observation units.
+    Attributes:
+        kind: ``"mlp"`` (:class:`~torchrl_veronica.modules.MLP`) or ``"residual_mlp"`` (the
+            paper's 7-DOF KUKA network, :class:`~torchrl_veronica.modules.ResidualMLP`: its
+            first and last hidden sizes equal, for the skip connection).
+        hidden: the hidden layer widths.
+        activation: the hidden layers' activation
+            (``torchrl_veronica.modules.activations.ACTIVATIONS``).
+        bound_actions: squash the output smoothly into the task's torque limits
+            (``c + h·tanh(z)``); off: a linear output, the paper's setting (the simulator
+            clips the torques).
+        normalize: standardize observations and actions inside the policy with the mean and
+            std of the first demonstrations (saved with the policy); the smoothness losses then
+            measure ε and σ in the standardized observation units.
     """
 
     kind: str = "mlp"
@@ -322,7 +332,22 @@ ACTION_UNITS = ("raw", "standardized")
 
 @dataclass
 class LearnerConfig:
-    """One policy update (eq. admm_pl): AdamW, clipping, epochs, model averaging."""
+    """One policy update (eq. admm_pl): AdamW, clipping, epochs, model averaging.
+
+    Attributes:
+        epochs: passes over the demonstrations per policy update.
+        batch_size: minibatch size.
+        lr, weight_decay: AdamW's learning rate and weight decay.
+        grad_clip: the largest gradient norm (``null``: no clipping).
+        averaging_fraction: the fraction of the final epochs whose weights are averaged into
+            the policy the update returns (0: the last epoch's weights).
+        logger: where the training curves go (``RUN/logs/<variant>/``, TorchRL's loggers):
+            ``"csv"``, ``"tensorboard"``, ``"wandb"`` (offline, no account) or ``"none"``.
+        storage: where the demonstrations' replay buffer lives: ``"memory"``
+            (``LazyTensorStorage``, on the device) or ``"disk"`` (``LazyMemmapStorage`` in a
+            temporary folder, for demonstrations larger than memory).
+        progress: progress bars (tqdm) while training.
+    """
 
     epochs: int = 300
     batch_size: int = 256
@@ -347,7 +372,8 @@ class PpoConfig:
         frames_per_batch: a multiple of ``num_envs × task horizon``; ``null``: one episode per
             environment per batch.
         minibatch_size, epochs: Adam steps per batch (``epochs`` passes over shuffled
-            minibatches); lr, max_grad_norm: Adam and gradient clipping.
+            minibatches).
+        lr, max_grad_norm: Adam's learning rate and the gradient-norm clip.
         clip_epsilon, entropy_coef, critic_coef, loss_critic_type: ``ClipPPOLoss``.
         gamma, gae_lambda: ``GAE``.
         init_std: initial (state-independent) pre-tanh std of the ``TanhNormal`` actor.
@@ -444,12 +470,16 @@ EVALUATION_SPLITS = ("test", "validation")
 class RecipeConfig:
     """A full recipe: everything ``run_recipe`` needs.
 
-    ``seeds``: when non-empty, one full training + evaluation per seed (``RUN/seed<k>/``, each
-    with ``seed = k``) and a report across seeds (mean ± sample std); ``seed`` is then unused.
-
-    ``device``: where the teacher (box-DDP), the policy update and the primal PL update run:
-    ``cpu`` (default), ``cuda``, ``cuda:<k>`` or ``auto`` (``cuda`` when torch sees a GPU);
-    the evaluation stays in PyBullet on the CPU.
+    Attributes:
+        seed: the run's base seed; every random stream (training starts, policy
+            initialisation, minibatches, perturbations) is derived from it.
+        seeds: when non-empty, one full training + evaluation per seed (``RUN/seed<k>/``, each
+            with ``seed = k``) and a report across seeds (mean ± sample std); ``seed`` is then
+            unused.
+        task, teacher, admm, policy, loss, learner, ppo, evaluation: the sections.
+        device: where the teacher (box-DDP), the policy update and the primal PL update run:
+            ``cpu`` (default), ``cuda``, ``cuda:<k>`` or ``auto`` (``cuda`` when torch sees a
+            GPU); the evaluation stays in PyBullet on the CPU.
     """
 
     seed: int = 0
