@@ -21,6 +21,7 @@ from tensordict import TensorDict
 from .. import keys
 from .._utils import check_choice, check_nonnegative, check_positive
 from .box_qp import box_qp
+from .ddp_iterate import DDPDirection, DDPIterate, DDPProblems, DDPStep, rows
 from .dynamics_contract import check_dynamics, linearize
 from .quadratic_cost import QuadraticCost
 
@@ -406,45 +407,42 @@ class BoxDDP:
             ``multiple_shooting``, also ``gap [B]``: the largest remaining defect
             ``|f̄|_∞`` (0 once a full step was taken; a problem that stops with gaps returns
             its gapped states).
+
+        The iteration is Crocoddyl's ``SolverDDP::solve`` split the same way, each step batched
+        over the problems it concerns: :class:`DDPProblems` (the checked inputs),
+        :meth:`_active_problems`, :meth:`_compute_direction` (linearization and
+        :meth:`_backward`), :meth:`_stopping_criteria`, :meth:`_forward_pass` (the line search
+        of ``tryStep``) and :meth:`_accept_step`.
         """
-        dyn = self.dynamics
-        nx, nu, T = dyn.state_dim, dyn.control_dim, self.horizon
-        x0 = torch.as_tensor(x0)
-        if x0.ndim != 2 or x0.shape[-1] != nx:
-            raise ValueError(f"x0 must have shape [B, {nx}], got {tuple(x0.shape)}")
-        x0 = x0.to(dtype=self.dtype, device=self.device)
-        B = x0.shape[0]
-        x_ref = u_ref = None
-        if targets is not None:
-            for key, shape in (
-                (keys.STATE_PL, (B, T + 1, nx)),
-                (keys.DUAL_STATE, (B, T + 1, nx)),
-                (keys.ACTION_PL, (B, T, nu)),
-                (keys.DUAL_ACTION, (B, T, nu)),
-            ):
-                if key not in targets.keys():
-                    raise KeyError(f"targets is missing key {key!r}")
-                if tuple(targets[key].shape) != shape:
-                    raise ValueError(
-                        f"targets[{key!r}] must have shape {shape}, got {tuple(targets[key].shape)}"
-                    )
-            x_ref = (targets[keys.STATE_PL] - targets[keys.DUAL_STATE]).to(x0)
-            u_ref = (targets[keys.ACTION_PL] - targets[keys.DUAL_ACTION]).to(x0)
-        goal = None
-        if x_goal is not None:
-            goal = torch.as_tensor(x_goal).to(x0)
-            if goal.shape not in ((nx,), (B, nx)):
-                raise ValueError(
-                    f"x_goal must have shape [{nx}] or [{B}, {nx}], got {tuple(goal.shape)}"
-                )
-        elif self.cost.x_goal is not None:
-            goal = self.cost.x_goal.to(x0)
-            if goal.ndim == 2 and goal.shape[0] != B:
-                raise ValueError(f"cost.x_goal has {goal.shape[0]} problems, x0 has {B}")
-        if goal is not None and goal.ndim == 1:
-            goal = goal.expand(B, nx)
+        problems = DDPProblems.from_inputs(
+            x0, targets, x_goal, self.cost.x_goal, state_dim=self.dynamics.state_dim,
+            control_dim=self.dynamics.control_dim, horizon=self.horizon, dtype=self.dtype,
+            device=self.device,
+        )  # fmt: skip
+        it = self._initial_iterate(problems, u_init, x_init)
+        while True:
+            idx = self._active_problems(it)
+            if idx.numel() == 0:
+                break
+            it.iterations[idx] += 1
+            direction = self._compute_direction(problems, it, idx)
+            conv_now = self._stopping_criteria(it, idx, direction)
+            step = self._forward_pass(problems, it, idx, direction, direction.ok & ~conv_now)
+            self._accept_step(it, idx, direction, step, conv_now)
+        return self._result(problems, it)
+
+    # ------------------------------------------------------------------ solve steps
+    def _total(self, problems: DDPProblems, X, U, idx) -> torch.Tensor:
+        """The objective of eq. admm_to of problems ``idx`` at ``(X, U)``."""
+        goal, x_ref, u_ref = problems.select(idx)
+        return self.cost.total(X, U, goal, x_ref, u_ref, self.rho_x, self.rho_u)
+
+    def _initial_iterate(self, problems: DDPProblems, u_init, x_init) -> DDPIterate:
+        """The starting point: warm-start controls, their rollout (or ``x_init`` and its gaps)."""
+        dyn, x0 = self.dynamics, problems.x0
+        nx, nu, T, B = dyn.state_dim, dyn.control_dim, self.horizon, x0.shape[0]
         if u_init is None and self.warm_start is not None:
-            u_init = self.warm_start(x0, goal)
+            u_init = self.warm_start(x0, problems.goal)
         if u_init is None:
             U = torch.zeros(B, T, nu, dtype=self.dtype, device=self.device)
         else:
@@ -452,10 +450,6 @@ class BoxDDP:
             if u_init.shape != (B, T, nu):
                 raise ValueError(f"u_init must have shape {(B, T, nu)}, got {tuple(u_init.shape)}")
             U = self._clamp(u_init.to(x0))
-
-        def sub(t, idx):
-            return None if t is None else t[idx]
-
         gaps = None
         if x_init is not None:
             if not self.multiple_shooting:
@@ -476,151 +470,174 @@ class BoxDDP:
             X = self.rollout(x0, U)
             if self.multiple_shooting:
                 gaps = torch.zeros_like(X)
-
-        def total(Xs, Us, idx):
-            return self.cost.total(
-                Xs, Us, sub(goal, idx), sub(x_ref, idx), sub(u_ref, idx), self.rho_x, self.rho_u
-            )
-
-        all_idx = torch.arange(B, device=self.device)
-        lin_dyn = self._linearization_dynamics()
-        lin_dt = self.dtype if lin_dyn is dyn else self.backward_dtype
-        J = total(X, U, all_idx)
-        mu = torch.full((B,), self.mu_init, dtype=self.dtype, device=self.device)
-        k = torch.zeros_like(U)
-        K = torch.zeros(B, T, nu, nx, dtype=self.dtype, device=self.device)
+        J = self._total(problems, X, U, torch.arange(B, device=self.device))
         active = torch.isfinite(J)
         if gaps is not None:
             active &= torch.isfinite(gaps).flatten(1).all(-1)
-        # Crocoddyl's is_feasible: FDDP problems become feasible at their first full step.
-        feasible = torch.full((B,), gaps is None, dtype=torch.bool, device=self.device)
-        boxed = torch.full((B,), self.box_gains == "always", dtype=torch.bool, device=self.device)
-        converged = torch.zeros(B, dtype=torch.bool, device=self.device)
-        iterations = torch.zeros(B, dtype=torch.long, device=self.device)
-        while True:
-            # every unfinished problem below max_iterations, or the first max_batch of them
-            idx = (active & (iterations < self.max_iterations)).nonzero().squeeze(-1)
-            if self.max_batch is not None:
-                idx = idx[: self.max_batch]
-            if idx.numel() == 0:
-                break
-            iterations[idx] += 1
-            Xa, Ua, Ja, mua = X[idx], U[idx], J[idx], mu[idx]
-            with torch.enable_grad():
-                fx, fu = linearize(lin_dyn, Xa[:, :-1].to(lin_dt), Ua.to(lin_dt))
-            fx, fu = fx.detach(), fu.detach()
-            ga, xra, ura = sub(goal, idx), sub(x_ref, idx), sub(u_ref, idx)
-            boxa, feas_a, gapa = boxed[idx], feasible[idx], sub(gaps, idx)
-            ka, Ka, dV1, dV2, ok, gt = self._backward(
-                fx, fu, Xa, Ua, ga, xra, ura, mua, k[idx], boxa, gapa
-            )
-            # Retry failed backward passes with more regularization (only those problems).
-            retry = (~ok).nonzero().squeeze(-1)
-            while retry.numel() > 0:
-                mua[retry] = torch.clamp(mua[retry] * self.mu_factor, min=self.mu_min)
-                retry = retry[mua[retry] <= self.mu_max]
-                if retry.numel() == 0:
-                    break
-                r = self._backward(
-                    fx[retry], fu[retry], Xa[retry], Ua[retry], sub(ga, retry), sub(xra, retry),
-                    sub(ura, retry), mua[retry], ka[retry], boxa[retry], sub(gapa, retry),
-                )  # fmt: skip
-                ka[retry], Ka[retry], dV1[retry], dV2[retry], ok[retry] = r[:5]
-                if gt is not None:
-                    for mine, new in zip(gt, r[5], strict=True):
-                        mine[retry] = new
-                retry = retry[~r[4]]
-            scale = 1.0 + Ja.abs()
-            expected_full = -(dV1 + dV2)
-            conv_now = ok & feas_a & (expected_full < self.tolerance * scale)
-            # Forward pass with per-problem backtracking line search.
-            accepted = torch.zeros_like(ok)
-            step = torch.zeros_like(Ja)
-            Xn, Un, Jn = Xa.clone(), Ua.clone(), Ja.clone()
-            pending = ok & ~conv_now
-            # Backtracking in groups of step sizes: the largest α alone first (usually
-            # accepted), then groups that are each one batched rollout of about
-            # _ONE_SHOT_ROLLOUTS trajectories (one α at a time for large batches, where compute
-            # dominates; all the remaining ones at once for small batches, where per-call
-            # overhead dominates).
-            remaining = list(self.line_search)
-            while remaining:
-                p = pending.nonzero().squeeze(-1)
-                if p.numel() == 0:
-                    break
-                first_try = len(remaining) == len(self.line_search)
-                size = 1 if first_try else max(1, _ONE_SHOT_ROLLOUTS // p.numel())
-                group, remaining = remaining[:size], remaining[size:]
-                alphas = torch.tensor(group, dtype=self.dtype, device=self.device)
-                Xt, Ut = self._closed_loop(
-                    x0[idx[p]], Xa[p], Ua[p], ka[p], Ka[p], alphas, sub(gapa, p)
-                )
-                A, b = len(group), p.numel()
-                Jt = total(Xt.flatten(0, 1), Ut.flatten(0, 1), idx[p].repeat(A)).view(A, b)
-                a = alphas.view(A, 1)
-                if gt is None:
-                    expected = -(a * dV1[p] + a * a * dV2[p])
-                    good = torch.isfinite(Jt) & ((Ja[p] - Jt) >= self.armijo * expected)
-                else:
-                    # FDDP's expected reduction α d₀ + ½α² d₁ (Crocoddyl's
-                    # SolverFDDP::expectedImprovement), with the gap terms of the backward
-                    # pass and dv = Σ (V_xx f̄)·(x_try − x) of this rollout.
-                    gV, fVf, W = (g[p] for g in gt)
-                    dv = (W.unsqueeze(0) * (Xt - Xa[p].unsqueeze(0))).sum((-1, -2))
-                    d0 = -dV1[p] - gV + dv
-                    d1 = -2.0 * dV2[p] + fVf - 2.0 * dv
-                    expected = a * d0 + 0.5 * a * a * d1
-                    dJ = Ja[p] - Jt
-                    # while gaps remain, a small cost increase that closes them is accepted
-                    good = torch.isfinite(Jt) & torch.where(
-                        expected >= 0,
-                        dJ >= self.armijo * expected,
-                        ~feas_a[p] & (dJ > 2.0 * expected),
-                    )
-                any_good = good.any(0)
-                first = torch.argmax(good.to(torch.uint8), 0)  # largest accepted step
-                sel = p[any_good]
-                cols = torch.arange(b, device=self.device)[any_good]
-                rows = first[any_good]
-                Xn[sel], Un[sel], Jn[sel] = Xt[rows, cols], Ut[rows, cols], Jt[rows, cols]
-                accepted[sel] = True
-                step[sel] = alphas[rows]
-                pending[sel] = False
-            # Regularization schedule and convergence, per problem.
-            dec = mua / self.mu_factor
-            big = accepted & (step >= self.step_decrease)
-            mua = torch.where(big, torch.where(dec < self.mu_min, 0.0, dec), mua)
-            failed = (~accepted & ~conv_now) | (accepted & (step <= self.step_increase))
-            mua = torch.where(failed, torch.clamp(mua * self.mu_factor, min=self.mu_min), mua)
-            small_step = accepted & feas_a & ((Ja - Jn) < self.tolerance * scale)
-            conv = conv_now | small_step
-            X[idx], U[idx], J[idx], mu[idx] = Xn, Un, Jn, mua
-            # Box-QP gains from the first full step on, or when the clamped step found nothing.
-            boxed[idx] = boxa | (accepted & (step >= 1.0)) | ~accepted
-            k[idx], K[idx] = ka, Ka
-            if gaps is not None:
-                full = accepted & (step >= 1.0)
-                gaps[idx] = torch.where(
-                    full.view(-1, 1, 1), 0.0, gapa * (1.0 - step).view(-1, 1, 1)
-                )
-                feasible[idx] = feas_a | full
-            converged[idx] = conv
-            active[idx] = ~conv & (mua <= self.mu_max)
+        flags = {"dtype": torch.bool, "device": self.device}
+        return DDPIterate(
+            X=X,
+            U=U,
+            J=J,
+            mu=torch.full((B,), self.mu_init, dtype=self.dtype, device=self.device),
+            k=torch.zeros_like(U),
+            K=torch.zeros(B, T, nu, nx, dtype=self.dtype, device=self.device),
+            gaps=gaps,
+            active=active,
+            # Crocoddyl's is_feasible: FDDP problems become feasible at their first full step.
+            feasible=torch.full((B,), gaps is None, **flags),
+            boxed=torch.full((B,), self.box_gains == "always", **flags),
+            converged=torch.zeros(B, **flags),
+            iterations=torch.zeros(B, dtype=torch.long, device=self.device),
+        )
 
-        task_cost = self.cost.total(X, U, goal)
-        extra = {} if gaps is None else {"gap": gaps.abs().flatten(1).amax(-1)}
+    def _active_problems(self, it: DDPIterate) -> torch.Tensor:
+        """Indices of the problems that take this iteration: every unfinished one below
+        ``max_iterations``, or the first ``max_batch`` of them."""
+        idx = (it.active & (it.iterations < self.max_iterations)).nonzero().squeeze(-1)
+        return idx if self.max_batch is None else idx[: self.max_batch]
+
+    def _compute_direction(self, problems: DDPProblems, it: DDPIterate, idx) -> DDPDirection:
+        """Linearize problems ``idx`` along their nominal trajectory and run the backward pass,
+        retrying failed ones with more regularization (Crocoddyl's ``computeDirection``)."""
+        Xa, Ua, mua = it.X[idx], it.U[idx], it.mu[idx]
+        lin_dyn = self._linearization_dynamics()
+        lin_dt = self.dtype if lin_dyn is self.dynamics else self.backward_dtype
+        with torch.enable_grad():
+            fx, fu = linearize(lin_dyn, Xa[:, :-1].to(lin_dt), Ua.to(lin_dt))
+        fx, fu = fx.detach(), fu.detach()
+        ga, xra, ura = problems.select(idx)
+        boxa, gapa = it.boxed[idx], rows(it.gaps, idx)
+        ka, Ka, dV1, dV2, ok, gt = self._backward(
+            fx, fu, Xa, Ua, ga, xra, ura, mua, it.k[idx], boxa, gapa
+        )
+        retry = (~ok).nonzero().squeeze(-1)
+        while retry.numel() > 0:
+            mua[retry] = torch.clamp(mua[retry] * self.mu_factor, min=self.mu_min)
+            retry = retry[mua[retry] <= self.mu_max]
+            if retry.numel() == 0:
+                break
+            r = self._backward(
+                fx[retry], fu[retry], Xa[retry], Ua[retry], rows(ga, retry), rows(xra, retry),
+                rows(ura, retry), mua[retry], ka[retry], boxa[retry], rows(gapa, retry),
+            )  # fmt: skip
+            ka[retry], Ka[retry], dV1[retry], dV2[retry], ok[retry] = r[:5]
+            if gt is not None:
+                for mine, new in zip(gt, r[5], strict=True):
+                    mine[retry] = new
+            retry = retry[~r[4]]
+        return DDPDirection(ka, Ka, dV1, dV2, ok, gt, mua)
+
+    def _stopping_criteria(self, it: DDPIterate, idx, d: DDPDirection) -> torch.Tensor:
+        """Problems ``idx`` converged before stepping: a feasible direction whose expected
+        reduction ``−(ΔV₁ + ΔV₂)`` is below ``tolerance · (1 + |J|)``."""
+        scale = 1.0 + it.J[idx].abs()
+        return d.ok & it.feasible[idx] & (-(d.dV1 + d.dV2) < self.tolerance * scale)
+
+    def _forward_pass(
+        self, problems: DDPProblems, it: DDPIterate, idx, d: DDPDirection, pending
+    ) -> DDPStep:
+        """Per-problem backtracking line search along ``d`` (Crocoddyl's ``tryStep`` loop).
+
+        Step sizes in groups: the largest ``α`` alone first (usually accepted), then groups
+        that are each one batched rollout of about ``_ONE_SHOT_ROLLOUTS`` trajectories (one
+        ``α`` at a time for large batches, where compute dominates; all the remaining ones at
+        once for small batches, where per-call overhead dominates). The largest accepted
+        ``α`` of each problem is taken.
+        """
+        Xa, Ua, Ja = it.X[idx], it.U[idx], it.J[idx]
+        feas_a, gapa = it.feasible[idx], rows(it.gaps, idx)
+        accepted = torch.zeros_like(d.ok)
+        alpha = torch.zeros_like(Ja)
+        Xn, Un, Jn = Xa.clone(), Ua.clone(), Ja.clone()
+        pending = pending.clone()
+        remaining = list(self.line_search)
+        while remaining:
+            p = pending.nonzero().squeeze(-1)
+            if p.numel() == 0:
+                break
+            first_try = len(remaining) == len(self.line_search)
+            size = 1 if first_try else max(1, _ONE_SHOT_ROLLOUTS // p.numel())
+            group, remaining = remaining[:size], remaining[size:]
+            alphas = torch.tensor(group, dtype=self.dtype, device=self.device)
+            Xt, Ut = self._closed_loop(
+                problems.x0[idx[p]], Xa[p], Ua[p], d.k[p], d.K[p], alphas, rows(gapa, p)
+            )
+            A, b = len(group), p.numel()
+            Jt = self._total(problems, Xt.flatten(0, 1), Ut.flatten(0, 1), idx[p].repeat(A))
+            Jt = Jt.view(A, b)
+            good = self._sufficient_decrease(Ja[p], Jt, alphas.view(A, 1), d, p, Xt, Xa[p], feas_a)
+            any_good = good.any(0)
+            first = torch.argmax(good.to(torch.uint8), 0)  # largest accepted step
+            sel = p[any_good]
+            cols = torch.arange(b, device=self.device)[any_good]
+            best = first[any_good]
+            Xn[sel], Un[sel], Jn[sel] = Xt[best, cols], Ut[best, cols], Jt[best, cols]
+            accepted[sel] = True
+            alpha[sel] = alphas[best]
+            pending[sel] = False
+        return DDPStep(Xn, Un, Jn, accepted, alpha)
+
+    def _sufficient_decrease(self, J, Jt, a, d: DDPDirection, p, Xt, Xa, feas_a) -> torch.Tensor:
+        """Armijo test ``[A, b]`` of the trial costs ``Jt`` against the expected reduction."""
+        if d.gap_terms is None:
+            expected = -(a * d.dV1[p] + a * a * d.dV2[p])
+            return torch.isfinite(Jt) & ((J - Jt) >= self.armijo * expected)
+        # FDDP's expected reduction α d₀ + ½α² d₁ (Crocoddyl's SolverFDDP::expectedImprovement),
+        # with the gap terms of the backward pass and dv = Σ (V_xx f̄)·(x_try − x) of this rollout.
+        gV, fVf, W = (g[p] for g in d.gap_terms)
+        dv = (W.unsqueeze(0) * (Xt - Xa.unsqueeze(0))).sum((-1, -2))
+        d0 = -d.dV1[p] - gV + dv
+        d1 = -2.0 * d.dV2[p] + fVf - 2.0 * dv
+        expected = a * d0 + 0.5 * a * a * d1
+        dJ = J - Jt
+        # while gaps remain, a small cost increase that closes them is accepted
+        return torch.isfinite(Jt) & torch.where(
+            expected >= 0, dJ >= self.armijo * expected, ~feas_a[p] & (dJ > 2.0 * expected)
+        )
+
+    def _accept_step(self, it: DDPIterate, idx, d: DDPDirection, s: DDPStep, conv_now) -> None:
+        """Write the step of problems ``idx`` into ``it``: the regularization schedule,
+        convergence, box-QP gains and (FDDP) the remaining gaps."""
+        Ja, feas_a = it.J[idx], it.feasible[idx]
+        mua = d.mu
+        dec = mua / self.mu_factor
+        big = s.accepted & (s.alpha >= self.step_decrease)
+        mua = torch.where(big, torch.where(dec < self.mu_min, 0.0, dec), mua)
+        failed = (~s.accepted & ~conv_now) | (s.accepted & (s.alpha <= self.step_increase))
+        mua = torch.where(failed, torch.clamp(mua * self.mu_factor, min=self.mu_min), mua)
+        small_step = s.accepted & feas_a & ((Ja - s.J) < self.tolerance * (1.0 + Ja.abs()))
+        conv = conv_now | small_step
+        it.X[idx], it.U[idx], it.J[idx], it.mu[idx] = s.X, s.U, s.J, mua
+        # Box-QP gains from the first full step on, or when the clamped step found nothing.
+        full = s.accepted & (s.alpha >= 1.0)
+        it.boxed[idx] = it.boxed[idx] | full | ~s.accepted
+        it.k[idx], it.K[idx] = d.k, d.K
+        if it.gaps is not None:
+            gapa = it.gaps[idx]
+            it.gaps[idx] = torch.where(
+                full.view(-1, 1, 1), 0.0, gapa * (1.0 - s.alpha).view(-1, 1, 1)
+            )
+            it.feasible[idx] = feas_a | full
+        it.converged[idx] = conv
+        it.active[idx] = ~conv & (mua <= self.mu_max)
+
+    def _result(self, problems: DDPProblems, it: DDPIterate) -> TensorDict:
+        """The solutions as a TensorDict[B] (see :meth:`solve`)."""
+        task_cost = self.cost.total(it.X, it.U, problems.goal)
+        extra = {} if it.gaps is None else {"gap": it.gaps.abs().flatten(1).amax(-1)}
         return TensorDict(
             {
                 **extra,
-                keys.STATE: X,
-                keys.ACTION: U,
-                keys.FEEDBACK_GAIN: K,
-                keys.FEEDFORWARD: k,
-                keys.COST: J,
+                keys.STATE: it.X,
+                keys.ACTION: it.U,
+                keys.FEEDBACK_GAIN: it.K,
+                keys.FEEDFORWARD: it.k,
+                keys.COST: it.J,
                 "task_cost": task_cost,
-                keys.CONVERGED: converged,
-                keys.ITERATIONS: iterations,
+                keys.CONVERGED: it.converged,
+                keys.ITERATIONS: it.iterations,
             },
-            batch_size=[B],
+            batch_size=[it.X.shape[0]],
             device=self.device,
         )
