@@ -1,5 +1,7 @@
 """DemonstrationBuffer: epochs cover every sample once, exact round-trips, atomic writes, schema."""
 
+from pathlib import Path
+
 import pytest
 import torch
 from tensordict import TensorDict
@@ -140,3 +142,41 @@ def test_schema_errors_name_the_key():
         DemonstrationBuffer(storage="cloud")
     with pytest.raises(ValueError, match="no demonstration buffer"):
         DemonstrationBuffer.loads("/nonexistent/demos")
+
+
+class _Payload:
+    """Unpickling this writes a file: the code a crafted ``prefetch.pkl`` would run."""
+
+    def __init__(self, target):
+        self.target = str(target)
+
+    def __reduce__(self):
+        return (Path(self.target).write_text, ("pwned",))
+
+
+@pytest.mark.parametrize("storage", ["memory", "disk"])
+def test_loads_runs_no_pickle_from_the_folder(storage, tmp_path):
+    """torchrl's dump holds pickles (``prefetch.pkl``); loading a shared folder must not run them."""
+    import pickle
+
+    buf = DemonstrationBuffer(storage=storage, path=tmp_path / "scratch", batch_size=6)
+    buf.extend(_demos())
+    folder = buf.dumps(tmp_path / "demos")
+    pickles = list(folder.rglob("*.pkl"))
+    assert pickles, "torchrl's dump layout changed: no pickle to plant"
+    target = tmp_path / "executed"
+    for p in pickles:
+        p.write_bytes(pickle.dumps(_Payload(target)))
+    back = DemonstrationBuffer.loads(folder)
+    assert not target.exists()
+    assert torch.equal(back.as_tensordict()["action"], buf.as_tensordict()["action"])
+
+
+def test_truncated_storage_file_is_named(tmp_path):
+    buf = DemonstrationBuffer(batch_size=6)
+    buf.extend(_demos())
+    folder = buf.dumps(tmp_path / "demos")
+    file = folder / "replay_buffer" / "storage" / "action.memmap"
+    file.write_bytes(file.read_bytes()[:-4])
+    with pytest.raises(ValueError, match=r"action\.memmap.*truncated"):
+        DemonstrationBuffer.loads(folder)

@@ -4,6 +4,8 @@ A torchrl ``TensorDictReplayBuffer`` on ``LazyTensorStorage`` (memory) or ``Lazy
 (disk) with ``SamplerWithoutReplacement`` so one :meth:`DemonstrationBuffer.epoch` visits every
 stored sample exactly once. :meth:`dumps` writes atomically: into a temporary sibling folder that
 is renamed onto ``path`` only when complete, so an interrupted write leaves the previous copy.
+:meth:`loads` reads back only JSON metadata and raw memory-mapped tensors, never a pickle (a
+dumped buffer is part of a run folder, which people share).
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import torch
-from tensordict import TensorDictBase
+from tensordict import MemoryMappedTensor, TensorDict, TensorDictBase
 from torchrl.data import (
     LazyMemmapStorage,
     LazyTensorStorage,
@@ -308,7 +310,7 @@ class DemonstrationBuffer:
         if meta["length"]:
             buf._allocated = int(meta["allocated"])
             buf._rb = buf._make_buffer(buf._allocated)
-            buf._rb.loads(path / _RB)
+            buf._rb.extend(_read_storage(path / _RB / "storage", int(meta["length"])))
             buf._dims = {k: int(v) for k, v in meta["dims"].items()}
             buf._dtypes = {k: getattr(torch, v) for k, v in meta["dtypes"].items()}
             one = buf._rb.storage.get(torch.zeros(1, dtype=torch.long)).exclude("index")
@@ -317,3 +319,40 @@ class DemonstrationBuffer:
                 for t in one.values(include_nested=True, leaves_only=True)
             )
         return buf
+
+
+def _read_storage(folder: Path, length: int) -> TensorDict:
+    """The first ``length`` samples of torchrl's dumped storage ``folder``.
+
+    Read as its ``meta.json`` and one raw memory map per key, not with torchrl's
+    ``ReplayBuffer.loads``, which unpickles ``prefetch.pkl`` and so could run code from a shared
+    run folder. The sampler and writer state are not read: :meth:`DemonstrationBuffer.epoch`
+    starts each epoch from a fresh permutation and writing continues after the last sample.
+    """
+    try:
+        meta = json.loads((folder / "meta.json").read_text())
+    except (OSError, ValueError) as err:
+        raise ValueError(f"unreadable demonstration storage {str(folder)!r}: {err}") from err
+    out = {}
+    for key, entry in meta.items():
+        if not isinstance(entry, dict) or key == "index":
+            continue  # the tensordict's own shape/device/type fields; torchrl's index
+        dtype = getattr(torch, str(entry.get("dtype", "")).removeprefix("torch."), None)
+        shape = entry.get("shape")
+        if not isinstance(dtype, torch.dtype) or not isinstance(shape, list):
+            raise ValueError(
+                f"demonstration storage {str(folder)!r}: key {key!r} has dtype "
+                f"{entry.get('dtype')!r} and shape {shape!r}, expected a torch dtype and a list"
+            )
+        file = folder / f"{key}.memmap"
+        expected = torch.Size(shape).numel() * torch.empty((), dtype=dtype).element_size()
+        size = file.stat().st_size if file.is_file() else -1
+        if size != expected or not shape or shape[0] < length:
+            raise ValueError(
+                f"demonstration storage file {str(file)!r} holds {size} bytes for shape {shape} "
+                f"of {dtype} ({expected} expected, at least {length} rows): the folder is "
+                "truncated or from another buffer; delete it and rerun the stage that wrote it"
+            )
+        mm = MemoryMappedTensor.from_filename(file, dtype=dtype, shape=torch.Size(shape))
+        out[key] = mm[:length].clone()
+    return TensorDict(out, batch_size=[length])
