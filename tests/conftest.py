@@ -2,6 +2,7 @@ import os
 
 import pytest
 import torch
+from tiny_recipe import TINY_RUN
 
 # One intra-op thread, here and in the subprocesses the tests start: the tests' batches are
 # small, and on a loaded 2-core machine two spinning threads per process cost more than they
@@ -33,24 +34,6 @@ def ray_session():
     yield ray
     if started:
         ray.shutdown()
-
-
-#: A finished run of two variants in seconds, evaluated under the four conditions: shared by
-#: the tests that read a run folder (tests/test_pipeline.py's reference run among them).
-TINY_RUN = [
-    "task.options={horizon: 15}",
-    "task.num_initial_conditions=4",
-    "teacher.max_iterations=2",
-    "teacher.drop_unconverged=false",
-    "loss.variants=[none, stackelberg]",
-    "learner.epochs=4",
-    "learner.batch_size=16",
-    "learner.progress=false",
-    "admm.max_iterations=2",
-    "admm.patience=5",
-    "evaluation.num_initial_conditions=4",
-    "evaluation.conditions=[undisturbed, sensor_noise, transition_noise, model_mismatch]",
-]
 
 
 @pytest.fixture(scope="session")

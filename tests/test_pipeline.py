@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 import torch
-from conftest import TINY_RUN
+from tiny_recipe import TINY_RUN
 
 from torchrl_veronica.learner import KILL_AFTER_BATCHES_ENV
 from torchrl_veronica.pipeline import run_recipe
