@@ -47,10 +47,17 @@ def test_cartpole_heuristic_warm_start():
     for t in range(task.horizon):
         x = task.dynamics.step(x, u[:, t])
     assert (torch.cos(x[:, 1]) > 0.9).float().mean() >= 0.9, x
-    init4 = init[:4]
+    # two of the starts whose rollout of the heuristic alone ends 13 and 57 cm from upright
+    # (DDP: 11 and 60 iterations; the first start takes 119, the 64 of the slow test above more)
+    init4 = init[2:4]
+    warm = task.initial_actions(init4["state"])
+    x = init4["state"]
+    for t in range(task.horizon):
+        x = task.dynamics.step(x, warm[:, t])
+    assert (task.task_error(x, init4["goal"]) > 0.1).all()  # the heuristic alone is not enough
     ddp = BoxDDP(
         task.dynamics, QuadraticCost(task.Q, task.R, task.Qf), task.horizon,
-        max_iterations=150, tolerance=1e-5, mu_init=1e-2, regularization="control",
+        max_iterations=100, tolerance=1e-5, mu_init=1e-2, regularization="control",
         warm_start=task.initial_actions,
     )  # fmt: skip
     out = ddp.solve(init4["state"], x_goal=task.goal_state(init4["goal"]))
