@@ -119,6 +119,7 @@ def wandb_offline_check(tmp_path) -> None:
         assert rows == [(e, pytest.approx(h[key], rel=1e-12)) for e, h in enumerate(history)]
 
 
+@pytest.mark.slow  # a fresh interpreter importing wandb and its service: CI
 def test_wandb_offline_run_holds_the_logged_keys(tmp_path):
     """Offline (no account, nothing sent). Run in a fresh interpreter: wandb keeps
     process-global state (its service, the active run, ``WANDB_MODE``), and inside the full

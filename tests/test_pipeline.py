@@ -202,15 +202,17 @@ def test_default_run_dir_is_fresh_and_resume_picks_the_latest(tmp_path, monkeypa
 def test_seeds_relabel_and_unconverged_counts(tmp_path):
     """`seeds` runs each seed in its own folder and reports mean ± std across them; DAgger
     relabelling (warm-started from the demonstrations) adds demonstrations; unconverged DDP
-    solutions are left out and counted."""
-    over = [o for o in TINY if not o.startswith("teacher.")] + ["teacher.max_iterations=5"]
+    solutions are left out and counted. One variant (the aggregation is per variant)."""
+    over = [o for o in TINY if not o.startswith(("teacher.", "loss.variants"))]
+    over += ["teacher.max_iterations=5", "loss.variants=[none]"]
     over += ["evaluation.conditions=[undisturbed]", "seeds=[0, 1]", "admm.relabel_states=1"]
     over += ["admm.relabel_warm_start=demonstration"]
     run_dir = tmp_path / "seeds"
     report = run_recipe(RECIPE, run_dir=run_dir, overrides=over, progress=False)
     assert report["seeds"] == [0, 1]
     per = {s: json.loads((run_dir / f"seed{s}" / "report.json").read_text()) for s in (0, 1)}
-    for v in VARIANTS:
+    assert list(report["results"]["undisturbed"]) == ["none"]
+    for v in ("none",):
         vals = [per[s]["results"]["undisturbed"][v]["task_error"]["mean"] for s in (0, 1)]
         cell = report["results"]["undisturbed"][v]["task_error.mean"]
         assert cell["values"] == pytest.approx(vals)
