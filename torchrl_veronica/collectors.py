@@ -21,17 +21,36 @@ are seeded per condition (identical draws for every variant) from the evaluation
 from __future__ import annotations
 
 from collections.abc import Mapping
+from typing import Protocol
 
 import torch
 from tensordict import TensorDict
 
-from .config import CONDITIONS, EvaluationConfig, TeacherConfig
 from .evaluation.metrics import cumulative_cost, local_lipschitz, total_variation
 from .keys import ACTION, CONVERGED, FEEDBACK_GAIN, GOAL, OBSERVATION, REWARD, STATE
 from .learner import derive_seed
-from .teacher import make_solver
+from .teacher import SolverSettings, make_solver
+
+#: The disturbance conditions a policy is evaluated under (paper Section 4).
+CONDITIONS = ("undisturbed", "sensor_noise", "transition_noise", "model_mismatch")
+
+
+class EvaluationSettings(Protocol):
+    """The evaluation settings the rollouts read (``config.EvaluationConfig`` has them all)."""
+
+    conditions: tuple[str, ...]  # a subset of CONDITIONS
+    seed: int  # of the noise streams (per condition) and the starts
+    sensor_noise_zeta: float
+    transition_noise_zeta: float
+    mass_offset: float  # kg per link, for model_mismatch
+    mass_floor: float | None
+    plot_index: int  # the start whose traces are kept
+    # optional: baseline ("tracking" when absent, or "open_loop")
+
 
 __all__ = [
+    "CONDITIONS",
+    "EvaluationSettings",
     "OpenLoopPolicy",
     "TrackingPolicy",
     "evaluate_policies",
@@ -103,7 +122,7 @@ class TrackingPolicy(OpenLoopPolicy):
         return td
 
 
-def model_mismatch_masses(task, cfg: EvaluationConfig) -> dict[str, tuple[float, float]]:
+def model_mismatch_masses(task, cfg: EvaluationSettings) -> dict[str, tuple[float, float]]:
     """``{link: (URDF mass, simulated mass)}`` (kg) under the ``model_mismatch`` condition
     (``evaluation.mass_offset``, floored by ``evaluation.mass_floor`` when set:
     :func:`~torchrl_veronica.systems.offset_link_masses`); ``{}`` when the condition is not
@@ -128,7 +147,7 @@ def model_mismatch_masses(task, cfg: EvaluationConfig) -> dict[str, tuple[float,
         raise ValueError(f"task {task.name!r}, condition model_mismatch: {err}") from None
 
 
-def make_condition_env(task, num_envs: int, condition: str, cfg: EvaluationConfig, share=None):
+def make_condition_env(task, num_envs: int, condition: str, cfg: EvaluationSettings, share=None):
     """``BulletTaskEnv`` for ``condition`` (with its disturbance transform); ``share``: see
     :func:`evaluate_policies`."""
     from torchrl.envs import TransformedEnv
@@ -195,7 +214,9 @@ def rollout_metrics(task, traj: TensorDict) -> dict[str, torch.Tensor]:
     ``[B]``, plus ``states [B, T+1, nx]`` and ``actions [B, T, nu]``; for a task with an
     ``upright(state)`` test (the hopper) also ``upright [B]`` (1.0 where the final state is),
     and for one with a ``reached(state, goal)`` test also ``reached [B]`` (1.0 where the final
-    state succeeded: the hopper standing at its target). A task with a grasp flag
+    state succeeded: the hopper standing at its target), and for one with ``gait_metrics``
+    (the hopper) its ``flight_phases``, ``apex_height``, ``forward_distance`` and ``hopped``
+    ``[B]``. A task with a grasp flag
     (pick-and-place) adds ``grasp [B]`` (the flag) and ``wrist_torque_std [B]``: the standard
     deviation of the last joint's torque over the last :data:`TAIL_STEPS` steps (N m; 0 for a
     steady hold, large for chatter).
@@ -212,6 +233,8 @@ def rollout_metrics(task, traj: TensorDict) -> dict[str, torch.Tensor]:
         extra["upright"] = task.upright(final).double()
     if hasattr(task, "reached"):  # e.g. the hopper: standing at the target at the end?
         extra["reached"] = task.reached(final, goal.to(final)).double()
+    if hasattr(task, "gait_metrics"):  # the hopper: flight phases, apex, distance, hopped
+        extra.update(task.gait_metrics(states, goal))
     flag = getattr(getattr(task, "bullet", None), "flag_index", None)
     if flag is not None:  # pick-and-place: is the hold at the end steady, free and loaded?
         extra["grasp"] = states[:, 0, flag].double()
@@ -237,7 +260,7 @@ def _trace(task, m: dict, idx: int) -> dict:
     return trace
 
 
-def solve_baseline(task, initial: TensorDict, cfg: TeacherConfig) -> TensorDict:
+def solve_baseline(task, initial: TensorDict, cfg: SolverSettings) -> TensorDict:
     """Box-DDP (no ADMM terms) from ``initial`` → TensorDict[B] (``state``, ``action``, ...)."""
     solver = make_solver(task, cfg)
     return solver.solve(initial.get(STATE), x_goal=task.goal_state(initial.get(GOAL)))
@@ -247,7 +270,7 @@ def evaluate_policies(
     task,
     policies: Mapping[str, torch.nn.Module],
     initial: TensorDict,
-    cfg: EvaluationConfig,
+    cfg: EvaluationSettings,
     *,
     baseline: TensorDict,
     progress: bool = False,
@@ -303,6 +326,9 @@ def evaluate_policies(
     results["baseline"] = {k: v for k, v in m.items() if k not in ("states", "actions")}
     results["baseline_mode"] = "open_loop" if open_loop else "tracking"
     results["baseline"]["ddp_cost"] = baseline.get("cost").double()
+    if hasattr(task, "gait_metrics") and STATE in baseline.keys():  # the plan in the torch model
+        plan = task.gait_metrics(baseline.get(STATE), initial.get(GOAL))
+        results["baseline"].update({f"plan_{k}": v for k, v in plan.items()})
     if CONVERGED in baseline.keys():  # which solves set the instability threshold
         results["baseline"]["converged"] = baseline.get(CONVERGED).bool().reshape(-1)
 

@@ -117,11 +117,13 @@ def test_aggregate_matches_hand_computation(raws, reports, tmp_path):
     for cond in CONDITIONS:
         for variant in VARIANTS:
             cell = agg["results"][cond][variant]
-            # no upright or reached test and no grasp flag in these reports
+            # no upright, reached or gait test and no grasp flag in these reports
+            hopper = ("upright_percent", "reached_percent", "hopped_percent")
+            gait = ("flight_phases", "apex_height", "forward_distance")
             stats = {
                 s
                 for s in SEED_STATS
-                if s not in ("upright_percent", "reached_percent") and "wrist" not in s
+                if s not in hopper and "wrist" not in s and not s.startswith(gait)
             }
             assert set(cell) == stats
             for stat in stats:

@@ -16,12 +16,13 @@ import matplotlib.pyplot as plt
 import torch
 
 from .metrics import percentile_curve
-from .report import baseline_threshold_cost
+from .report import VARIANT_LABELS, baseline_threshold_cost
 
 __all__ = [
     "make_plots",
     "plot_controls",
     "plot_cost_percentiles",
+    "plot_gait",
     "plot_grasp_torques",
     "plot_ppo_training",
     "plot_qbc",
@@ -29,8 +30,6 @@ __all__ = [
 
 
 def _label(variant: str) -> str:
-    from ..config import VARIANT_LABELS
-
     return VARIANT_LABELS.get(variant, variant)
 
 
@@ -141,6 +140,43 @@ def plot_rollout(traces: dict, path: str | os.PathLike, *, height_index: int = 1
     return _save(fig, path)
 
 
+def plot_gait(results: dict, path: str | os.PathLike, *, tolerance: float = 0.05) -> Path:
+    """Gait over the held-out starts (the hopper), undisturbed: per policy and for the TO
+    baseline (and its plan in the torch model), the share of rollouts that hopped (a flight
+    phase, then upright within ``tolerance`` of the target), and each rollout's final distance
+    to the target against its number of flight phases."""
+    base = results["baseline"]
+    rows = {"TO plan (model)": {k.removeprefix("plan_"): v for k, v in base.items()}}
+    rows = {**({} if "plan_hopped" not in base else rows), "TO baseline": base}
+    rows.update({_label(v): m for v, m in results["rollouts"].get("undisturbed", {}).items()})
+    rows = {n: m for n, m in rows.items() if "hopped" in m and "flight_phases" in m}
+    fig, (ax_b, ax_s) = plt.subplots(1, 2, figsize=(10, 3.8))
+    names = list(rows)
+    shares = [100.0 * torch.as_tensor(rows[n]["hopped"]).double().mean().item() for n in names]
+    ax_b.bar(range(len(names)), shares, color=[f"C{i}" for i in range(len(names))])
+    ax_b.set_xticks(range(len(names)))
+    ax_b.set_xticklabels(names, rotation=25, ha="right", fontsize=7)
+    ax_b.set_ylabel("hopped (%)")
+    ax_b.set_ylim(0, 100)
+    for i, name in enumerate(names):
+        m = rows[name]
+        if "task_error" not in m:  # the plan: its final distance is not measured in the sim
+            continue
+        phases = torch.as_tensor(m["flight_phases"]).double()
+        jitter = (torch.arange(phases.numel(), dtype=torch.float64) % 7 - 3) * 0.03
+        ax_s.scatter(
+            phases + jitter + 0.1 * (i - len(names) / 2),
+            torch.as_tensor(m["task_error"]).double(), s=8, color=f"C{i}", label=name,
+        )  # fmt: skip
+    ax_s.axhline(tolerance, color="k", lw=0.8, ls="--")
+    ax_s.set_yscale("log")
+    ax_s.set_xlabel("flight phases per rollout")
+    ax_s.set_ylabel("final distance to the target (m)")
+    ax_s.legend(fontsize=6)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
 def plot_qbc(admm_history: dict, path: str | os.PathLike) -> Path:
     """Q_BC vs ADMM iteration, one line per variant (paper Appendix D)."""
     fig, ax = plt.subplots(figsize=(5, 3.5))
@@ -191,6 +227,8 @@ def make_plots(
         )
         if any("contact_gap" in tr for tr in results["traces"].values()):
             paths.append(plot_rollout(results["traces"], plot_dir / "rollout.png"))
+    if "hopped" in results.get("baseline", {}):
+        paths.append(plot_gait(results, plot_dir / "gait.png"))
     if admm_history:
         paths.append(plot_qbc(admm_history, plot_dir / "q_bc.png"))
     if results.get("grasp_traces"):

@@ -25,8 +25,10 @@ from .metrics import summarize, unstable_mask
 __all__ = ["build_report", "format_number", "render_markdown", "write_report"]
 
 _METRICS = ("task_error", "cost", "total_variation", "lipschitz")
+#: Gait metrics of tasks that measure them (the hopper's ``gait_metrics``): summarized per cell.
+_GAIT = ("flight_phases", "apex_height", "forward_distance")
 #: Per-rollout 0/1 outcomes of tasks that test them (the hopper): reported as shares (%).
-_FLAGS = ("upright", "reached")
+_FLAGS = ("upright", "reached", "hopped")
 
 
 def format_number(x: float) -> str:
@@ -36,9 +38,18 @@ def format_number(x: float) -> str:
     return f"{x:.2e}"
 
 
-def _label(variant: str) -> str:
-    from ..config import VARIANT_LABELS
+#: Column names used in reports (the paper's naming), by method (``config.VARIANT_LABELS``).
+VARIANT_LABELS = {
+    "none": "No perturbation",
+    "gaussian": "Gaussian",
+    "adversarial": "VERONICA-AR",
+    "stackelberg": "VERONICA-SAR",
+    "jacobian": "Jacobian",
+    "ppo": "PPO",
+}
 
+
+def _label(variant: str) -> str:
     return VARIANT_LABELS.get(variant, variant)
 
 
@@ -83,12 +94,18 @@ def build_report(
     for flag in _FLAGS:
         if flag in base:
             report["baseline"][f"{flag}_percent"] = _percent(base[flag])
+    for prefix in ("", "plan_"):  # the baseline in the simulator; its plan in the torch model
+        for k in _GAIT:
+            if prefix + k in base:
+                report["baseline"][prefix + k] = summarize(torch.as_tensor(base[prefix + k]))
+        if prefix + "hopped" in base:
+            report["baseline"][f"{prefix}hopped_percent"] = _percent(base[prefix + "hopped"])
     for cond, per_variant in results["rollouts"].items():
         report["results"][cond] = {}
         for variant, m in per_variant.items():
             if variant not in report["variants"]:
                 report["variants"].append(variant)
-            entry = {k: summarize(torch.as_tensor(m[k])) for k in _METRICS if k in m}
+            entry = {k: summarize(torch.as_tensor(m[k])) for k in _METRICS + _GAIT if k in m}
             unstable = unstable_mask(torch.as_tensor(m["cost"]), baseline_max, unstable_factor)
             entry["unstable_percent"] = 100.0 * unstable.double().mean().item()
             entry["num_rollouts"] = int(unstable.numel())
@@ -180,6 +197,25 @@ def _table(report: dict, cell) -> list[str]:
     return lines
 
 
+def _gait_cell(e: dict) -> str:
+    """``hopped % · flights · apex cm · forward m`` of one report cell (or of the baseline)."""
+    if "hopped_percent" not in e:
+        return "—"
+    return (
+        f"{e['hopped_percent']:.0f} % · {e['flight_phases']['mean']:.2f} · "
+        f"{100 * e['apex_height']['median']:.1f} cm · {e['forward_distance']['mean']:.3f} m"
+    )
+
+
+def _gait_line(b: dict) -> str:
+    """The TO baseline's gait: in the simulator, and as planned in the torch model."""
+    plan = {k.removeprefix("plan_"): v for k, v in b.items() if k.startswith("plan_")}
+    line = f"TO baseline in the simulator: {_gait_cell(b)}"
+    if plan:
+        line += f"; the TO plan in the torch model: {_gait_cell(plan)}"
+    return line + "."
+
+
 def render_markdown(report: dict) -> str:
     """Markdown: Table 1 (task error mean ± std), unstable %, cost and smoothness tables."""
     b = report["baseline"]
@@ -243,6 +279,19 @@ def render_markdown(report: dict) -> str:
                 "",
             ]
             if "reached_percent" in b
+            else []
+        ),
+        *(
+            [
+                "## Gait: hopped (a flight phase, then upright within the target tolerance) %; "
+                "flight phases (mean); apex (median, cm); forward distance (mean, m)",
+                "",
+                _gait_line(b),
+                "",
+                *_table(report, _gait_cell),
+                "",
+            ]
+            if "hopped_percent" in b
             else []
         ),
         *(

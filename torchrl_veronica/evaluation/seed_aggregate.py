@@ -59,6 +59,10 @@ SEED_STATS = (
     "lipschitz.median",
     "upright_percent",
     "reached_percent",
+    "hopped_percent",
+    "flight_phases.mean",
+    "apex_height.median",
+    "forward_distance.mean",
     "wrist_torque_std_free.median",
     "wrist_torque_std_free.max",
     "wrist_torque_std_loaded.median",
@@ -73,6 +77,8 @@ BASELINE_STATS = (
     "unconverged",
     "upright_percent",
     "reached_percent",
+    "hopped_percent",
+    "plan_hopped_percent",
 )
 #: Pairs (A, B) compared on task error: A's error should be below B's.
 _ROBUST = ("adversarial", "stackelberg")
@@ -273,6 +279,10 @@ def render_seed_markdown(aggregate: dict) -> str:
         parts.append(f"ending upright {_pm(b['upright_percent'], _pct)} %")
     if "reached_percent" in b:
         parts.append(f"standing at the target {_pm(b['reached_percent'], _pct)} %")
+    if "hopped_percent" in b:
+        parts.append(f"hopped (flight, then at the target) {_pm(b['hopped_percent'], _pct)} %")
+    if "plan_hopped_percent" in b:
+        parts.append(f"its plan in the torch model hopped {_pm(b['plan_hopped_percent'], _pct)} %")
     how = (
         "DDP controls replayed open loop"
         if b.get("mode") == "open_loop"
@@ -293,6 +303,10 @@ def render_seed_markdown(aggregate: dict) -> str:
         ("Unstable rollouts (%)", "unstable_percent", _pct),
         ("Rollouts ending upright (%)", "upright_percent", _pct),
         ("Rollouts ending upright at the target (%)", "reached_percent", _pct),
+        ("Hopped: a flight phase, then upright at the target (%)", "hopped_percent", _pct),
+        ("Gait: flight phases per rollout (mean)", "flight_phases.mean", format_number),
+        ("Gait: flight apex height (median, m)", "apex_height.median", format_number),
+        ("Gait: forward distance (mean, m)", "forward_distance.mean", format_number),
         ("Cumulative cost (median)", "cost.median", format_number),
         ("Cumulative cost (mean)", "cost.mean", format_number),
         ("Smoothness: control total variation (mean)", "total_variation.mean", format_number),

@@ -51,6 +51,13 @@ class HopperHopTask(Task):
     #: the median (100 held-out starts).
     target_tolerance: float = 0.05
 
+    #: Height (m) above the ground beyond which a contact point is open (:meth:`gait_metrics`):
+    #: clear of the soft model's rest penetration and of PyBullet's contact margin.
+    flight_clearance: float = 2e-3
+
+    #: Fewest consecutive airborne states (both contacts open) that make a flight phase.
+    flight_steps: int = 2
+
     def __init__(
         self,
         *,
@@ -110,6 +117,40 @@ class HopperHopTask(Task):
         """``bool [...]``: the hop succeeded, i.e. :meth:`upright` and the base within
         :attr:`target_tolerance` (m) of the target ``x*``."""
         return self.upright(state) & (self.task_error(state, goal) <= self.target_tolerance)
+
+    # ------------------------------------------------------------------ gait
+    def gait_metrics(self, states: torch.Tensor, goal: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Gait of rollouts ``states [B, T+1, 10]`` towards targets ``goal [B, 1]``, each ``[B]``.
+
+        A flight phase is a run of at least :attr:`flight_steps` consecutive states with both
+        heel and toe more than :attr:`flight_clearance` (m) above the ground (``contact_gaps``,
+        the same geometry for the torch model's and PyBullet's states).
+
+        Returns ``flight_phases`` (their number), ``apex_height`` (m: the highest clearance of
+        the lower of heel and toe during a flight phase, 0 without one), ``forward_distance``
+        (m: ``x_T − x_0`` of the base) and ``hopped`` (1.0 where the rollout has a flight phase
+        and ends :meth:`reached`: upright within :attr:`target_tolerance` of the target).
+        """
+        if states.ndim != 3 or states.shape[-1] != 10:
+            raise ValueError(f"states must have shape [B, T+1, 10], got {tuple(states.shape)}")
+        clearance = self.dynamics.contact_gaps(states.to(self.dtype)).double().amin(-1)
+        air = clearance > self.flight_clearance  # [B, T+1]
+        n = self.flight_steps
+        # runs of >= n airborne states: windows of n airborne states, and the runs they form
+        win = air.unfold(1, n, 1).all(-1) if air.shape[1] >= n else air[:, :0]
+        starts = win & ~torch.nn.functional.pad(win, (1, 0))[:, :-1]
+        in_flight = torch.zeros_like(air)
+        for k in range(n):  # n is small (2): the states covered by some window
+            in_flight[:, k : k + win.shape[1]] |= win
+        phases = starts.sum(1).double()
+        apex = torch.where(in_flight, clearance, torch.zeros_like(clearance)).amax(1)
+        final = states[:, -1]
+        return {
+            "flight_phases": phases,
+            "apex_height": apex.clamp(min=0.0),
+            "forward_distance": (states[:, -1, 0] - states[:, 0, 0]).double(),
+            "hopped": ((phases >= 1) & self.reached(final, goal.to(final))).double(),
+        }
 
     # ------------------------------------------------------------------ warm start
     def initial_actions(
