@@ -27,12 +27,13 @@ from torchrl_veronica import pipeline
 from torchrl_veronica.collectors import evaluate_policies
 from torchrl_veronica.config import load_config
 from torchrl_veronica.policy_loading import final_checkpoint, run_task
+from torchrl_veronica.run import SELECT_SCORE
 
 
 def selections(history: list[dict]) -> dict[str, int]:
     """The iteration each rule of the pipeline keeps from a chain's ``history`` records (ties:
     the earlier), ``validation@K`` over the first K records."""
-    score = pipeline._SELECT_SCORE
+    score = SELECT_SCORE
     out = {rule: min(history, key=score[rule])["iteration"] for rule in ("q_bc", "last")}
     if all("validation_cost_mean" in h for h in history):
         for k in range(1, len(history) + 1):

@@ -58,13 +58,13 @@ from torchrl_veronica._utils import atomic_torch_save, atomic_write, seed_everyt
 from torchrl_veronica.config import load_config
 from torchrl_veronica.learner import PolicyLearner, derive_seed
 from torchrl_veronica.pipeline import (
-    _make_buffer,
     build_policy,
     make_loss,
     normalization_stats,
     q_bc,
 )
 from torchrl_veronica.policy_loading import run_task
+from torchrl_veronica.run.builders import make_buffer
 from torchrl_veronica.teacher import trajectory_demonstrations
 
 __all__ = ["build_parser", "main"]
@@ -220,7 +220,7 @@ def _fit(cfg, task, variant: str, train: TensorDict, heldout: TensorDict, epochs
         progress=False,
         seed=derive_seed(cfg.seed, variant),
     )
-    buffer = _make_buffer(cfg, train, task.dtype)
+    buffer = make_buffer(cfg, train, task.dtype)
     t0 = time.monotonic()
     history = learner.fit(buffer, tag="iteration1")  # the pipeline's first policy update
     wall = time.monotonic() - t0 - logger.seconds

@@ -7,7 +7,7 @@ Each ``SPEC`` (``stage:n``) is one forked child process that runs ``veronica tra
 ``VERONICA_KILL_AFTER_BATCHES`` hook does, right after its ``n``-th call of ``stage`` returns:
 the stage's work is done in memory but none of it is saved. A last child resumes to the end.
 Stages: the ADMM teacher's ``to``, ``pl`` and ``dual`` updates, the initial demonstrations'
-``dumps``, the pipeline's ``q_bc`` (right after a policy update), the TO ``baseline`` solve and
+``dumps``, the ADMM chain's ``q_bc`` (right after a policy update), the TO ``baseline`` solve and
 the evaluation's ``rollout`` batches and a report's ``plot_controls`` (its second plot).
 The parent only imports (no torch work before ``fork``) and writes ``LOG.json``: for every
 child its wait status, the calls of every stage it made, its optimisation steps and, after it
@@ -29,7 +29,7 @@ import torch
 import torchrl_veronica.collectors as collectors
 import torchrl_veronica.evaluation.plots as plots
 import torchrl_veronica.learner as learner
-import torchrl_veronica.pipeline as pipeline
+import torchrl_veronica.run.chain as chain
 from torchrl_veronica import cli
 from torchrl_veronica.data import DemonstrationBuffer
 from torchrl_veronica.teacher import ADMMTeacher
@@ -40,7 +40,7 @@ STAGES = {
     "pl": (ADMMTeacher, "primal_pl_update"),
     "dual": (ADMMTeacher, "dual_update"),
     "dumps": (DemonstrationBuffer, "dumps"),
-    "q_bc": (pipeline, "q_bc"),
+    "q_bc": (chain, "q_bc"),
     "baseline": (collectors, "solve_baseline"),
     "rollout": (collectors, "rollout"),
     "plot_controls": (plots, "plot_controls"),  # the second plot of a report

@@ -10,9 +10,9 @@ from pathlib import Path
 import pytest
 import torch
 
-from torchrl_veronica import pipeline
 from torchrl_veronica._utils import load_checkpoint, resolve_device
 from torchrl_veronica.config import load_config
+from torchrl_veronica.learner import PolicyLearner
 from torchrl_veronica.pipeline import run_recipe
 from torchrl_veronica.teacher import ADMMTeacher
 
@@ -61,7 +61,7 @@ def _spy(monkeypatch, seen):
     """Record the device of every stage's tensors: the teacher's solves, the policy and its
     minibatches in the policy update, the policy in the PL update."""
     fit, pl, to = (
-        pipeline.PolicyLearner.fit,
+        PolicyLearner.fit,
         ADMMTeacher.primal_pl_update,
         ADMMTeacher.primal_to_update,
     )
@@ -80,7 +80,7 @@ def _spy(monkeypatch, seen):
         seen.add(("teacher", out.get("action").device.type))
         return out
 
-    monkeypatch.setattr(pipeline.PolicyLearner, "fit", spy_fit)
+    monkeypatch.setattr(PolicyLearner, "fit", spy_fit)
     monkeypatch.setattr(ADMMTeacher, "primal_pl_update", spy_pl)
     monkeypatch.setattr(ADMMTeacher, "primal_to_update", spy_to)
 

@@ -9,7 +9,8 @@ import pytest
 import torch
 
 from torchrl_veronica.config import load_config
-from torchrl_veronica.pipeline import _make_task, build_policy, q_bc
+from torchrl_veronica.pipeline import build_policy, q_bc
+from torchrl_veronica.run import make_task
 
 ROOT = Path(__file__).resolve().parents[1]
 RECIPE = str(ROOT / "recipes" / "quick.yaml")
@@ -57,7 +58,7 @@ def test_saved_policies_reproduce_final_q_bc(tiny_run):
     data = json.loads((tiny_run / "learning_curves.json").read_text())
     saved = torch.load(tiny_run / "learning_curves.pt", weights_only=False)
     cfg = load_config(RECIPE, TINY)
-    task = _make_task(cfg)
+    task = make_task(cfg)
     for n in ("4", "8"):
         policy = build_policy(cfg, task)
         policy.load_state_dict(saved["policies"]["none"][n])

@@ -19,7 +19,7 @@ from tensordict.nn import TensorDictModule
 from torchrl_veronica.config import load_config
 from torchrl_veronica.learner import PolicyLearner
 from torchrl_veronica.objectives import BehaviorCloningLoss
-from torchrl_veronica.pipeline import _make_logger
+from torchrl_veronica.run import make_logger
 
 
 class _Buffer:
@@ -47,7 +47,7 @@ def _fit(logger, epochs=4):
 
 def _logger(kind, tmp_path):
     cfg = load_config(overrides=[f"learner.logger={kind}"])
-    return _make_logger(cfg, tmp_path, "adversarial")
+    return make_logger(cfg, tmp_path, "adversarial")
 
 
 def test_tensorboard_scalars_read_back(tmp_path):
@@ -141,6 +141,6 @@ def test_wandb_offline_run_holds_the_logged_keys(tmp_path):
 def test_csv_is_the_default_and_unknown_loggers_are_named(tmp_path):
     from torchrl.record.loggers import CSVLogger
 
-    assert isinstance(_make_logger(load_config(), tmp_path, "none"), CSVLogger)
+    assert isinstance(make_logger(load_config(), tmp_path, "none"), CSVLogger)
     with pytest.raises(ValueError, match=r"learner\.logger must be 'csv', 'tensorboard', 'wandb'"):
         load_config(overrides=["learner.logger=mlflow"])

@@ -5,7 +5,7 @@ import pytest
 import torch
 from tensordict.nn import TensorDictModule
 
-import torchrl_veronica.pipeline as pipeline
+from torchrl_veronica.learner import derive_seed
 from torchrl_veronica.model_validation import (
     model_rollout_summary,
     rollout_summary,
@@ -78,9 +78,7 @@ def test_validation_starts_are_their_own_draw():
     assert not torch.equal(a.get("state"), c.get("state"))
     train = task.sample(
         8,
-        generator=torch.Generator().manual_seed(
-            pipeline.derive_seed(0, "train_initial_conditions")
-        ),
+        generator=torch.Generator().manual_seed(derive_seed(0, "train_initial_conditions")),
     )
     assert not torch.equal(a.get("state"), train.get("state"))
     with pytest.raises(ValueError, match=r"admm.validation_starts must be >= 1, got 0"):

@@ -166,10 +166,11 @@ def test_every_variant_builds_its_loss(variant):
     from tensordict import TensorDict
 
     from torchrl_veronica.config import load_config
-    from torchrl_veronica.pipeline import _make_task, build_policy, make_loss
+    from torchrl_veronica.pipeline import build_policy, make_loss
+    from torchrl_veronica.run import make_task
 
     cfg = load_config(RECIPE)
-    task = _make_task(cfg)
+    task = make_task(cfg)
     policy = build_policy(cfg, task)
     again = build_policy(cfg, task)  # every variant starts from the same weights
     for a, b in zip(policy.parameters(), again.parameters(), strict=True):
@@ -187,16 +188,16 @@ def test_every_variant_builds_its_loss(variant):
 
 
 def test_default_run_dir_is_fresh_and_resume_picks_the_latest(tmp_path, monkeypatch):
-    from torchrl_veronica.pipeline import _default_run_dir
+    from torchrl_veronica.run import default_run_dir
 
     monkeypatch.chdir(tmp_path)
     with pytest.raises(FileNotFoundError, match="no earlier run of 'quick'"):
-        _default_run_dir("quick", resume=True)
-    fresh = _default_run_dir("quick", resume=False)
+        default_run_dir("quick", resume=True)
+    fresh = default_run_dir("quick", resume=False)
     assert fresh.parent == Path("runs") and fresh.name.startswith("quick-")
     for name in ["quick-20260101-000000", "quick-20261213-101010", "quickish-20270101-000000"]:
         (tmp_path / "runs" / name).mkdir(parents=True)
-    assert _default_run_dir("quick", resume=True) == Path("runs") / "quick-20261213-101010"
+    assert default_run_dir("quick", resume=True) == Path("runs") / "quick-20261213-101010"
 
 
 def test_seeds_relabel_and_unconverged_counts(tmp_path):
@@ -328,9 +329,9 @@ def test_policies_of_a_run_from_before_normalization_still_load(reference_run, t
     from torchrl_veronica.config import load_config
 
     cfg = load_config(old / "config.yaml", ["policy.normalize=false"])
-    from torchrl_veronica.pipeline import _make_task
+    from torchrl_veronica.run import make_task
 
-    task = _make_task(cfg)
+    task = make_task(cfg)
     plain = build_policy(cfg, task)
     torch.save({"policy": plain.state_dict()}, old / "checkpoints" / "none" / "final.pt")
     (old / "config.yaml").write_text(cfg_text.replace("  normalize: true\n", ""))
@@ -371,9 +372,10 @@ def test_stage_timings_are_the_time_spent_in_each_stage(tmp_path, monkeypatch):
     booked under another's name, gives other numbers)."""
     from types import SimpleNamespace
 
-    from torchrl_veronica import collectors, pipeline
+    from torchrl_veronica import collectors
     from torchrl_veronica.learner import PolicyLearner
     from torchrl_veronica.pipeline import stage_timings
+    from torchrl_veronica.run import folder
     from torchrl_veronica.teacher import ADMMTeacher
 
     clock = {"now": 0.0}
@@ -397,10 +399,10 @@ def test_stage_timings_are_the_time_spent_in_each_stage(tmp_path, monkeypatch):
     ]:  # fmt: skip
         advancing(owner, name)
     fake = SimpleNamespace(
-        perf_counter=lambda: clock["now"], monotonic=pipeline.time.monotonic,
-        strftime=pipeline.time.strftime,
+        perf_counter=lambda: clock["now"], monotonic=folder.time.monotonic,
+        strftime=folder.time.strftime,
     )  # fmt: skip
-    monkeypatch.setattr(pipeline, "time", fake)
+    monkeypatch.setattr(folder, "time", fake)  # the one clock every stage is timed by
     over = [o for o in TINY if not o.startswith("loss.variants")]
     over += ["loss.variants=[none, stackelberg]", "evaluation.conditions=[undisturbed]"]
     run_recipe(RECIPE, run_dir=tmp_path / "run", overrides=over, progress=False)
@@ -529,15 +531,15 @@ def test_multi_seed_run_killed_while_writing_a_seed_report_resumes_it(
 
 def test_teacher_chunk_size_chunks_the_first_solve_with_the_same_result():
     from torchrl_veronica.config import load_config
-    from torchrl_veronica.pipeline import _make_task, _make_teacher
+    from torchrl_veronica.run import make_task, make_teacher
 
     over = ["task.name=kuka3_reach", "task.options={horizon: 20}", "teacher.warm_start=true"]
     cfg = load_config(None, over)
-    task = _make_task(cfg)
+    task = make_task(cfg)
     initial = task.sample(7, generator=torch.Generator().manual_seed(1))
     whole, chunked = (
-        _make_teacher(cfg, task),
-        _make_teacher(load_config(None, [*over, "teacher.chunk_size=3"]), task),
+        make_teacher(cfg, task),
+        make_teacher(load_config(None, [*over, "teacher.chunk_size=3"]), task),
     )
     assert (whole.chunk_size, chunked.chunk_size) == (None, 3)
     outs = []
@@ -559,6 +561,7 @@ def test_policies_in_model_script_matches_a_hand_rollout(reference_run):
 
     from torchrl_veronica import pipeline
     from torchrl_veronica.config import load_config
+    from torchrl_veronica.run import make_task
 
     spec = importlib.util.spec_from_file_location(
         "policies_in_model", ROOT / "scripts" / "policies_in_model.py"
@@ -567,7 +570,7 @@ def test_policies_in_model_script_matches_a_hand_rollout(reference_run):
     spec.loader.exec_module(script)
     got = script.model_rollouts(reference_run)
     cfg = load_config(reference_run / "config.yaml")
-    task = pipeline._make_task(cfg)
+    task = make_task(cfg)
     ev = cfg.evaluation
     start = task.sample(ev.num_initial_conditions, generator=torch.Generator().manual_seed(ev.seed))
     assert sorted(got) == sorted(cfg.loss.variants)

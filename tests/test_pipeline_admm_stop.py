@@ -12,6 +12,11 @@ from tensordict.nn import TensorDictModule
 
 import torchrl_veronica.evaluation.plots as plots
 import torchrl_veronica.pipeline as pipeline
+import torchrl_veronica.run.chain as chain
+import torchrl_veronica.run.recipe as recipe
+from torchrl_veronica.config import load_config
+from torchrl_veronica.learner import PolicyLearner
+from torchrl_veronica.run import derive_shorter_chain
 
 ROOT = Path(__file__).resolve().parents[1]
 RECIPE = ROOT / "recipes" / "quick.yaml"
@@ -42,7 +47,7 @@ def _scripted(run_dir: Path, script: dict, overrides: list[str]) -> dict:
     for."""
     seen = {v: [] for v in script}
     current = []  # the variant whose ADMM chain runs
-    real_run_variant = pipeline._run_variant
+    real_run_variant = recipe.run_variant
     mp = pytest.MonkeyPatch()
 
     def run_variant(cfg, task, run_dir, variant, *args):
@@ -54,8 +59,8 @@ def _scripted(run_dir: Path, script: dict, overrides: list[str]) -> dict:
         seen[variant].append(copy.deepcopy(policy.state_dict()))
         return script[variant][len(seen[variant]) - 1]
 
-    mp.setattr(pipeline, "q_bc", scripted_q_bc)
-    mp.setattr(pipeline, "_run_variant", run_variant)
+    mp.setattr(chain, "q_bc", scripted_q_bc)
+    mp.setattr(recipe, "run_variant", run_variant)
     try:
         pipeline.run_recipe(RECIPE, run_dir=run_dir, overrides=overrides, progress=False)
     finally:
@@ -107,7 +112,7 @@ def test_select_validation_keeps_the_lowest_validation_mean_cost(tmp_path, monke
         seen_validation.append((copy.deepcopy(policy.state_dict()), starts.batch_size[0]))
         return {"cost_mean": next(scripted), "cost_median": 0.0, "task_error_mean": 0.0}
 
-    monkeypatch.setattr(pipeline, "rollout_summary", summary)
+    monkeypatch.setattr(chain, "rollout_summary", summary)
     over = _validation_overrides(iterations=4, starts=7)
     seen = _scripted(tmp_path / "run", {"none": [4.0, 3.0, 2.0, 1.0]}, over)
     final = torch.load(tmp_path / "run" / "checkpoints" / "none" / "final.pt", weights_only=False)
@@ -137,7 +142,7 @@ def test_validation_in_pybullet_chooses_by_pybullet_and_records_the_model_beside
         calls.append(where)
         return {"cost_mean": next(scripted[where]), "cost_median": 0.0, "task_error_mean": 0.0}
 
-    monkeypatch.setattr(pipeline, "rollout_summary", summary)
+    monkeypatch.setattr(chain, "rollout_summary", summary)
     over = [*_validation_overrides(iterations=3, starts=5), "admm.validation_env=pybullet"]
     _scripted(tmp_path / "run", {"none": [4.0, 3.0, 2.0]}, over)
     final = torch.load(tmp_path / "run" / "checkpoints" / "none" / "final.pt", weights_only=False)
@@ -256,11 +261,9 @@ def test_a_shorter_chain_is_the_first_iterations_of_a_longer_one(tmp_path):
     pipeline.run_recipe(RECIPE, run_dir=long_run, overrides=[*over, "admm.max_iterations=3"])
     pipeline.run_recipe(RECIPE, run_dir=trained, overrides=[*over, "admm.max_iterations=2"])
     calls = []
-    real = pipeline.PolicyLearner.fit
+    real = PolicyLearner.fit
     mp = pytest.MonkeyPatch()
-    mp.setattr(
-        pipeline.PolicyLearner, "fit", lambda self, *a, **k: calls.append(1) or real(self, *a, **k)
-    )
+    mp.setattr(PolicyLearner, "fit", lambda self, *a, **k: calls.append(1) or real(self, *a, **k))
     try:
         pipeline.run_recipe(
             RECIPE,
@@ -287,7 +290,7 @@ def test_a_shorter_chain_is_the_first_iterations_of_a_longer_one(tmp_path):
     # a longer chain stopped after >= K iterations serves through its chain.pt
     (long_run / "checkpoints" / "none" / "final.pt").unlink()
     stopped = tmp_path / "from_stopped"
-    pipeline.adopt_stages(pipeline.load_config(derived / "config.yaml"), stopped, [long_run])
+    pipeline.adopt_stages(load_config(derived / "config.yaml"), stopped, [long_run])
     again = torch.load(stopped / "checkpoints" / "none" / "final.pt", weights_only=False)
     assert again["derived_from"]["file"] == "chain.pt"
     assert again["history"] == ref["history"]
@@ -300,13 +303,13 @@ def test_shorter_chains_are_derived_only_without_early_stopping(tmp_path):
     theirs = {"seed": 0, "admm": {"max_iterations": 3, "select": "q_bc"}}
     donor = tmp_path / "final.pt"
     torch.save({"history": [], "iteration_policies": {}}, donor)
-    assert not pipeline._shorter_chain(mine, theirs, donor, tmp_path / "out.pt")  # patience
+    assert not derive_shorter_chain(mine, theirs, donor, tmp_path / "out.pt")  # patience
     mine["admm"]["select"] = theirs["admm"]["select"] = "last"
-    assert not pipeline._shorter_chain(mine, theirs, donor, tmp_path / "out.pt")  # no records
+    assert not derive_shorter_chain(mine, theirs, donor, tmp_path / "out.pt")  # no records
     theirs["seed"] = 1
-    assert not pipeline._shorter_chain(mine, theirs, donor, tmp_path / "out.pt")
+    assert not derive_shorter_chain(mine, theirs, donor, tmp_path / "out.pt")
     # the first-solve and baseline stages have no ADMM selection: never derived, no error
     first = {"seed": 0, "admm": {"rho_x": 1.0, "rho_u": 1.0}}
-    assert not pipeline._shorter_chain(first, {**first, "seed": 1}, donor, tmp_path / "out.pt")
-    assert not pipeline._shorter_chain({"task": {}}, {"task": {"x": 1}}, donor, tmp_path / "o.pt")
+    assert not derive_shorter_chain(first, {**first, "seed": 1}, donor, tmp_path / "out.pt")
+    assert not derive_shorter_chain({"task": {}}, {"task": {"x": 1}}, donor, tmp_path / "o.pt")
     assert not (tmp_path / "out.pt").exists()

@@ -131,11 +131,11 @@ MASSLESS = {
 def test_every_recipe_keeps_every_link_massive_or_floors_it_explicitly(recipe):
     from torchrl_veronica.collectors import model_mismatch_masses
     from torchrl_veronica.config import load_config
-    from torchrl_veronica.pipeline import _make_task
+    from torchrl_veronica.run import make_task
 
     cfg = load_config(ROOT / "recipes" / recipe)
     ev = cfg.evaluation
-    task = _make_task(cfg)
+    task = make_task(cfg)
     urdf = _urdf_masses(task.bullet.model.urdf_path)
     massless = {k: m for k, m in urdf.items() if m + ev.mass_offset <= 0}
     assert massless == MASSLESS.get(recipe, {})
@@ -180,7 +180,7 @@ import torchrl_veronica.evaluation as evaluation
 import torchrl_veronica.evaluation.plots as plots
 import torchrl_veronica.learner as learner
 k.STAGES.update(
-    batch=(learner, "_maybe_kill"),
+    batch=(learner, "maybe_kill"),
     torch_save=(torch, "save"),
     plot_cost_percentiles=(plots, "plot_cost_percentiles"),
     plot_qbc=(plots, "plot_qbc"),

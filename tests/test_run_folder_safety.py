@@ -366,7 +366,7 @@ def _temp_names(folder):
 
 def test_too_little_space_for_the_first_solve_is_refused_before_it(tmp_path, capsys):
     from torchrl_veronica.config import load_config
-    from torchrl_veronica.pipeline import _make_task, first_solve_bytes
+    from torchrl_veronica.run import first_solve_bytes, make_task
 
     run_dir = tmp_path / "run"
     args = ["train", str(RECIPE), "--run-dir", str(run_dir), *TINY]
@@ -378,7 +378,7 @@ def test_too_little_space_for_the_first_solve_is_refused_before_it(tmp_path, cap
         mp.undo()
     line = _one_error_line(capsys)
     cfg = load_config(RECIPE, TINY)
-    need = first_solve_bytes(cfg, _make_task(cfg))
+    need = first_solve_bytes(cfg, make_task(cfg))
     assert str(run_dir) in line and "not enough disk space" in line and "first teacher" in line
     assert f"about {need} bytes" in line and "10000 bytes (9.8 KiB) free" in line
     assert "--resume" in line
@@ -393,7 +393,7 @@ def test_first_solve_bytes_bounds_what_it_writes(finished_run):
     capacity is 1024 samples of 4-byte state 6, observation 9, action 3, goal 3, cost, and
     8-byte trajectory id, time index and torchrl index: 112 bytes) and initial.pt."""
     from torchrl_veronica.config import load_config
-    from torchrl_veronica.pipeline import _make_task, first_solve_bytes
+    from torchrl_veronica.run import first_solve_bytes, make_task
 
     storage = finished_run / "demonstrations" / "initial" / "replay_buffer" / "storage"
     memmaps = sum(p.stat().st_size for p in storage.glob("*.memmap"))
@@ -401,7 +401,7 @@ def test_first_solve_bytes_bounds_what_it_writes(finished_run):
     written = sum(p.stat().st_size for p in (finished_run / "demonstrations").rglob("*"))
     written += (finished_run / "checkpoints" / "initial.pt").stat().st_size
     cfg = load_config(finished_run / "config.yaml")
-    assert written <= first_solve_bytes(cfg, _make_task(cfg)) <= 3 * written
+    assert written <= first_solve_bytes(cfg, make_task(cfg)) <= 3 * written
 
 
 def test_too_little_space_for_the_evaluation_is_refused_before_it(run_copy, capsys):

@@ -62,7 +62,7 @@ def _load(path):
 
 def test_epsilon_sweep_shares_the_teacher_solve_and_tabulates_each_value(tmp_path, capsys):
     from torchrl_veronica.config import load_config
-    from torchrl_veronica.pipeline import _initial_stage, _make_task
+    from torchrl_veronica.run import first_solve, make_task
 
     run = tmp_path / "sweep"
     argv = ["sweep", str(RECIPE), *TINY, "loss.epsilon=0,0.01", "--run-dir", str(run)]
@@ -76,7 +76,7 @@ def test_epsilon_sweep_shares_the_teacher_solve_and_tabulates_each_value(tmp_pat
     assert not (zero / "checkpoints" / "stackelberg").exists()
     # the shared first solve is what the second point would have computed by itself
     cfg = load_config(pos / "config.yaml")
-    alone = _initial_stage(cfg, _make_task(cfg), tmp_path / "alone")
+    alone = first_solve(cfg, make_task(cfg), tmp_path / "alone")
     shared = _load(pos / "checkpoints" / "initial.pt")
     assert torch.equal(alone["solution"]["action"], shared["solution"]["action"])
     assert torch.equal(alone["initial"]["state"], shared["initial"]["state"])

@@ -129,7 +129,7 @@ def atomic_write(
             check_free_space(path.parent, nbytes, repr(path.name))
         fd, tmp = tempfile.mkstemp(prefix=temp_prefix(path), dir=path.parent)
     except OSError as err:
-        raise _folder_error(err, path, nbytes) from err
+        raise folder_error(err, path, nbytes) from err
     try:
         os.fchmod(fd, file_mode())
     except OSError:  # a filesystem without modes (FAT, some mounts): keep its default
@@ -143,14 +143,14 @@ def atomic_write(
             os.fsync(f.fileno())
         os.replace(tmp_path, path)
     except OSError as err:
-        raise _folder_error(err, path, nbytes) from err
+        raise folder_error(err, path, nbytes) from err
     finally:
         if tmp_path.exists():
             tmp_path.unlink()
     return path
 
 
-def _folder_error(
+def folder_error(
     err: OSError, path: Path, nbytes: int | None = None, what: str | None = None
 ) -> OSError:
     """``err`` as a :class:`RunFolderError` naming ``path`` when the filesystem refused it
@@ -436,7 +436,7 @@ def make_run_folder(path: str | os.PathLike) -> Path:
     try:
         path.mkdir(parents=True, exist_ok=True)
     except OSError as err:
-        raise _folder_error(err, path) from err
+        raise folder_error(err, path) from err
     return path
 
 
@@ -462,7 +462,7 @@ def run_folder_lock(path: str | os.PathLike):
     try:
         f = open(lock, "a")  # held for the whole block
     except OSError as err:
-        raise _folder_error(err, lock) from err
+        raise folder_error(err, lock) from err
     with f:
         try:
             fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)

@@ -11,7 +11,7 @@ task (paper Table 2, :mod:`torchrl_veronica.evaluation.compare`); ``veronica swe
 loss.epsilon=0,0.005,0.01 [--run-dir DIR] [--resume] [key=value ...]`` trains one run per value
 and compares them (:mod:`torchrl_veronica.sweep`); ``veronica render RUN_DIR [--variant V]
 [--condition C] [--start I] [--out F]`` writes a GIF of the TO baseline beside a policy
-(:mod:`torchrl_veronica.evaluation.render`); ``veronica export RUN_DIR --variant V --format
+(:mod:`torchrl_veronica.run.render`); ``veronica export RUN_DIR --variant V --format
 torchscript|onnx [--seed K] [--out FILE]`` writes a policy that runs without this package
 (:mod:`torchrl_veronica.export`).
 
@@ -173,7 +173,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 progress=False if args.no_progress else None,
             )
         elif args.command == "render":
-            from .evaluation.render import render_rollout
+            from .run.render import render_rollout
 
             made = render_rollout(
                 args.run_dir,

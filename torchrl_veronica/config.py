@@ -33,8 +33,8 @@ __all__ = [
     "BASELINE_MODES",
     "CONDITIONS",
     "METHODS",
+    "PPO",
     "VARIANTS",
-    "VARIANT_LABELS",
     "AdmmConfig",
     "EvaluationConfig",
     "LearnerConfig",
@@ -53,19 +53,12 @@ __all__ = [
 
 #: Regularizers a recipe may compare (``VeronicaLoss(regularizer=...)``).
 VARIANTS = ("none", "gaussian", "adversarial", "stackelberg", "jacobian")
-#: Column names used in reports (the paper's naming).
-VARIANT_LABELS = {
-    "none": "No perturbation",
-    "gaussian": "Gaussian",
-    "adversarial": "VERONICA-AR",
-    "stackelberg": "VERONICA-SAR",
-    "jacobian": "Jacobian",
-    "ppo": "PPO",
-}
 #: How the TO baseline is played in the simulator (``evaluation.baseline``).
 BASELINE_MODES = ("tracking", "open_loop")
+#: The PPO baseline's name in ``loss.variants`` (trained by interaction: no teacher, no ADMM).
+PPO = "ppo"
 #: Everything ``loss.variants`` may name: the regularizers and the PPO baseline (no teacher).
-METHODS = (*VARIANTS, "ppo")
+METHODS = (*VARIANTS, PPO)
 #: Evaluation conditions (paper Section 4, "Policy Robustness").
 CONDITIONS = ("undisturbed", "sensor_noise", "transition_noise", "model_mismatch")
 
@@ -496,6 +489,16 @@ class RecipeConfig:
 
     def __post_init__(self) -> None:
         _validate(self)
+
+
+def __getattr__(name: str) -> Any:
+    """``VARIANT_LABELS``: the reports' column names (``evaluation.report``'s), read lazily so
+    that loading a recipe does not import the plotting stack."""
+    if name == "VARIANT_LABELS":
+        from .evaluation.report import VARIANT_LABELS
+
+        return VARIANT_LABELS
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def _type_name(tp: Any) -> str:

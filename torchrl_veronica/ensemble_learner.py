@@ -37,7 +37,7 @@ from torch.func import functional_call, stack_module_state, vmap
 from ._utils import check_choice
 from .keys import ACTION, OBSERVATION
 from .learner import DIAGNOSTICS, check_training_settings, derive_seed
-from .objectives._smoothness_base import _check_scale
+from .objectives._smoothness_base import check_scale
 from .objectives.functional import (
     discrepancy,
     follower_ascent,
@@ -186,7 +186,7 @@ class EnsembleLearner:
                     f"observation_scale [S, d_x] must have S={len(self.policies)} rows, got "
                     f"shape {tuple(scale.shape)}"
                 )
-            self._scale = torch.stack([_check_scale(row) for row in rows])
+            self._scale = torch.stack([check_scale(row) for row in rows])
 
         self._nets = nets
         self._base = copy.deepcopy(nets[0]).to("meta")  # a stateless skeleton for functional_call

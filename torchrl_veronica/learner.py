@@ -67,7 +67,7 @@ def check_training_settings(
     return epochs, (max(1, round(epochs * averaging_fraction)) if averaging_fraction > 0 else 0)
 
 
-def _maybe_kill() -> None:
+def maybe_kill() -> None:
     global _BATCHES_THIS_PROCESS
     _BATCHES_THIS_PROCESS += 1
     limit = os.environ.get(KILL_AFTER_BATCHES_ENV)
@@ -262,7 +262,7 @@ class PolicyLearner:
             sums["loss"] = sums.get("loss", 0.0) + float(loss.detach())
             sums["grad_norm"] = sums.get("grad_norm", 0.0) + float(gn)
             n += 1
-            _maybe_kill()
+            maybe_kill()
         if n == 0:
             raise ValueError("buffer yielded no minibatch; is it empty?")
         return {k: v / n for k, v in sums.items()}

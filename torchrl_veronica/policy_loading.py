@@ -28,14 +28,16 @@ def run_task(cfg: RecipeConfig):
         >>> run_task(load_config("recipes/quick.yaml")).name
         'kuka3_reach'
     """
-    from .tasks import make_task
+    from .run.builders import make_task
 
-    return make_task(cfg.task.name, **cfg.task.options)
+    return make_task(cfg)
 
 
 def final_checkpoint(run_dir: str | os.PathLike, variant: str) -> Path:
     """Path of a variant's final checkpoint in a (single-seed) run folder."""
-    return Path(run_dir) / "checkpoints" / variant / "final.pt"
+    from .run.folder import RunFolder
+
+    return RunFolder(run_dir).final(variant)
 
 
 def resolve_run(
@@ -48,25 +50,26 @@ def resolve_run(
         ValueError: unknown variant (lists the trained ones); a multi-seed run without
             ``seed`` or with a seed it did not train (lists its seeds).
     """
+    from .run.folder import RunFolder
+
     run_dir = Path(run_dir)
     if not run_dir.is_dir():
         raise FileNotFoundError(f"no run folder {str(run_dir)!r}")
-    if not (run_dir / "config.yaml").is_file():
-        raise FileNotFoundError(f"{str(run_dir)!r} is not a run folder (no config.yaml)")
-    cfg = load_config(run_dir / "config.yaml")
+    cfg = load_config(RunFolder(run_dir).require_config())
     if cfg.seeds:
         seeds = [int(s) for s in cfg.seeds]
         if seed is None:
             raise ValueError(f"{str(run_dir)!r} is a multi-seed run: pass seed= one of {seeds}")
         if int(seed) not in seeds:
             raise ValueError(f"seed {seed!r} was not trained in {str(run_dir)!r}; seeds: {seeds}")
-        run_dir = run_dir / f"seed{int(seed)}"
-        if not (run_dir / "config.yaml").is_file():
+        one = RunFolder(run_dir).seed(seed)
+        run_dir = one.root
+        if not one.config.is_file():
             raise FileNotFoundError(
-                f"seed {seed} of this run is unfinished: {str(run_dir / 'config.yaml')!r} is "
+                f"seed {seed} of this run is unfinished: {str(one.config)!r} is "
                 "missing (veronica train --resume continues it)"
             )
-        cfg = load_config(run_dir / "config.yaml")
+        cfg = load_config(one.config)
     elif seed is not None and int(seed) != cfg.seed:
         raise ValueError(f"seed {seed!r} was not trained in {str(run_dir)!r}; seeds: [{cfg.seed}]")
     trained = list(cfg.loss.variants)
@@ -108,7 +111,7 @@ def load_policy(
         ...
         FileNotFoundError: no run folder 'no/such/run'
     """
-    from .pipeline import load_policies
+    from .run.evaluate import load_policies
 
     run_dir, cfg = resolve_run(run_dir, variant, seed=seed)
     policy = load_policies(run_dir, cfg, run_task(cfg), variants=[variant])[variant]

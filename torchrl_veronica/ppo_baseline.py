@@ -56,7 +56,7 @@ from .keys import (
     TERMINATED,
     TRUNCATED,
 )
-from .learner import _maybe_kill, derive_seed
+from .learner import derive_seed, maybe_kill
 
 __all__ = ["PPOTrainer", "TerminalCostReward", "make_ppo_policy"]
 
@@ -462,7 +462,7 @@ class PPOTrainer:
                         sums[key] = sums.get(key, 0.0) + float(v.detach())
                 sums["grad_norm"] = sums.get("grad_norm", 0.0) + float(gn)
                 steps += 1
-                _maybe_kill()
+                maybe_kill()
         self._update_statistics(batch)
         record = {key: v / steps for key, v in sums.items()}
         record["episode_cost"] = -float(raw.double().sum() / episodes)

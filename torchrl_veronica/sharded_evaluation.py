@@ -18,7 +18,7 @@ from tensordict import TensorDict
 from .teacher.sharded_solver import contiguous_shares, init_ray, ray_map
 
 if TYPE_CHECKING:
-    from .config import EvaluationConfig
+    from .collectors import EvaluationSettings
 
 __all__ = ["evaluate_policies_sharded"]
 
@@ -40,7 +40,7 @@ def evaluate_policies_sharded(
     task,
     policies: Mapping[str, torch.nn.Module],
     initial: TensorDict,
-    cfg: EvaluationConfig,
+    cfg: EvaluationSettings,
     *,
     baseline: TensorDict,
     num_workers: int,

@@ -6,9 +6,9 @@ loss.epsilon=0,0.005,0.01,0.025,0.05 loss.variants=[stackelberg]``; any recipe k
 The override whose value has a comma outside ``[...]``/``{...}``/quotes is the swept one
 (``policy.hidden=[64, 64]`` is one value; ``policy.hidden=[32, 32],[64, 64]`` sweeps two).
 
-Every value is a full run (:func:`~torchrl_veronica.pipeline.run_recipe`) in
+Every value is a full run (:func:`~torchrl_veronica.run.run_recipe`) in
 ``DIR/<key>=<value>/``. A later point reuses, by hard links, what an earlier one computed under
-the same settings (:func:`~torchrl_veronica.pipeline.adopt_stages`): the first primal TO update
+the same settings (:func:`~torchrl_veronica.run.adopt_stages`): the first primal TO update
 and the TO baseline (they depend on the task, the teacher and the seeds only) and the finished
 ADMM chains of the variants whose loss does not read the swept key (``none`` and ``gaussian``
 do not read ε). ``--resume`` skips finished points and resumes the interrupted one. At the end
@@ -173,13 +173,13 @@ def run_sweep(
     Returns:
         The sweep report (also in ``sweep.json``).
     """
-    from .pipeline import _default_run_dir, _log, run_recipe
+    from .run import default_run_dir, log, run_recipe
 
     key, values, fixed = parse_sweep(overrides)
     plan = _plan(recipe, fixed, key, values)  # every point's recipe is checked first
     if run_dir is None:
         stem = Path(recipe).stem if isinstance(recipe, (str, os.PathLike)) else "recipe"
-        run_dir = _default_run_dir(f"sweep-{stem}-{key}", resume)
+        run_dir = default_run_dir(f"sweep-{stem}-{key}", resume)
     run_dir = Path(run_dir)
     spec = {
         "key": key,
@@ -191,9 +191,9 @@ def run_sweep(
     for point in plan:
         value, sub = point["value"], _point_dir(run_dir, key, point["value"])
         if resume and (sub / "report.json").is_file():
-            _log(f"sweep {key}={value}: finished earlier ({sub})")
+            log(f"sweep {key}={value}: finished earlier ({sub})")
         else:
-            _log(f"sweep {key}={value}: {sub}")
+            log(f"sweep {key}={value}: {sub}")
             run_recipe(
                 recipe,
                 run_dir=sub,
@@ -204,20 +204,20 @@ def run_sweep(
             )
         done.append(sub)
     report = _write(run_dir, key, plan)
-    _log(f"done: {run_dir / 'sweep.md'}")
+    log(f"done: {run_dir / 'sweep.md'}")
     return report
 
 
 def _plan(recipe, fixed: list[str], key: str, values: list[str]) -> list[dict]:
     """Per value: its overrides, aliases, config and which point first computes each of its
     shareable stages (the later points link to it)."""
-    from .pipeline import _seed_config, stage_settings
+    from .run import seed_config, stage_settings
 
     plan = []
     for v in values:
         over, aliases = point_overrides(recipe, fixed, key, v)
         cfg = load_config(recipe, over)
-        one = _seed_config(cfg, cfg.seeds[0]) if cfg.seeds else cfg
+        one = seed_config(cfg, cfg.seeds[0]) if cfg.seeds else cfg
         plan.append(
             {"value": v, "overrides": over, "aliases": aliases, "settings": stage_settings(one)}
         )

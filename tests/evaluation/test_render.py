@@ -46,7 +46,7 @@ def test_render_writes_the_gif_of_the_evaluated_rollout(run, capsys):
     assert im.info["duration"] == 50  # 5 steps x 0.01 s, real time
     # the rendered rollouts are the evaluation's (same starts, seeds and noise draws)
     ev = torch.load(run / "evaluation.pt", weights_only=False)
-    from torchrl_veronica.evaluation.render import render_rollout
+    from torchrl_veronica.run.render import render_rollout
 
     made = render_rollout(run, variant="none", condition="sensor_noise", start=2, stride=12)
     assert made["task_error"]["none"] == pytest.approx(
@@ -69,9 +69,9 @@ def test_render_writes_the_gif_of_the_evaluated_rollout(run, capsys):
 def test_frames_show_the_given_poses(run):
     from torchrl_veronica.config import load_config
     from torchrl_veronica.evaluation.render import render_frames
-    from torchrl_veronica.pipeline import _make_task
+    from torchrl_veronica.run import make_task
 
-    task = _make_task(load_config(run / "config.yaml"))
+    task = make_task(load_config(run / "config.yaml"))
     init = task.sample(2, generator=torch.Generator().manual_seed(0))["state"]
     a = init[0].expand(3, -1)
     b = init[1].expand(3, -1)

@@ -28,9 +28,9 @@ from torchrl.data import (
 )
 
 from .._utils import (
-    _folder_error,
     check_choice,
     check_free_space,
+    folder_error,
     make_run_folder,
     make_temp_dir,
 )
@@ -254,7 +254,7 @@ class DemonstrationBuffer:
         try:
             tmp = make_temp_dir(path)
         except OSError as err:
-            raise _folder_error(err, path, self.nbytes(), what) from err
+            raise folder_error(err, path, self.nbytes(), what) from err
         try:
             if len(self):
                 self._rb.dumps(tmp / _RB)
@@ -271,7 +271,7 @@ class DemonstrationBuffer:
                 os.replace(tmp, path)
         except OSError as err:
             shutil.rmtree(tmp, ignore_errors=True)
-            raise _folder_error(err, path, self.nbytes(), what) from err
+            raise folder_error(err, path, self.nbytes(), what) from err
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)
             raise

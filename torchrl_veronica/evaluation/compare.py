@@ -59,14 +59,13 @@ def run_summary(run_dir: str | os.PathLike) -> dict:
         ValueError: the report lacks the median task error of a variant.
     """
     from ..config import load_config
-    from ..tasks import make_task
+    from ..run import RunFolder, make_task
 
-    run_dir = Path(run_dir)
-    if not (run_dir / "config.yaml").is_file():
-        raise FileNotFoundError(f"{str(run_dir)!r} is not a run folder (no config.yaml)")
-    cfg = load_config(run_dir / "config.yaml")
-    report = _read_json(run_dir / "report.json")
-    task = make_task(cfg.task.name, **cfg.task.options)
+    run = RunFolder(run_dir)
+    run_dir = run.root
+    cfg = load_config(run.require_config())
+    report = _read_json(run.report_json)
+    task = make_task(cfg)
     dof = len(task.bullet.joint_indices)
     seeds = report.get("seeds")
     results: dict = {}
@@ -87,7 +86,7 @@ def run_summary(run_dir: str | os.PathLike) -> dict:
     if seeds is None:
         baseline = _cell([report["baseline"]["task_error"]["median"]])
     else:
-        per_seed = [run_dir / f"seed{s}" / "report.json" for s in seeds]
+        per_seed = [run.seed(s).report_json for s in seeds]
         baseline = None
         if all(p.is_file() for p in per_seed):
             baseline = _cell(

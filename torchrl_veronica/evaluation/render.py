@@ -1,9 +1,7 @@
-"""Animated GIF of a PyBullet rollout: the TO baseline beside a policy (``veronica render``).
+"""The frames of ``veronica render`` (:mod:`torchrl_veronica.run.render`): rollouts' states
+drawn side by side, and the links to the GIFs in ``report.md``.
 
-The rollouts are the evaluation's own: every held-out start is rolled out together exactly as
-:func:`~torchrl_veronica.collectors.evaluate_policies` does (same starts, same seeds, same
-disturbance draws), the TO baseline with its DDP feedback gains in the undisturbed simulator and
-the policy under the chosen condition, and start ``I`` is shown. Frames are drawn by PyBullet's
+Frames are drawn by PyBullet's
 TinyRenderer (``getCameraImage`` in a DIRECT client: no display needed) from the robot's URDF,
 every ``stride``-th time step, the baseline on the left and the policy on the right with the
 goal's end-effector position as a red sphere (and, for pick-and-place, the held object as a
@@ -21,61 +19,9 @@ import torch
 
 from .._utils import atomic_write
 
-__all__ = ["link_videos", "render_frames", "render_rollout", "rollout_states"]
+__all__ = ["link_videos", "render_frames"]
 
 VIDEO_SECTION = "## Rollout videos"
-
-
-def rollout_states(run_dir: Path, cfg, task, variant: str, condition: str) -> dict:
-    """States ``[B, T+1, nx]`` of the TO baseline and of ``variant`` under ``condition`` on
-    every held-out start, with their task errors ``[B]`` (the evaluation's rollouts)."""
-    from ..collectors import (
-        OpenLoopPolicy,
-        TrackingPolicy,
-        make_condition_env,
-        rollout,
-        rollout_metrics,
-        solve_baseline,
-    )
-    from ..keys import ACTION, FEEDBACK_GAIN, STATE
-    from ..learner import derive_seed
-    from ..pipeline import load_policies
-
-    ev = cfg.evaluation.resolved()  # the split's starts, as the evaluation drew them
-    policies = load_policies(run_dir, cfg, task)
-    initial = task.sample(
-        ev.num_initial_conditions, generator=torch.Generator().manual_seed(ev.seed)
-    )
-    base_path = run_dir / "checkpoints" / "baseline.pt"
-    if base_path.is_file():
-        from ..pipeline import load_baseline
-
-        baseline = load_baseline(base_path)
-    else:
-        torch.manual_seed(derive_seed(ev.seed, "baseline_solve"))
-        baseline = solve_baseline(task, initial, cfg.teacher)
-    out = {}
-    for name, cond in (("baseline", "undisturbed"), (variant, condition)):
-        env = make_condition_env(task, ev.num_initial_conditions, cond, ev)
-        try:
-            if name == "baseline":
-                torch.manual_seed(derive_seed(ev.seed, "baseline"))
-                if FEEDBACK_GAIN in baseline.keys():
-                    pi = TrackingPolicy(
-                        baseline.get(ACTION), baseline.get(STATE), baseline.get(FEEDBACK_GAIN),
-                        task.control_low, task.control_high,
-                    )  # fmt: skip
-                else:
-                    pi = OpenLoopPolicy(baseline.get(ACTION))
-            else:
-                torch.manual_seed(derive_seed(ev.seed, cond))
-                pi = policies[variant].eval()
-            m = rollout_metrics(task, rollout(env, pi, initial, task.horizon))
-        finally:
-            env.close()
-        out[name] = {"states": m["states"], "task_error": m["task_error"]}
-    out["goal"] = initial.get("goal")
-    return out
 
 
 class _Scene:
@@ -213,87 +159,6 @@ def render_frames(
     finally:
         scene.close()
     return frames
-
-
-def render_rollout(
-    run_dir: str | os.PathLike,
-    *,
-    variant: str | None = None,
-    condition: str = "undisturbed",
-    start: int = 0,
-    out: str | os.PathLike | None = None,
-    stride: int = 5,
-    width: int = 240,
-    height: int = 180,
-) -> dict:
-    """Write the GIF of start ``start``: TO baseline (left) beside ``variant`` under
-    ``condition`` (right); link it from ``report.md``. Returns ``{"path", "frames",
-    "task_error": {"baseline", variant}}``.
-
-    A multi-seed run is rendered from its first seed (the GIF still goes to ``RUN/videos/``).
-    ``variant`` defaults to VERONICA-SAR when trained, else the recipe's last variant.
-
-    Raises:
-        FileNotFoundError: not a trained run folder. ValueError: unknown variant or condition,
-            ``start`` outside the held-out starts, ``stride < 1``.
-    """
-    from ..config import CONDITIONS, VARIANT_LABELS, load_config
-    from ..pipeline import _make_task
-
-    run_dir = Path(run_dir)
-    if not (run_dir / "config.yaml").is_file():
-        raise FileNotFoundError(f"{str(run_dir)!r} is not a run folder (no config.yaml)")
-    cfg = load_config(run_dir / "config.yaml")
-    source = run_dir
-    if cfg.seeds:
-        source = run_dir / f"seed{cfg.seeds[0]}"
-        cfg = load_config(source / "config.yaml")
-    variants = list(cfg.loss.variants)
-    if variant is None:
-        variant = "stackelberg" if "stackelberg" in variants else variants[-1]
-    if variant not in variants:
-        raise ValueError(f"--variant must be one of the run's variants {variants}, got {variant!r}")
-    if condition not in CONDITIONS:
-        raise ValueError(f"--condition must be one of {list(CONDITIONS)}, got {condition!r}")
-    n = cfg.evaluation.num_initial_conditions
-    if not 0 <= start < n:
-        raise ValueError(f"--start must be in [0, {n}) (the held-out starts), got {start}")
-    if stride < 1:
-        raise ValueError(f"stride must be >= 1, got {stride}")
-    task = _make_task(cfg)
-    roll = rollout_states(source, cfg, task, variant, condition)
-    label = VARIANT_LABELS.get(variant, variant)
-    frames = render_frames(
-        task,
-        [
-            ("TO baseline (undisturbed)", roll["baseline"]["states"][start]),
-            (f"{label} ({condition})", roll[variant]["states"][start]),
-        ],
-        goal=roll["goal"][start],
-        stride=stride,
-        width=width,
-        height=height,
-    )
-    if out is None:
-        out = run_dir / "videos" / f"{variant}_{condition}_start{start}.gif"
-    out = Path(out)
-    duration = max(20, round(1000 * task.dt * stride))  # real time (GIF: 10 ms units)
-
-    def save(p: Path) -> None:
-        frames[0].save(
-            p, format="GIF", save_all=True, append_images=frames[1:], duration=duration, loop=0
-        )
-
-    atomic_write(out, save)
-    link_videos(run_dir)
-    return {
-        "path": out,
-        "frames": len(frames),
-        "task_error": {
-            "baseline": float(roll["baseline"]["task_error"][start]),
-            variant: float(roll[variant]["task_error"][start]),
-        },
-    }
 
 
 def link_videos(run_dir: str | os.PathLike) -> Path | None:

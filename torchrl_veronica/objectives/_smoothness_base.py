@@ -52,7 +52,7 @@ def _check_generator(generator) -> torch.Generator | None:
     return generator
 
 
-def _check_scale(value, name: str = "observation_scale", dim: str = "d_x") -> Tensor | None:
+def check_scale(value, name: str = "observation_scale", dim: str = "d_x") -> Tensor | None:
     """``observation_scale`` / ``action_scale``: ``None`` or a positive finite vector
     ``[dim]`` (detached copy)."""
     if value is None:
@@ -68,8 +68,8 @@ def _check_scale(value, name: str = "observation_scale", dim: str = "d_x") -> Te
 
 
 def _check_action_scale(value) -> Tensor | None:
-    """``action_scale``: :func:`_check_scale` for a ``[d_u]`` vector."""
-    return _check_scale(value, "action_scale", "d_u")
+    """``action_scale``: :func:`check_scale` for a ``[d_u]`` vector."""
+    return check_scale(value, "action_scale", "d_u")
 
 
 def _scaled_actions(scale: Tensor | None, *actions: Tensor) -> tuple[Tensor, ...]:
@@ -298,7 +298,7 @@ class SmoothnessRegularizer(_ActorLoss):
     ) -> None:
         super().__init__(actor_network, check_finite=check_finite)
         self.alpha = check_nonnegative("alpha", alpha)
-        self.observation_scale = _check_scale(observation_scale)
+        self.observation_scale = check_scale(observation_scale)
         self.action_scale = _check_action_scale(action_scale)
 
     def perturbation_terms(self, policy, obs: Tensor, clean_action: Tensor | None):

@@ -6,7 +6,8 @@ import torch
 
 from .._utils import check_nonnegative, check_positive
 from ..systems import GraspSwitchedDynamics, KukaIiwa
-from .kuka_reach import POSITION_RANGE, VELOCITY_RANGE, KukaReachTask, _bullet_info, _diag
+from .kuka_reach import POSITION_RANGE, VELOCITY_RANGE, KukaReachTask, joint_weights
+from .reach_task import bullet_info
 from .registry import register
 
 
@@ -100,14 +101,14 @@ def kuka_pick_place(
     free = KukaIiwa(3, dt=dt, torque_limits=torque_limits)
     loaded = KukaIiwa(3, payload_mass=payload_mass, dt=dt, torque_limits=torque_limits)
     n = 3
-    bullet = _bullet_info(loaded, flag_index=2 * n)
+    bullet = bullet_info(loaded, flag_index=2 * n)
     return KukaPickPlaceTask(
         name="kuka_pick_place",
         dynamics=GraspSwitchedDynamics(free, loaded),
         horizon=horizon,
-        Q=_diag(position_weight, velocity_weight, n, extra=1),
+        Q=joint_weights(position_weight, velocity_weight, n, extra=1),
         R=control_weight,
-        Qf=_diag(terminal_position_weight, terminal_velocity_weight, n, extra=1),
+        Qf=joint_weights(terminal_position_weight, terminal_velocity_weight, n, extra=1),
         goal_dim=n,
         bullet=bullet,
         kinematics=free.model,

@@ -15,14 +15,13 @@ from .._utils import check_positive
 from ..systems import KukaIiwa
 from .reach_task import ReachTask, bullet_info
 from .registry import register
-from .task import BulletInfo
 
 #: Default sampling boxes (rad, rad/s), per active joint.
 POSITION_RANGE = 1.0
 VELOCITY_RANGE = 0.2
 
 
-def _diag(pos, vel, n: int, extra: int = 0) -> torch.Tensor:
+def joint_weights(pos, vel, n: int, extra: int = 0) -> torch.Tensor:
     """``diag(pos·1_n, vel·1_n, 0_extra)`` (``pos``/``vel`` scalars or ``[n]`` vectors)."""
     pos = torch.as_tensor(pos, dtype=torch.get_default_dtype()).reshape(-1).expand(n)
     vel = torch.as_tensor(vel, dtype=torch.get_default_dtype()).reshape(-1).expand(n)
@@ -32,10 +31,6 @@ def _diag(pos, vel, n: int, extra: int = 0) -> torch.Tensor:
 class KukaReachTask(ReachTask):
     """KUKA reaching (:class:`ReachTask` on the iiwa, the end effector ``lbr_iiwa_link_7``,
     the flange): ``x = [q, q̇]`` (``2n``), ``u = τ`` (``n``), goal ``q_goal`` (``n``)."""
-
-
-def _bullet_info(arm: KukaIiwa, **extra) -> BulletInfo:
-    return bullet_info(arm, **extra)
 
 
 def kuka_reach(
@@ -94,11 +89,11 @@ def kuka_reach(
         name=f"kuka{dof}_reach",
         dynamics=arm,
         horizon=horizon,
-        Q=_diag(position_weight, velocity_weight, n),
+        Q=joint_weights(position_weight, velocity_weight, n),
         R=control_weight,
-        Qf=_diag(terminal_position_weight, terminal_velocity_weight, n),
+        Qf=joint_weights(terminal_position_weight, terminal_velocity_weight, n),
         goal_dim=n,
-        bullet=_bullet_info(arm),
+        bullet=bullet_info(arm),
         kinematics=arm.model,
         ee_link=arm.ee_link,
         nq=n,
