@@ -31,6 +31,7 @@ loss:
   step_size: 5.0e-3
   init_std: 1.0e-3
   follower: sgd
+  action_units: standardized   # chosen on validation starts (SAR 13 -> 0 % unstable, §15)
 learner:
   epochs: 150
   batch_size: 512

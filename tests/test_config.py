@@ -427,3 +427,13 @@ def test_session8_recipe_values():
     for path in sorted(recipes.glob("*.yaml")):  # every recipe: test starts, their own seed
         ev = load_config(path).evaluation
         assert (ev.split, ev.seed, ev.validation_seed) == ("test", 20000, 10000), path.name
+
+
+def test_session9_kuka5_recipes_use_standardized_units():
+    """kuka5's action units, chosen on the validation starts (docs/reproduction.md §15)."""
+    from pathlib import Path
+
+    recipes = Path(__file__).resolve().parents[1] / "recipes"
+    for name in ("kuka5_reach.yaml", "kuka5_reach_cpu.yaml"):
+        cfg = load_config(recipes / name)
+        assert cfg.loss.action_units == "standardized" and cfg.policy.normalize
