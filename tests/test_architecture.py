@@ -174,3 +174,13 @@ def test_the_checks_see_what_they_check():
     assert _layer("collectors") < _layer("config") < _layer("run.chain") < _layer("cli")
     assert _layer("evaluation.report") < _layer("config") < _layer("evaluation.compare")
     assert _package("run.chain") == "run" and _package("learner") == "learner"
+
+
+def test_config_reads_the_components_vocabularies():
+    """``config.CONDITIONS`` (the default of ``evaluation.conditions``) is the collectors'."""
+    from torchrl_veronica import collectors, config
+    from torchrl_veronica.evaluation import report
+
+    assert config.CONDITIONS == collectors.CONDITIONS
+    assert config.EvaluationConfig().conditions == collectors.CONDITIONS
+    assert config.VARIANT_LABELS is report.VARIANT_LABELS
