@@ -156,7 +156,7 @@ class _Payload:
 
 @pytest.mark.parametrize("storage", ["memory", "disk"])
 def test_loads_runs_no_pickle_from_the_folder(storage, tmp_path):
-    """torchrl's dump holds pickles (``prefetch.pkl``); loading a shared folder must not run them."""
+    """torchrl's dump holds pickles (``prefetch.pkl``): loading a shared folder must not run one."""
     import pickle
 
     buf = DemonstrationBuffer(storage=storage, path=tmp_path / "scratch", batch_size=6)
