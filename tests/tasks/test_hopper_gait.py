@@ -51,6 +51,9 @@ def test_flight_phases_apex_and_distance_by_hand(task):
     flat = task.gait_metrics(_standing(task, [0.0] * 21, x_end=0.3), goal)
     assert flat["flight_phases"].tolist() == [0.0] and flat["apex_height"].tolist() == [0.0]
     assert flat["hopped"].tolist() == [0.0]  # at the target, but it slid there
+    fallen = states.clone()
+    fallen[0, 3:6, 2] = 1.2  # the same heights, but pitched over: lying, not flying
+    assert task.gait_metrics(fallen, goal)["flight_phases"].tolist() == [1.0]
     with pytest.raises(ValueError, match=r"\[B, T\+1, 10\]"):
         task.gait_metrics(states[0], goal)
 

@@ -122,9 +122,10 @@ class HopperHopTask(Task):
     def gait_metrics(self, states: torch.Tensor, goal: torch.Tensor) -> dict[str, torch.Tensor]:
         """Gait of rollouts ``states [B, T+1, 10]`` towards targets ``goal [B, 1]``, each ``[B]``.
 
-        A flight phase is a run of at least :attr:`flight_steps` consecutive states with both
-        heel and toe more than :attr:`flight_clearance` (m) above the ground (``contact_gaps``,
-        the same geometry for the torch model's and PyBullet's states).
+        A flight phase is a run of at least :attr:`flight_steps` consecutive :meth:`upright`
+        states with both heel and toe more than :attr:`flight_clearance` (m) above the ground
+        (``contact_gaps``, the same geometry for the torch model's and PyBullet's states); a
+        fallen hopper lying on its torso with the foot in the air is not flying.
 
         Returns ``flight_phases`` (their number), ``apex_height`` (m: the highest clearance of
         the lower of heel and toe during a flight phase, 0 without one), ``forward_distance``
@@ -134,7 +135,7 @@ class HopperHopTask(Task):
         if states.ndim != 3 or states.shape[-1] != 10:
             raise ValueError(f"states must have shape [B, T+1, 10], got {tuple(states.shape)}")
         clearance = self.dynamics.contact_gaps(states.to(self.dtype)).double().amin(-1)
-        air = clearance > self.flight_clearance  # [B, T+1]
+        air = (clearance > self.flight_clearance) & self.upright(states)  # [B, T+1]
         n = self.flight_steps
         # runs of >= n airborne states: windows of n airborne states, and the runs they form
         win = air.unfold(1, n, 1).all(-1) if air.shape[1] >= n else air[:, :0]
