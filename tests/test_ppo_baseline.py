@@ -11,6 +11,7 @@ from pathlib import Path
 import pytest
 import torch
 from tensordict import TensorDict
+from tiny_recipe import tiny_overrides
 from torchrl.envs import TransformedEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
@@ -226,24 +227,10 @@ def test_settings_errors_name_the_key():
 # ------------------------------------------------------------------ through the pipeline
 # 4 problems x 15 steps; 'none' takes 32 optimisation steps (see test_pipeline.py); PPO: 10
 # batches of 16 envs x 15 steps = 2400 frames, 2 epochs x 4 minibatches = 8 steps per batch.
-TINY = [
-    "task.options={horizon: 15}",
-    "task.num_initial_conditions=4",
-    "teacher.max_iterations=2",
-    "teacher.drop_unconverged=false",
-    "loss.variants=[none, ppo]",
-    "learner.epochs=4",
-    "learner.batch_size=16",
-    "learner.progress=false",
-    "admm.max_iterations=2",
-    "admm.patience=5",
-    "evaluation.num_initial_conditions=4",
-    "evaluation.conditions=[undisturbed, model_mismatch]",
-    "ppo.frames=2400",
-    "ppo.num_envs=16",
-    "ppo.minibatch_size=60",
-    "ppo.epochs=2",
-]
+TINY = tiny_overrides(
+    {"loss.variants": "[none, ppo]", "evaluation.conditions": "[undisturbed, model_mismatch]"},
+    extra=["ppo.frames=2400", "ppo.num_envs=16", "ppo.minibatch_size=60", "ppo.epochs=2"],
+)
 
 
 def _train(run_dir, *extra, env=None):

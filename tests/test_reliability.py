@@ -16,26 +16,16 @@ import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import pytest
+from tiny_recipe import tiny_overrides
 
 from torchrl_veronica.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
 RECIPE = ROOT / "recipes" / "quick.yaml"
 # two variants, 4 problems x 15 steps, 2 epochs x 2 ADMM iterations, two conditions: seconds
-TINY = [
-    "task.options={horizon: 15}",
-    "task.num_initial_conditions=4",
-    "teacher.max_iterations=2",
-    "teacher.drop_unconverged=false",
-    "loss.variants=[none, stackelberg]",
-    "learner.epochs=2",
-    "learner.batch_size=16",
-    "learner.progress=false",
-    "admm.max_iterations=2",
-    "admm.patience=5",
-    "evaluation.num_initial_conditions=4",
-    "evaluation.conditions=[undisturbed, model_mismatch]",
-]
+TINY = tiny_overrides(
+    {"learner.epochs": "2", "evaluation.conditions": "[undisturbed, model_mismatch]"}
+)
 
 
 def _one_error_line(capsys) -> str:

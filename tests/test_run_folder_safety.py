@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from tiny_recipe import tiny_overrides
 
 from torchrl_veronica._utils import (
     CorruptCheckpointError,
@@ -25,20 +26,7 @@ from torchrl_veronica.pipeline import report_run
 ROOT = Path(__file__).resolve().parents[1]
 RECIPE = ROOT / "recipes" / "quick.yaml"
 # two variants, 4 problems x 15 steps, 2 epochs x 2 ADMM iterations: a few seconds
-TINY = [
-    "task.options={horizon: 15}",
-    "task.num_initial_conditions=4",
-    "teacher.max_iterations=2",
-    "teacher.drop_unconverged=false",
-    "loss.variants=[none, stackelberg]",
-    "learner.epochs=2",
-    "learner.batch_size=16",
-    "learner.progress=false",
-    "admm.max_iterations=2",
-    "admm.patience=5",
-    "evaluation.num_initial_conditions=4",
-    "evaluation.conditions=[undisturbed]",
-]
+TINY = tiny_overrides({"learner.epochs": "2", "evaluation.conditions": "[undisturbed]"})
 
 
 #: the umask the module's finished run is trained under (not the usual 022: the file modes

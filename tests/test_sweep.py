@@ -5,26 +5,22 @@ from pathlib import Path
 
 import pytest
 import torch
+from tiny_recipe import tiny_overrides
 
 from torchrl_veronica.cli import main
 from torchrl_veronica.sweep import parse_sweep, point_overrides, split_values
 
 ROOT = Path(__file__).resolve().parents[1]
 RECIPE = ROOT / "recipes" / "quick.yaml"
-TINY = [
-    "task.options={horizon: 15}",
-    "task.num_initial_conditions=4",
-    "teacher.max_iterations=2",
-    "teacher.drop_unconverged=false",
-    "loss.variants=[none, stackelberg]",
-    "learner.epochs=2",
-    "learner.batch_size=16",
-    "learner.progress=false",
-    "learner.logger=none",
-    "admm.max_iterations=1",
-    "evaluation.num_initial_conditions=4",
-    "evaluation.conditions=[undisturbed, model_mismatch]",
-]
+TINY = tiny_overrides(
+    {
+        "learner.epochs": "2",
+        "admm.max_iterations": "1",
+        "admm.patience": None,
+        "evaluation.conditions": "[undisturbed, model_mismatch]",
+    },
+    extra=["learner.logger=none"],
+)
 
 
 def test_parse_sweep_finds_the_one_swept_key():

@@ -18,3 +18,20 @@ TINY_RUN = [
     "evaluation.num_initial_conditions=4",
     "evaluation.conditions=[undisturbed, sensor_noise, transition_noise, model_mismatch]",
 ]
+
+
+def tiny_overrides(changes: dict[str, str | None] | None = None, extra=()) -> list[str]:
+    """:data:`TINY_RUN` with some keys given other values (``{"learner.epochs": "2"}``) or
+    dropped (``None``), in the same order, then the ``extra`` overrides."""
+    changes = dict(changes or {})
+    unknown = set(changes) - {o.split("=", 1)[0] for o in TINY_RUN}
+    if unknown:
+        raise KeyError(f"not overrides of TINY_RUN: {sorted(unknown)}")
+    out = []
+    for o in TINY_RUN:
+        key = o.split("=", 1)[0]
+        if key not in changes:
+            out.append(o)
+        elif changes[key] is not None:
+            out.append(f"{key}={changes[key]}")
+    return out + list(extra)
