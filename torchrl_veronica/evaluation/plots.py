@@ -146,8 +146,8 @@ def plot_gait(results: dict, path: str | os.PathLike, *, tolerance: float = 0.05
     phase, then upright within ``tolerance`` of the target), and each rollout's final distance
     to the target against its number of flight phases."""
     base = results["baseline"]
-    rows = {"TO plan (model)": {k.removeprefix("plan_"): v for k, v in base.items()}}
-    rows = {**({} if "plan_hopped" not in base else rows), "TO baseline": base}
+    plan = {k.removeprefix("plan_"): v for k, v in base.items() if k.startswith("plan_")}
+    rows = {"TO plan (model)": plan, "TO baseline": base}
     rows.update({_label(v): m for v, m in results["rollouts"].get("undisturbed", {}).items()})
     rows = {n: m for n, m in rows.items() if "hopped" in m and "flight_phases" in m}
     fig, (ax_b, ax_s) = plt.subplots(1, 2, figsize=(10, 3.8))
