@@ -36,17 +36,8 @@ LAYERS = [
     ("run", "pipeline", "sweep", "policy_loading", "export", "evaluation.compare", ""),
     ("cli",),
 ]
-#: Cycles kept for now, by their modules (issue 23, item 4: the rigid-body model and its
-#: algorithms read each other's fields).
-KNOWN_CYCLES = [
-    {
-        "systems.crba",
-        "systems.kinematics",
-        "systems.rigid_body_model",
-        "systems.rnea",
-        "systems.rnea_derivatives",
-    },
-]
+#: Cycles kept for now, by their modules (none).
+KNOWN_CYCLES: list[set[str]] = []
 #: Private names imported across packages, kept for now (none).
 KNOWN_PRIVATE: set[tuple[str, str]] = set()
 

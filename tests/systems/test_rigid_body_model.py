@@ -413,8 +413,9 @@ def test_branching_tree_matches_pybullet_and_finite_differences(tmp_path, bullet
     torch.testing.assert_close(d_q, ref_q, rtol=1e-7, atol=1e-7)
     torch.testing.assert_close(d_qd, ref_v, rtol=1e-7, atol=1e-7)
     # the world-frame mass matrix of linearize equals the CRBA one
+    tree = model.tree
     t = rnea_derivatives.world_terms(
-        model, qt.T.contiguous(), qdt.T.contiguous(), model._params(qt)
+        tree, qt.T.contiguous(), qdt.T.contiguous(), tree.constants(qt)
     )
-    h_world = rnea_derivatives.world_mass_matrix(model, t)
+    h_world = rnea_derivatives.world_mass_matrix(tree, t)
     torch.testing.assert_close(h_world.permute(2, 0, 1), model.mass_matrix(qt))

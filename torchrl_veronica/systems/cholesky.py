@@ -53,7 +53,7 @@ def _cholesky_solve(chol: torch.Tensor, inv_diag: torch.Tensor, b: torch.Tensor)
     return torch.stack(xs)
 
 
-def _spd_factor(h: torch.Tensor) -> tuple[torch.Tensor, ...]:
+def spd_factor(h: torch.Tensor) -> tuple[torch.Tensor, ...]:
     """Cholesky factor of ``h [n, n, N]``: LAPACK on ``[N, n, n]`` for small batches (one call),
     else :func:`_cholesky`'s columns (faster than batched LAPACK on many tiny matrices)."""
     if h.shape[-1] <= _LAPACK_MAX_BATCH:
@@ -61,8 +61,8 @@ def _spd_factor(h: torch.Tensor) -> tuple[torch.Tensor, ...]:
     return _cholesky(h)
 
 
-def _spd_solve(factor: tuple[torch.Tensor, ...], b: torch.Tensor) -> torch.Tensor:
-    """Solve ``H X = B`` for ``B [n, R, N]`` given :func:`_spd_factor`'s factor."""
+def spd_solve(factor: tuple[torch.Tensor, ...], b: torch.Tensor) -> torch.Tensor:
+    """Solve ``H X = B`` for ``B [n, R, N]`` given :func:`spd_factor`'s factor."""
     if len(factor) == 1:
         return torch.cholesky_solve(b.permute(2, 0, 1), factor[0]).permute(1, 2, 0)
     return _cholesky_solve(*factor, b)

@@ -1,4 +1,4 @@
-"""Forward kinematics of a :class:`~torchrl_veronica.systems.RigidBodyModel` on component-major
+"""Forward kinematics of a :class:`~.kinematic_tree.KinematicTree` on component-major
 ``q [nq, N]``: each body's pose in its parent's frame and in the world frame."""
 
 from __future__ import annotations
@@ -7,20 +7,20 @@ from typing import TYPE_CHECKING
 
 import torch
 
-from .spatial import _mm, _mv
+from .spatial import mm, mv
 
 if TYPE_CHECKING:
-    from .rigid_body_model import RigidBodyModel
+    from .kinematic_tree import KinematicTree
 
 
 def joint_transforms(
-    model: RigidBodyModel, q: torch.Tensor, prm: dict
+    tree: KinematicTree, q: torch.Tensor, prm: dict
 ) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
     """Per body ``(R_i [3, 3, N], p_i [3, N])``: pose of body ``i`` in its parent's frame."""
     rots, poss = [], []
-    for i in range(model.nq):
+    for i in range(tree.nq):
         qi = q[i]
-        if model._revolute[i]:
+        if tree.revolute[i]:
             # R0 Rot(a, q) = R0 + sin q (R0 K) + (1 - cos q) (R0 K²)
             rots.append(
                 prm["tree_rotation"][i]
@@ -35,16 +35,16 @@ def joint_transforms(
 
 
 def world_poses(
-    model: RigidBodyModel, q: torch.Tensor, prm: dict
+    tree: KinematicTree, q: torch.Tensor, prm: dict
 ) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
-    rots, poss = joint_transforms(model, q, prm)
+    rots, poss = joint_transforms(tree, q, prm)
     wr, wp = [], []
-    for i in range(model.nq):
-        par = model.parents[i]
+    for i in range(tree.nq):
+        par = tree.parents[i]
         if par < 0:
             wr.append(rots[i])
             wp.append(poss[i])
         else:
-            wr.append(_mm(wr[par], rots[i]))
-            wp.append(wp[par] + _mv(wr[par], poss[i]))
+            wr.append(mm(wr[par], rots[i]))
+            wp.append(wp[par] + mv(wr[par], poss[i]))
     return wr, wp

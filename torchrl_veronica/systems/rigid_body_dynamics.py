@@ -11,7 +11,7 @@ from collections.abc import Sequence
 
 import torch
 
-from .cholesky import _spd_solve
+from .cholesky import spd_solve
 from .crba import forward_dynamics
 from .dynamics import Dynamics
 from .rigid_body_model import RigidBodyModel
@@ -119,12 +119,12 @@ class RigidBodyDynamics(Dynamics):
         xf = x.reshape(-1, self.state_dim)
         xc = xf.transpose(0, 1).contiguous()  # [nx, N] component-major
         uc = u.reshape(-1, self.control_dim).transpose(0, 1)
-        prm = model._params(xc)
+        prm = model.tree.constants(xc)
         if self._all_actuated:
             tau = uc
         else:  # B u, [nq, N]
             tau = torch.matmul(self._actuation_for(xc), uc)
-        qdd = forward_dynamics(model, xc[:nq], xc[nq:], tau, prm)  # [N, nq]
+        qdd = forward_dynamics(model.tree, xc[:nq], xc[nq:], tau, prm)  # [N, nq]
         qd_next = torch.add(xf[:, nq:], qdd, alpha=self.dt)
         q_next = torch.add(xf[:, :nq], qd_next, alpha=self.dt)
         return torch.cat([q_next, qd_next], -1).reshape(*batch, self.state_dim)
@@ -179,9 +179,9 @@ class RigidBodyDynamics(Dynamics):
         q, qd = xc[:nq], xc[nq:]
         n_samples = q.shape[1]
         tau = self.joint_torques(u).transpose(0, 1)
-        prm = model._params(q)
+        prm = model.tree.constants(q)
         # one world-frame pass: H, b, q̈ and the RNEA partials at q̈ ([nq, nq, N] each)
-        _, factor, d_q, d_qd = forward_dynamics_derivatives(model, q, qd, tau, prm)
+        _, factor, d_q, d_qd = forward_dynamics_derivatives(model.tree, q, qd, tau, prm)
         damping = prm["damping"].squeeze(-1)
         d_damp = torch.cat(
             [torch.zeros(nq, nq, dtype=x.dtype, device=x.device), torch.diag(damping)]
@@ -195,7 +195,7 @@ class RigidBodyDynamics(Dynamics):
             ],
             1,
         )  # [nq, 2nq + nu, N]
-        sol = _spd_solve(factor, rhs)  # [nq, 2nq + nu, N]: H⁻¹ [∂ID/∂q, ∂ID/∂q̇ + D, B]
+        sol = spd_solve(factor, rhs)  # [nq, 2nq + nu, N]: H⁻¹ [∂ID/∂q, ∂ID/∂q̇ + D, B]
         # q̈' partials: A_q = −sol_q, A_q̇ = −sol_q̇, A_u = sol_u; q̇' = q̇ + dt q̈, q' = q + dt q̇'
         eye = torch.eye(nq, dtype=x.dtype, device=x.device).unsqueeze(-1)
         v_q = sol[:, :nq] * (-dt)

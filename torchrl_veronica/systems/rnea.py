@@ -2,7 +2,7 @@
 
 One body-frame 6-D pass (:func:`spatial_pass`): a Python loop over the (few) bodies propagates
 velocity, acceleration and the body Jacobian with constant-basis matmuls (the ``X_basis`` of
-``RigidBodyModel._spatial_constants``), then RNEA's backward pass (``τ = Σ Jᵀ f``) and the CRBA
+:attr:`.KinematicTree.spatial`), then RNEA's backward pass (``τ = Σ Jᵀ f``) and the CRBA
 (``H = Σ Jᵀ I J``, :mod:`.crba`) are vectorised over bodies. Motion vectors ``(ω, v)`` give the
 angular velocity and the velocity of the frame origin, both in body coordinates. No in-place
 updates of tensors that may need gradients, so ``torch.func`` transforms work through it.
@@ -15,14 +15,14 @@ from typing import TYPE_CHECKING
 import torch
 
 if TYPE_CHECKING:
-    from .rigid_body_model import RigidBodyModel
+    from .kinematic_tree import KinematicTree
 
 #: largest batch whose spatial pass stacks all bodies (beyond: per-body loops, less memory)
 _SPATIAL_STACK_MAX_BATCH = 64
 
 
 def spatial_pass(
-    model: RigidBodyModel,
+    tree: KinematicTree,
     q: torch.Tensor,
     qd: torch.Tensor | None,
     qdd: torch.Tensor | None,
@@ -42,9 +42,9 @@ def spatial_pass(
     Returns ``(τ [nq, N] or None, H [nq, nq, N] or None)``.
     """
     sp = prm["sp"]
-    n = model.nq
-    sin_q = torch.sin(q).unbind(0) if any(model._revolute) else None
-    cos_q = (1.0 - torch.cos(q)).unbind(0) if any(model._revolute) else None
+    n = tree.nq
+    sin_q = torch.sin(q).unbind(0) if any(tree.revolute) else None
+    cos_q = (1.0 - torch.cos(q)).unbind(0) if any(tree.revolute) else None
     q_l = q.unbind(0)
     world = sp["world"] if gravity else torch.zeros_like(sp["world"])
     qd_l = qd.unbind(0) if qd is not None else None
@@ -53,11 +53,11 @@ def spatial_pass(
     # cols[k] [6, 3 + k, N]: v_k, a_k, J_k columns 0..k (later columns are zero)
     cols: list[torch.Tensor] = []
     for k in range(n):
-        par = model.parents[k]
+        par = tree.parents[k]
         src = world if par < 0 else cols[par]
         y = torch.matmul(sp["X_basis"][k], src.flatten(1)).unflatten(1, src.shape[1:])
         y = y.unflatten(0, (-1, 6))  # X0 src, X1 src, ...
-        if model._revolute[k]:
+        if tree.revolute[k]:
             new = torch.addcmul(torch.addcmul(y[0], y[1], sin_q[k]), y[2], cos_q[k])
         else:
             new = torch.addcmul(y[0], y[1], q_l[k])
@@ -122,7 +122,7 @@ def spatial_pass(
 
 
 def inverse_dynamics(
-    model: RigidBodyModel,
+    tree: KinematicTree,
     q: torch.Tensor,
     qd: torch.Tensor,
     qdd: torch.Tensor,
@@ -130,4 +130,4 @@ def inverse_dynamics(
     gravity: bool = True,
 ) -> torch.Tensor:
     """RNEA on component-major ``[nq, N]`` inputs; returns ``τ [nq, N]``."""
-    return spatial_pass(model, q, qd, qdd, prm, gravity=gravity, mass=False)[0]
+    return spatial_pass(tree, q, qd, qdd, prm, gravity=gravity, mass=False)[0]

@@ -12,53 +12,53 @@ from typing import TYPE_CHECKING
 
 import torch
 
-from .cholesky import _spd_factor, _spd_solve
+from .cholesky import spd_factor, spd_solve
 from .kinematics import world_poses
 from .spatial import (
-    _crf,
-    _crm,
-    _cross,
-    _dot,
-    _mm,
-    _mtv,
-    _mv,
-    _outer,
-    _skew,
-    _Sp,
-    _sp_add,
-    _sp_dot,
-    _sp_inertia,
+    Sp,
+    crf,
+    crm,
+    cross,
+    dot,
+    mm,
+    mtv,
+    mv,
+    outer,
+    skew,
+    sp_add,
+    sp_dot,
+    sp_inertia,
 )
 
 if TYPE_CHECKING:
-    from .rigid_body_model import RigidBodyModel
+    from .kinematic_tree import KinematicTree
 
 
-def tree_accumulate(model: RigidBodyModel, x: torch.Tensor, dim: int) -> torch.Tensor:
+def tree_accumulate(tree: KinematicTree, x: torch.Tensor, dim: int) -> torch.Tensor:
     """Sum of ``x`` over each body's ancestors and itself (root -> body)."""
-    if model._is_chain:
+    if tree.is_chain:
         return x.cumsum(dim)
     parts = x.unbind(dim)
     out: list[torch.Tensor] = []
-    for i, par in enumerate(model.parents):
+    for i, par in enumerate(tree.parents):
         out.append(parts[i] if par < 0 else out[par] + parts[i])
     return torch.stack(out, dim)
 
 
-def subtree_sum(model: RigidBodyModel, x: torch.Tensor, dim: int) -> torch.Tensor:
+def subtree_sum(tree: KinematicTree, x: torch.Tensor, dim: int) -> torch.Tensor:
     """Sum of ``x`` over each body's subtree (itself and its descendants)."""
-    if model._is_chain:
+    if tree.is_chain:
         return x.flip(dim).cumsum(dim).flip(dim)
     out = list(x.unbind(dim))
-    for i in reversed(range(model.nq)):
-        par = model.parents[i]
+    for i in reversed(range(tree.nq)):
+        par = tree.parents[i]
         if par >= 0:
             out[par] = out[par] + out[i]
     return torch.stack(out, dim)
 
 
 def world_terms(
-    model: RigidBodyModel, q: torch.Tensor, qd: torch.Tensor, prm: dict, derivatives: bool = True
+    tree: KinematicTree, q: torch.Tensor, qd: torch.Tensor, prm: dict, derivatives: bool = True
 ) -> dict:
     """World-frame spatial quantities that do not depend on ``q̈``, stacked over bodies.
 
@@ -67,53 +67,53 @@ def world_terms(
     ``(m, h, I_o)`` about the world origin, momenta, ``B`` blocks (``b22 = 0``), their
     subtree sums (suffix ``C``) and ``u = I^C S``.
     """
-    wr, wp = world_poses(model, q, prm)
+    wr, wp = world_poses(tree, q, prm)
     n_samples = q.shape[1]
     rot = torch.stack([r.expand(3, 3, n_samples) for r in wr], 2)  # [3, 3, n, N]
     pos = torch.stack([p.expand(3, n_samples) for p in wp], 1)  # [3, n, N]
     c = prm["stack"]
     eye = c["eye"]
-    ax = _mv(rot, c["axes"])
+    ax = mv(rot, c["axes"])
     rev = c["revolute"]  # [n, 1]: 1 revolute, 0 prismatic
-    s = (ax * rev, _cross(pos, ax) * rev + ax * (1.0 - rev))
-    vel = (tree_accumulate(model, s[0] * qd, 1), tree_accumulate(model, s[1] * qd, 1))
-    vs = _crm(vel, s)
+    s = (ax * rev, cross(pos, ax) * rev + ax * (1.0 - rev))
+    vel = (tree_accumulate(tree, s[0] * qd, 1), tree_accumulate(tree, s[1] * qd, 1))
+    vs = crm(vel, s)
     g = (-prm["gravity"]).unsqueeze(1)  # [3, 1, 1]
-    a0 = (tree_accumulate(model, vs[0] * qd, 1), tree_accumulate(model, vs[1] * qd, 1) + g)
+    a0 = (tree_accumulate(tree, vs[0] * qd, 1), tree_accumulate(tree, vs[1] * qd, 1) + g)
     m = c["mass"]  # [n, 1]
-    cm = _mv(rot, c["first_moment"])
+    cm = mv(rot, c["first_moment"])
     h = cm + m * pos
     i_o = (
-        _mm(_mm(rot, c["inertia"]), rot.transpose(0, 1))
-        + m * (_dot(pos, pos) * eye - _outer(pos, pos))
-        - (_outer(cm, pos) + _outer(pos, cm) - 2.0 * _dot(pos, cm) * eye)
+        mm(mm(rot, c["inertia"]), rot.transpose(0, 1))
+        + m * (dot(pos, pos) * eye - outer(pos, pos))
+        - (outer(cm, pos) + outer(pos, cm) - 2.0 * dot(pos, cm) * eye)
     )
-    mom = _sp_inertia(m, h, i_o, vel)
+    mom = sp_inertia(m, h, i_o, vel)
     t = {"s": s, "v": vel, "a0": a0, "mom": mom, "m": m, "h": h, "io": i_o}
-    t["mC"] = subtree_sum(model, m, 0)
-    t["hC"] = subtree_sum(model, h, 1)
-    t["ioC"] = subtree_sum(model, i_o, 2)
-    t["u"] = _sp_inertia(t["mC"], t["hC"], t["ioC"], s)  # I^C_j S_j
+    t["mC"] = subtree_sum(tree, m, 0)
+    t["hC"] = subtree_sum(tree, h, 1)
+    t["ioC"] = subtree_sum(tree, i_o, 2)
+    t["u"] = sp_inertia(t["mC"], t["hC"], t["ioC"], s)  # I^C_j S_j
     if not derivatives:
         return t
     # X = crf(v) I6 = [[W I_o − V [h]×, W [h]× + m V], [−W [h]×, m W]];
     # B = X + Xᵀ + [[−[n]×, −[f]×], [−[f]×, 0]] with (n, f) the momentum
-    hs = _skew(h)
-    w_hs = _cross(vel[0], hs)
-    x11 = _cross(vel[0], i_o) - _cross(vel[1], hs)
-    x12 = w_hs + m * _skew(vel[1])
-    fsk = _skew(mom[1])
-    b11 = x11 + x11.transpose(0, 1) - _skew(mom[0])
+    hs = skew(h)
+    w_hs = cross(vel[0], hs)
+    x11 = cross(vel[0], i_o) - cross(vel[1], hs)
+    x12 = w_hs + m * skew(vel[1])
+    fsk = skew(mom[1])
+    b11 = x11 + x11.transpose(0, 1) - skew(mom[0])
     b12 = x12 - w_hs.transpose(0, 1) - fsk
-    t["w"] = _crm(s, vel)
-    t["b11C"] = subtree_sum(model, b11, 2)
-    t["b12C"] = subtree_sum(model, b12, 2)
+    t["w"] = crm(s, vel)
+    t["b11C"] = subtree_sum(tree, b11, 2)
+    t["b12C"] = subtree_sum(tree, b12, 2)
     # b21 = b12ᵀ − 2 [f]× per body, hence for the subtree sums too
-    t["b21C"] = t["b12C"].transpose(0, 1) - 2.0 * _skew(subtree_sum(model, mom[1], 1))
+    t["b21C"] = t["b12C"].transpose(0, 1) - 2.0 * skew(subtree_sum(tree, mom[1], 1))
     return t
 
 
-def pair_dot(a: _Sp, b: _Sp) -> torch.Tensor:
+def pair_dot(a: Sp, b: Sp) -> torch.Tensor:
     """``a_j · b_k`` for all body pairs: ``[n, n, N]``, as six accumulated outer products
     (no ``[3, n, n, N]`` temporaries: ~10% off ``linearize`` on kuka7)."""
     shape = torch.broadcast_shapes(
@@ -132,56 +132,56 @@ def pair_dot(a: _Sp, b: _Sp) -> torch.Tensor:
     return out
 
 
-def world_mass_matrix(model: RigidBodyModel, t: dict) -> torch.Tensor:
+def world_mass_matrix(tree: KinematicTree, t: dict) -> torch.Tensor:
     """``H [nq, nq, N]``: ``H_jk = (I^C_j S_j) · S_k`` for ``k ⪯ j`` (world-frame CRBA)."""
     pair = pair_dot(t["u"], t["s"])
-    lower = model._anc_or_self.to(pair.device).unsqueeze(-1)  # [j, k]: k ⪯ j
-    upper = model._anc_or_self.T.to(pair.device).unsqueeze(-1)
+    lower = tree.ancestor_or_self.to(pair.device).unsqueeze(-1)  # [j, k]: k ⪯ j
+    upper = tree.ancestor_or_self.T.to(pair.device).unsqueeze(-1)
     zero = torch.zeros((), dtype=pair.dtype, device=pair.device)
     return torch.where(lower, pair, torch.where(upper, pair.transpose(0, 1), zero))
 
 
 def world_rnea(
-    model: RigidBodyModel, t: dict, qdd: torch.Tensor | None
-) -> tuple[torch.Tensor, _Sp, _Sp]:
+    tree: KinematicTree, t: dict, qdd: torch.Tensor | None
+) -> tuple[torch.Tensor, Sp, Sp]:
     """``τ [nq, N]`` at ``q̈`` (``None`` = 0), the accelerations and subtree forces ``F^C``."""
     acc = t["a0"]
     if qdd is not None:
         s = t["s"]
         acc = (
-            acc[0] + tree_accumulate(model, s[0] * qdd, 1),
-            acc[1] + tree_accumulate(model, s[1] * qdd, 1),
+            acc[0] + tree_accumulate(tree, s[0] * qdd, 1),
+            acc[1] + tree_accumulate(tree, s[1] * qdd, 1),
         )
-    f = _sp_add(_sp_inertia(t["m"], t["h"], t["io"], acc), _crf(t["v"], t["mom"]))
-    fc = (subtree_sum(model, f[0], 1), subtree_sum(model, f[1], 1))
-    return _sp_dot(t["s"], fc), acc, fc
+    f = sp_add(sp_inertia(t["m"], t["h"], t["io"], acc), crf(t["v"], t["mom"]))
+    fc = (subtree_sum(tree, f[0], 1), subtree_sum(tree, f[1], 1))
+    return sp_dot(t["s"], fc), acc, fc
 
 
 def world_derivatives(
-    model: RigidBodyModel, t: dict, acc: _Sp, fc: _Sp
+    tree: KinematicTree, t: dict, acc: Sp, fc: Sp
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """``∂τ/∂q``, ``∂τ/∂q̇`` ``[nq, nq, N]`` from :func:`world_terms` / :func:`world_rnea`."""
     s, w, u = t["s"], t["w"], t["u"]
     b11, b12, b21 = t["b11C"], t["b12C"], t["b21C"]
 
-    def inertia_c(x: _Sp) -> _Sp:
-        return _sp_inertia(t["mC"], t["hC"], t["ioC"], x)
+    def inertia_c(x: Sp) -> Sp:
+        return sp_inertia(t["mC"], t["hC"], t["ioC"], x)
 
-    def b_c(x: _Sp) -> _Sp:
-        return _mv(b11, x[0]) + _mv(b12, x[1]), _mv(b21, x[0])
+    def b_c(x: Sp) -> Sp:
+        return mv(b11, x[0]) + mv(b12, x[1]), mv(b21, x[0])
 
-    psi = _sp_add(_crm(s, acc), _crm(w, t["v"]), -1.0)
-    bt = (_mtv(b11, s[0]) + _mtv(b21, s[1]), _mtv(b12, s[0]))  # B^C_jᵀ S_j
+    psi = sp_add(crm(s, acc), crm(w, t["v"]), -1.0)
+    bt = (mtv(b11, s[0]) + mtv(b21, s[1]), mtv(b12, s[0]))  # B^C_jᵀ S_j
     # k ⪯ j: row j
     low_q = -(pair_dot(u, psi) + pair_dot(bt, w))
     low_v = pair_dot(bt, s) - 2.0 * pair_dot(u, w)
     # k ≻ j: column k, through S_j · Y_k, S_j · Z_k
-    y = _sp_add(_sp_add(_crf(s, fc), inertia_c(psi), -1.0), b_c(w), -1.0)
-    z = _sp_add(b_c(s), inertia_c(w), -2.0)
+    y = sp_add(sp_add(crf(s, fc), inertia_c(psi), -1.0), b_c(w), -1.0)
+    z = sp_add(b_c(s), inertia_c(w), -2.0)
     up_q = pair_dot(s, y)
     up_v = pair_dot(s, z)
-    lower = model._anc_or_self.to(low_q.device).unsqueeze(-1)
-    upper = model._strict_desc.to(low_q.device).unsqueeze(-1)  # [j, k]: k ≻ j
+    lower = tree.ancestor_or_self.to(low_q.device).unsqueeze(-1)
+    upper = tree.strict_descendant.to(low_q.device).unsqueeze(-1)  # [j, k]: k ≻ j
     zero = torch.zeros((), dtype=low_q.dtype, device=low_q.device)
     d_q = torch.where(lower, low_q, torch.where(upper, up_q, zero))
     d_v = torch.where(lower, low_v, torch.where(upper, up_v, zero))
@@ -189,7 +189,7 @@ def world_derivatives(
 
 
 def rnea_derivatives(
-    model: RigidBodyModel, q: torch.Tensor, qd: torch.Tensor, qdd: torch.Tensor, prm: dict
+    tree: KinematicTree, q: torch.Tensor, qd: torch.Tensor, qdd: torch.Tensor, prm: dict
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """``τ [nq, N]``, ``∂τ/∂q [nq, nq, N]``, ``∂τ/∂q̇ [nq, nq, N]`` (row = τ index).
 
@@ -203,21 +203,21 @@ def rnea_derivatives(
     ``∂τ_j/∂q̇_k = S_j·(B^C_k S_k − 2 I^C_k w_k)`` for ``k ≻ j``. ``B_i`` is kept as 3x3 blocks
     (``B_22 = 0``); everything else is vectors, so the cost is O(nq²) small vector ops.
     """
-    t = world_terms(model, q, qd, prm)
-    tau, acc, fc = world_rnea(model, t, qdd)
-    return (tau, *world_derivatives(model, t, acc, fc))
+    t = world_terms(tree, q, qd, prm)
+    tau, acc, fc = world_rnea(tree, t, qdd)
+    return (tau, *world_derivatives(tree, t, acc, fc))
 
 
 def forward_dynamics_derivatives(
-    model: RigidBodyModel, q: torch.Tensor, qd: torch.Tensor, tau: torch.Tensor, prm: dict
+    tree: KinematicTree, q: torch.Tensor, qd: torch.Tensor, tau: torch.Tensor, prm: dict
 ) -> tuple[torch.Tensor, tuple[torch.Tensor, ...], torch.Tensor, torch.Tensor]:
-    """World-frame pass: ``q̈``, the :func:`_spd_factor` of ``H``, ``∂ID/∂q``, ``∂ID/∂q̇``."""
-    t = world_terms(model, q, qd, prm)
-    bias, _, _ = world_rnea(model, t, None)
+    """World-frame pass: ``q̈``, the :func:`spd_factor` of ``H``, ``∂ID/∂q``, ``∂ID/∂q̇``."""
+    t = world_terms(tree, q, qd, prm)
+    bias, _, _ = world_rnea(tree, t, None)
     damping = prm["damping"]
-    factor = _spd_factor(world_mass_matrix(model, t))
+    factor = spd_factor(world_mass_matrix(tree, t))
     rhs = tau - damping * qd - bias
-    qdd = _spd_solve(factor, rhs.unsqueeze(1)).squeeze(1)
-    _, acc, fc = world_rnea(model, t, qdd)
-    d_q, d_v = world_derivatives(model, t, acc, fc)
+    qdd = spd_solve(factor, rhs.unsqueeze(1)).squeeze(1)
+    _, acc, fc = world_rnea(tree, t, qdd)
+    d_q, d_v = world_derivatives(tree, t, acc, fc)
     return qdd, factor, d_q, d_v

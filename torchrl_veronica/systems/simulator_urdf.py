@@ -20,7 +20,7 @@ import numpy as np
 
 from .._utils import check_nonnegative, check_positive
 from .rigid_body_model import RigidBodyModel
-from .urdf_parser import _axis_angle_matrix, _rpy_matrix
+from .urdf_parser import axis_angle_matrix, rpy_matrix
 
 PAYLOAD_LINK_NAME = "veronica_payload"
 
@@ -166,7 +166,7 @@ def write_simulator_urdf(
             if origin is None:
                 origin = ET.SubElement(joint, "origin")
             xyz = np.array([float(v) for v in origin.get("xyz", "0 0 0").split()])
-            rot = _rpy_matrix([float(v) for v in origin.get("rpy", "0 0 0").split()])
+            rot = rpy_matrix([float(v) for v in origin.get("rpy", "0 0 0").split()])
             ax_el = joint.find("axis")
             axis = np.array(
                 [float(v) for v in (ax_el.get("xyz") if ax_el is not None else "1 0 0").split()]
@@ -175,7 +175,7 @@ def write_simulator_urdf(
             if joint.get("type") == "prismatic":
                 xyz = xyz + rot @ (axis * val)
             else:
-                rot = rot @ _axis_angle_matrix(axis, val)
+                rot = rot @ axis_angle_matrix(axis, val)
             origin.set("xyz", _fmt(xyz))
             origin.set("rpy", _fmt(_matrix_rpy(rot)))
             joint.set("type", "fixed")

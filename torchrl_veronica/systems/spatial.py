@@ -11,7 +11,7 @@ from __future__ import annotations
 import torch
 
 
-def _cross(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+def cross(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     """``a × b`` over the leading dim 3. Small batches: one fused kernel (per-op overhead
     dominates); large ones: six row products (several times faster on CPU than
     ``linalg.cross`` over a strided leading dim)."""
@@ -31,33 +31,33 @@ def _cross(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
 _FUSED_CROSS_NUMEL = 3 * 4096
 
 
-def _mv(m: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+def mv(m: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
     """``m @ v``."""
     return (m * v.unsqueeze(0)).sum(1)
 
 
-def _mtv(m: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+def mtv(m: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
     """``mᵀ @ v``."""
     return (m * v.unsqueeze(1)).sum(0)
 
 
-def _mm(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+def mm(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     """``a @ b``."""
     return (a.unsqueeze(2) * b.unsqueeze(0)).sum(1)
 
 
-def _outer(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+def outer(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     return a.unsqueeze(1) * b.unsqueeze(0)
 
 
-def _dot(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+def dot(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     return (a * b).sum(0)
 
 
 _SKEW_GEN: dict = {}
 
 
-def _skew(a: torch.Tensor) -> torch.Tensor:
+def skew(a: torch.Tensor) -> torch.Tensor:
     """``[a]×`` ``[3, 3, ...]`` of ``a [3, ...]`` (one matmul with a constant ``[9, 3]`` map)."""
     key = (a.dtype, a.device)
     gen = _SKEW_GEN.get(key)
@@ -70,32 +70,32 @@ def _skew(a: torch.Tensor) -> torch.Tensor:
 
 
 # Spatial vectors are pairs (angular, linear) of 3-vectors, in world coordinates at the origin.
-_Sp = tuple[torch.Tensor, torch.Tensor]
+Sp = tuple[torch.Tensor, torch.Tensor]
 
 
-def _crm(a: _Sp, b: _Sp) -> _Sp:
+def crm(a: Sp, b: Sp) -> Sp:
     """Spatial motion cross product ``a × b``."""
-    return _cross(a[0], b[0]), _cross(a[0], b[1]) + _cross(a[1], b[0])
+    return cross(a[0], b[0]), cross(a[0], b[1]) + cross(a[1], b[0])
 
 
-def _crf(a: _Sp, f: _Sp) -> _Sp:
+def crf(a: Sp, f: Sp) -> Sp:
     """Spatial force cross product ``a ×* f``."""
-    return _cross(a[0], f[0]) + _cross(a[1], f[1]), _cross(a[0], f[1])
+    return cross(a[0], f[0]) + cross(a[1], f[1]), cross(a[0], f[1])
 
 
-def _sp_add(a: _Sp, b: _Sp, scale: torch.Tensor | float = 1.0) -> _Sp:
+def sp_add(a: Sp, b: Sp, scale: torch.Tensor | float = 1.0) -> Sp:
     return a[0] + scale * b[0], a[1] + scale * b[1]
 
 
-def _sp_dot(a: _Sp, b: _Sp) -> torch.Tensor:
-    return _dot(a[0], b[0]) + _dot(a[1], b[1])
+def sp_dot(a: Sp, b: Sp) -> torch.Tensor:
+    return dot(a[0], b[0]) + dot(a[1], b[1])
 
 
-def _sp_inertia(m: torch.Tensor, h: torch.Tensor, i_o: torch.Tensor, x: _Sp) -> _Sp:
+def sp_inertia(m: torch.Tensor, h: torch.Tensor, i_o: torch.Tensor, x: Sp) -> Sp:
     """Spatial inertia ``[[I_o, [h]×], [−[h]×, m]]`` (about the origin) times motion ``x``."""
-    return _mv(i_o, x[0]) + _cross(h, x[1]), m * x[1] - _cross(h, x[0])
+    return mv(i_o, x[0]) + cross(h, x[1]), m * x[1] - cross(h, x[0])
 
 
-def _to_cm(x: torch.Tensor, n: int) -> torch.Tensor:
+def to_cm(x: torch.Tensor, n: int) -> torch.Tensor:
     """``[..., n]`` -> ``[n, N]``."""
     return x.reshape(-1, n).transpose(0, 1).contiguous()

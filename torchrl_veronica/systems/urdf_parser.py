@@ -30,7 +30,7 @@ MOVABLE = ("revolute", "continuous", "prismatic")
 _JOINT_CHILDREN = ("origin", "parent", "child", "axis", "limit", "dynamics")
 
 
-def _rpy_matrix(rpy: Sequence[float]) -> np.ndarray:
+def rpy_matrix(rpy: Sequence[float]) -> np.ndarray:
     """URDF roll-pitch-yaw: ``R = Rz(yaw) Ry(pitch) Rx(roll)``."""
     r, p, y = (float(a) for a in rpy)
     cr, sr, cp, sp, cy, sy = (
@@ -47,7 +47,7 @@ def _rpy_matrix(rpy: Sequence[float]) -> np.ndarray:
     return rz @ ry @ rx
 
 
-def _axis_angle_matrix(axis: np.ndarray, angle: float) -> np.ndarray:
+def axis_angle_matrix(axis: np.ndarray, angle: float) -> np.ndarray:
     k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
     return np.eye(3) + math.sin(angle) * k + (1.0 - math.cos(angle)) * (k @ k)
 
@@ -57,7 +57,7 @@ def _pose(origin) -> tuple[np.ndarray, np.ndarray]:
         return np.eye(3), np.zeros(3)
     xyz = origin.xyz if origin.xyz is not None else [0.0, 0.0, 0.0]
     rpy = origin.rpy if origin.rpy is not None else [0.0, 0.0, 0.0]
-    return _rpy_matrix(rpy), np.asarray(xyz, dtype=np.float64)
+    return rpy_matrix(rpy), np.asarray(xyz, dtype=np.float64)
 
 
 @dataclass
@@ -308,7 +308,7 @@ def parse_urdf(
                 if joint.type == "prismatic":
                     pos = pos + rot @ (axis * val)
                 else:
-                    rot = rot @ _axis_angle_matrix(axis, val)
+                    rot = rot @ axis_angle_matrix(axis, val)
             body_of[fr.link.name] = par_body
             pose_in_body[fr.link.name] = (rot, pos)
 
