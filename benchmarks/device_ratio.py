@@ -31,10 +31,10 @@ from tensordict import TensorDict
 
 from torchrl_veronica.config import load_config
 from torchrl_veronica.data import DemonstrationBuffer
-from torchrl_veronica.learner import PolicyLearner
 from torchrl_veronica.pipeline import build_policy, make_loss, normalization_stats
 from torchrl_veronica.tasks import make_task
 from torchrl_veronica.teacher import make_solver
+from torchrl_veronica.training import PolicyLearner
 
 ROOT = Path(__file__).resolve().parents[1]
 

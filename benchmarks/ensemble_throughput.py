@@ -44,14 +44,13 @@ import torch
 
 from torchrl_veronica.config import load_config
 from torchrl_veronica.data import DemonstrationBuffer
-from torchrl_veronica.ensemble_learner import EnsembleLearner
-from torchrl_veronica.learner import PolicyLearner
 from torchrl_veronica.pipeline import (
     build_policy,
     make_loss,
     normalization_stats,
     observation_scale,
 )
+from torchrl_veronica.training import EnsembleLearner, PolicyLearner
 
 # The paper's kuka3 settings, synthetic data and epoch clock of the single-learner benchmark.
 sys.path.insert(0, str(Path(__file__).resolve().parent))

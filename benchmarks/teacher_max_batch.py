@@ -22,9 +22,9 @@ import time
 import torch
 
 from torchrl_veronica.config import load_config
-from torchrl_veronica.learner import derive_seed
 from torchrl_veronica.tasks import make_task
 from torchrl_veronica.teacher import make_solver
+from torchrl_veronica.training import derive_seed
 
 
 def _timed_solve(solver, *args, **kwargs):

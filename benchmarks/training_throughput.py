@@ -42,8 +42,8 @@ from tensordict import TensorDict
 
 from torchrl_veronica.config import load_config
 from torchrl_veronica.data import DemonstrationBuffer
-from torchrl_veronica.learner import PolicyLearner
 from torchrl_veronica.pipeline import build_policy, make_loss, normalization_stats
+from torchrl_veronica.training import PolicyLearner
 
 RECIPE = Path(__file__).resolve().parents[1] / "recipes" / "kuka3_reach.yaml"
 #: The paper's kuka3 settings (Appendix C.1), pinned here whatever the recipe says.

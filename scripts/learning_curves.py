@@ -56,7 +56,6 @@ from tensordict import TensorDict
 from torchrl_veronica import keys
 from torchrl_veronica._utils import atomic_torch_save, atomic_write, seed_everything
 from torchrl_veronica.config import load_config
-from torchrl_veronica.learner import PolicyLearner, derive_seed
 from torchrl_veronica.pipeline import (
     build_policy,
     make_loss,
@@ -66,6 +65,7 @@ from torchrl_veronica.pipeline import (
 from torchrl_veronica.policy_loading import run_task
 from torchrl_veronica.run.builders import make_buffer
 from torchrl_veronica.teacher import trajectory_demonstrations
+from torchrl_veronica.training import PolicyLearner, derive_seed
 
 __all__ = ["build_parser", "main"]
 

@@ -28,8 +28,8 @@ import torch
 
 import torchrl_veronica.collectors as collectors
 import torchrl_veronica.evaluation.plots as plots
-import torchrl_veronica.learner as learner
 import torchrl_veronica.run.chain as chain
+import torchrl_veronica.training.learner as learner
 from torchrl_veronica import cli
 from torchrl_veronica.data import DemonstrationBuffer
 from torchrl_veronica.teacher import ADMMTeacher

@@ -20,17 +20,10 @@ LAYERS = [
     ("data",),
     ("envs",),
     ("modules",),
-    # the components: learners, DAgger, PPO, rollouts and evaluation, validation, reports
-    (
-        "learner",
-        "ensemble_learner",
-        "ppo_baseline",
-        "collectors",
-        "sharded_evaluation",
-        "dagger",
-        "model_validation",
-        "evaluation",
-    ),
+    # the components: metrics, reports and plots; rollouts and their evaluation; training
+    ("evaluation",),
+    ("collectors", "sharded_evaluation", "model_validation"),
+    ("training",),  # the learners, DAgger and PPO
     ("config",),  # the recipe schema: reads the components' vocabularies, never the reverse
     # a run of a recipe and what reads finished run folders (evaluation.compare: Table 2)
     ("run", "pipeline", "sweep", "policy_loading", "export", "evaluation.compare", ""),
@@ -164,7 +157,7 @@ def test_the_checks_see_what_they_check():
     assert ("collectors", "evaluate_policies") in _imports("run.evaluate")  # lazy
     assert _layer("collectors") < _layer("config") < _layer("run.chain") < _layer("cli")
     assert _layer("evaluation.report") < _layer("config") < _layer("evaluation.compare")
-    assert _package("run.chain") == "run" and _package("learner") == "learner"
+    assert _package("run.chain") == "run" and _package("keys") == "keys"
 
 
 def test_config_reads_the_components_vocabularies():

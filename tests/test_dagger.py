@@ -6,9 +6,9 @@ import torch
 from tensordict.nn import TensorDictModule
 
 from torchrl_veronica.config import TeacherConfig
-from torchrl_veronica.dagger import DaggerRelabeler, covariate_shift
 from torchrl_veronica.tasks import make_task
 from torchrl_veronica.teacher import make_solver
+from torchrl_veronica.training.dagger import DaggerRelabeler, covariate_shift
 
 
 class _Zero(torch.nn.Module):
@@ -153,7 +153,7 @@ def test_demonstration_warm_start_continues_the_demonstration():
     demonstration of its initial condition (``U_t … U_{T−1}``, then ``U_{T−1}`` repeated);
     reference: the continuation built by hand and the solver called with it. Missing or
     misshaped ``demo_actions`` are refused."""
-    from torchrl_veronica.dagger import demonstration_continuation
+    from torchrl_veronica.training.dagger import demonstration_continuation
 
     task, cfg, init, policy = _swingup(2, 1)
     kw = dict(states_per_trajectory=2, drop_unconverged=False)
@@ -212,7 +212,7 @@ def test_best_warm_start_keeps_the_cheapest_of_three_solves():
     """``warm_start="best"``: the task, policy and demonstration warm starts are each solved
     and, per state, the lowest-cost solution is the label; reference: the three solves by
     hand and their per-state argmin. The choice counts are reported."""
-    from torchrl_veronica.dagger import demonstration_continuation
+    from torchrl_veronica.training.dagger import demonstration_continuation
 
     task = make_task("cartpole_swingup", horizon=12)
     T = task.horizon
@@ -286,7 +286,7 @@ def test_best_warm_start_picks_per_state_and_never_a_non_finite_solution():
 def test_relabel_times_stop_where_the_rollout_falls():
     """For a task with an ``upright`` test the relabel times lie in ``[1, t_fall)`` (by hand:
     rows falling at t = 4, never, and at t = 1); without one they are ``randint(1, T)``."""
-    from torchrl_veronica.dagger import relabel_times
+    from torchrl_veronica.training.dagger import relabel_times
 
     class _Upright:
         def upright(self, state):

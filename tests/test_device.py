@@ -12,9 +12,9 @@ import torch
 
 from torchrl_veronica._utils import load_checkpoint, resolve_device
 from torchrl_veronica.config import load_config
-from torchrl_veronica.learner import PolicyLearner
 from torchrl_veronica.pipeline import run_recipe
 from torchrl_veronica.teacher import ADMMTeacher
+from torchrl_veronica.training import PolicyLearner
 
 ROOT = Path(__file__).resolve().parents[1]
 RECIPE = ROOT / "recipes" / "quick.yaml"

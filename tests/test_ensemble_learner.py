@@ -7,11 +7,10 @@ import torch
 from tensordict import TensorDict
 
 from torchrl_veronica.data import DemonstrationBuffer
-from torchrl_veronica.ensemble_learner import EnsembleLearner
-from torchrl_veronica.learner import PolicyLearner
 from torchrl_veronica.modules import make_policy, standardization_stats
 from torchrl_veronica.objectives import VeronicaLoss
 from torchrl_veronica.pipeline import observation_scale
+from torchrl_veronica.training import EnsembleLearner, PolicyLearner
 
 logging.getLogger("torchrl").setLevel(logging.WARNING)
 

@@ -6,8 +6,8 @@ from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 from torchrl.record.loggers import CSVLogger
 
-from torchrl_veronica.learner import PolicyLearner
 from torchrl_veronica.objectives import BehaviorCloningLoss, VeronicaLoss
+from torchrl_veronica.training import PolicyLearner
 
 
 class FakeBuffer:

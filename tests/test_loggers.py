@@ -17,9 +17,9 @@ from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 
 from torchrl_veronica.config import load_config
-from torchrl_veronica.learner import PolicyLearner
 from torchrl_veronica.objectives import BehaviorCloningLoss
 from torchrl_veronica.run import make_logger
+from torchrl_veronica.training import PolicyLearner
 
 
 class _Buffer:

@@ -5,13 +5,13 @@ import pytest
 import torch
 from tensordict.nn import TensorDictModule
 
-from torchrl_veronica.learner import derive_seed
 from torchrl_veronica.model_validation import (
     model_rollout_summary,
     rollout_summary,
     validation_starts,
 )
 from torchrl_veronica.tasks import make_task
+from torchrl_veronica.training import derive_seed
 
 
 def _linear_policy(task, scale: float) -> TensorDictModule:

@@ -11,8 +11,8 @@ import pytest
 import torch
 from tiny_recipe import TINY_RUN
 
-from torchrl_veronica.learner import KILL_AFTER_BATCHES_ENV
 from torchrl_veronica.pipeline import run_recipe
+from torchrl_veronica.training import KILL_AFTER_BATCHES_ENV
 
 ROOT = Path(__file__).resolve().parents[1]
 RECIPE = ROOT / "recipes" / "quick.yaml"
@@ -373,10 +373,10 @@ def test_stage_timings_are_the_time_spent_in_each_stage(tmp_path, monkeypatch):
     from types import SimpleNamespace
 
     from torchrl_veronica import collectors
-    from torchrl_veronica.learner import PolicyLearner
     from torchrl_veronica.pipeline import stage_timings
     from torchrl_veronica.run import folder
     from torchrl_veronica.teacher import ADMMTeacher
+    from torchrl_veronica.training import PolicyLearner
 
     clock = {"now": 0.0}
     cost = {"primal_to_update": 1000.0, "fit": 100.0, "primal_pl_update": 10.0,

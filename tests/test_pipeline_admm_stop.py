@@ -15,8 +15,8 @@ import torchrl_veronica.pipeline as pipeline
 import torchrl_veronica.run.chain as chain
 import torchrl_veronica.run.recipe as recipe
 from torchrl_veronica.config import load_config
-from torchrl_veronica.learner import PolicyLearner
 from torchrl_veronica.run import derive_shorter_chain
+from torchrl_veronica.training import PolicyLearner
 
 ROOT = Path(__file__).resolve().parents[1]
 RECIPE = ROOT / "recipes" / "quick.yaml"

@@ -17,9 +17,9 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from torchrl_veronica.config import load_config
 from torchrl_veronica.envs import TorchTaskEnv
-from torchrl_veronica.learner import KILL_AFTER_BATCHES_ENV
-from torchrl_veronica.ppo_baseline import PPOTrainer, TerminalCostReward, make_ppo_policy
 from torchrl_veronica.tasks import make_task
+from torchrl_veronica.training import KILL_AFTER_BATCHES_ENV
+from torchrl_veronica.training.ppo import PPOTrainer, TerminalCostReward, make_ppo_policy
 
 ROOT = Path(__file__).resolve().parents[1]
 RECIPE = ROOT / "recipes" / "quick.yaml"

@@ -168,7 +168,7 @@ import torch
 import kill_resume_driver as k
 import torchrl_veronica.evaluation as evaluation
 import torchrl_veronica.evaluation.plots as plots
-import torchrl_veronica.learner as learner
+import torchrl_veronica.training.learner as learner
 k.STAGES.update(
     batch=(learner, "maybe_kill"),
     torch_save=(torch, "save"),

@@ -26,9 +26,9 @@ from typing import Protocol
 import torch
 from tensordict import TensorDict
 
+from ._utils import derive_seed
 from .evaluation.metrics import cumulative_cost, local_lipschitz, total_variation
 from .keys import ACTION, CONVERGED, FEEDBACK_GAIN, GOAL, OBSERVATION, REWARD, STATE
-from .learner import derive_seed
 from .teacher import SolverSettings, make_solver
 
 #: The disturbance conditions a policy is evaluated under (paper Section 4).

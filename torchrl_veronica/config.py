@@ -214,7 +214,7 @@ class AdmmConfig:
         relabel_states: DAgger with the DDP expert (beyond the paper; 0 = off): after each
             policy update, this many states per training trajectory that the policy visits in
             the torch model are solved by box-DDP and added to the demonstrations
-            (:class:`~torchrl_veronica.dagger.DaggerRelabeler`).
+            (:class:`~torchrl_veronica.training.DaggerRelabeler`).
         relabel_warm_start: ``"task"`` (the relabel solves start from the task's warm start),
             ``"policy"`` (from the policy's own continuation in the model) or
             ``"demonstration"`` (from the rest of the current demonstration ``U^PL`` of the same
@@ -355,7 +355,7 @@ class LearnerConfig:
 
 @dataclass
 class PpoConfig:
-    """The PPO baseline (``"ppo"`` in ``loss.variants``; :class:`~torchrl_veronica.ppo_baseline.
+    """The PPO baseline (``"ppo"`` in ``loss.variants``; :class:`~torchrl_veronica.training.
     PPOTrainer`): TorchRL's Collector, GAE and ClipPPOLoss on ``TorchTaskEnv``, a policy of
     ``policy.kind`` / ``policy.hidden`` (plus a critic of the same hidden sizes).
 
@@ -722,7 +722,8 @@ def _validate(cfg: RecipeConfig) -> None:
     for name in ("pl_steps", "pl_max_iterations", "relabel_states"):
         _count(a, "admm", name, low=0)
     _count(a, "admm", "validation_starts")
-    from .dagger import ROLLOUT_ENVS, WARM_STARTS
+    from .collectors import ROLLOUT_ENVS
+    from .training.dagger import WARM_STARTS
 
     _choice(a, "admm", "relabel_warm_start", WARM_STARTS)
     _number(a, "admm", "relabel_noise", low=0)

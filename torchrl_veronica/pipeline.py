@@ -15,7 +15,7 @@
    lowest mean cost on validation starts, rolled out in the torch model or PyBullet,
    :mod:`~torchrl_veronica.model_validation`). ``final.pt`` holds every iteration's policy
    (``iteration_policies``) beside the kept one. The ``ppo`` method instead trains by
-   interaction (:class:`~torchrl_veronica.ppo_baseline.PPOTrainer`, settings in ``ppo:``): no
+   interaction (:class:`~torchrl_veronica.training.PPOTrainer`, settings in ``ppo:``): no
    demonstrations, no ADMM.
 3. Every variant and the TO baseline (DDP with its gains) are evaluated in PyBullet under the
    disturbance conditions; ``report.md``, ``report.json`` and ``plots/*.png`` are written.

@@ -4,6 +4,7 @@ Every module emits scalar ``loss_*`` entries (plus detached diagnostics), so the
 TorchRL loss by summing the ``loss_*`` keys. The maths lives in :mod:`.functional`.
 """
 
+from ._smoothness_base import check_scale
 from .adversarial import AdversarialSmoothness
 from .behavior_cloning import BehaviorCloningLoss
 from .gaussian import GaussianSmoothness
@@ -18,4 +19,5 @@ __all__ = [
     "JacobianSmoothness",
     "StackelbergSmoothness",
     "VeronicaLoss",
+    "check_scale",
 ]

@@ -9,9 +9,9 @@ import os
 import torch
 from tensordict import TensorDict
 
+from .._utils import derive_seed
 from ..config import PPO, RecipeConfig
 from ..keys import ACTION, OBSERVATION
-from ..learner import derive_seed
 from .folder import RunFolder
 
 __all__ = [

@@ -19,13 +19,14 @@ from .._utils import (
     atomic_torch_save,
     check_free_space,
     check_settings,
+    derive_seed,
     load_checkpoint,
     payload_bytes,
 )
 from ..config import RecipeConfig
 from ..keys import ACTION
-from ..learner import DIAGNOSTICS, PolicyLearner, derive_seed
 from ..model_validation import rollout_summary, validation_starts
+from ..training import DIAGNOSTICS, PolicyLearner
 from .builders import (
     ModelSteps,
     add_steps,
@@ -280,8 +281,8 @@ class ADMMChain:
     def relabel(self, p: int, extra, demo_states):
         """DAgger stage: relabel policy-visited states with box-DDP; returns the grown extra set
         (``demo_states [N, T, nx]``: the ADMM demonstrations' states, for the covariate shift)."""
-        from ..dagger import DaggerRelabeler
         from ..teacher import make_solver
+        from ..training import DaggerRelabeler
 
         cfg, task, teacher, variant = self.cfg, self.task, self.teacher, self.variant
         relabeler = DaggerRelabeler(

@@ -10,9 +10,14 @@ from pathlib import Path
 import torch
 from tensordict import TensorDict
 
-from .._utils import atomic_torch_save, check_free_space, check_settings, load_checkpoint
+from .._utils import (
+    atomic_torch_save,
+    check_free_space,
+    check_settings,
+    derive_seed,
+    load_checkpoint,
+)
 from ..config import PPO, RecipeConfig, dump_config, load_config
-from ..learner import derive_seed
 from .builders import build_policy, make_task
 from .folder import BASELINE, RunFolder, clock, log, record_time
 from .report import admm_history, training_cost, write_run_report, write_seed_report
@@ -46,7 +51,7 @@ def load_policies(
             raise FileNotFoundError(f"no trained policy for {variant!r}: {str(path)!r} is missing")
         state = load_checkpoint(path)["policy"]
         if variant == PPO:
-            from ..ppo_baseline import make_ppo_policy
+            from ..training import make_ppo_policy
 
             p = cfg.policy
             policy = make_ppo_policy(task, kind=p.kind, hidden=p.hidden, activation=p.activation)

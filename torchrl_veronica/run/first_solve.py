@@ -5,9 +5,14 @@ from __future__ import annotations
 
 import torch
 
-from .._utils import atomic_torch_save, check_free_space, check_settings, load_checkpoint
+from .._utils import (
+    atomic_torch_save,
+    check_free_space,
+    check_settings,
+    derive_seed,
+    load_checkpoint,
+)
 from ..config import RecipeConfig
-from ..learner import derive_seed
 from .builders import (
     ModelSteps,
     add_steps,

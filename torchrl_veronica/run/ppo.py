@@ -1,14 +1,13 @@
 """The PPO baseline of a run (``ppo`` in ``loss.variants``): trained by interaction in
-``TorchTaskEnv`` (:class:`~torchrl_veronica.ppo_baseline.PPOTrainer`), no demonstrations, no
+``TorchTaskEnv`` (:class:`~torchrl_veronica.training.PPOTrainer`), no demonstrations, no
 ADMM; resumable batch by batch."""
 
 from __future__ import annotations
 
 import dataclasses
 
-from .._utils import atomic_torch_save, check_settings, load_checkpoint
+from .._utils import atomic_torch_save, check_settings, derive_seed, load_checkpoint
 from ..config import PPO, RecipeConfig
-from ..learner import derive_seed
 from .builders import make_logger
 from .folder import RunFolder, log, variant_stage
 from .settings import fingerprints
@@ -18,7 +17,7 @@ __all__ = ["run_ppo"]
 
 def run_ppo(cfg: RecipeConfig, task, run_dir, progress: bool) -> dict:
     """The PPO baseline's ``final.pt`` contents (read back when it finished earlier)."""
-    from ..ppo_baseline import PPOTrainer
+    from ..training import PPOTrainer
 
     folder = RunFolder(run_dir)
     final_path = folder.final(PPO)

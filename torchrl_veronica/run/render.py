@@ -30,6 +30,7 @@ __all__ = ["render_rollout", "rollout_states"]
 def rollout_states(run_dir: Path, cfg, task, variant: str, condition: str) -> dict:
     """States ``[B, T+1, nx]`` of the TO baseline and of ``variant`` under ``condition`` on
     every held-out start, with their task errors ``[B]`` (the evaluation's rollouts)."""
+    from .._utils import derive_seed
     from ..collectors import (
         OpenLoopPolicy,
         TrackingPolicy,
@@ -38,7 +39,6 @@ def rollout_states(run_dir: Path, cfg, task, variant: str, condition: str) -> di
         rollout_metrics,
     )
     from ..keys import ACTION, FEEDBACK_GAIN, STATE
-    from ..learner import derive_seed
 
     ev = cfg.evaluation.resolved()  # the split's starts, as the evaluation drew them
     policies = load_policies(run_dir, cfg, task)

@@ -29,12 +29,12 @@ from __future__ import annotations
 import torch
 from tensordict import TensorDict
 
-from . import keys
-from .collectors import ROLLOUT_ENVS, make_rollout_env, rollout
-from .modules import standardization_stats
-from .teacher.demonstrations import trajectory_demonstrations
+from .. import keys
+from ..collectors import ROLLOUT_ENVS, make_rollout_env, rollout
+from ..modules import standardization_stats
+from ..teacher.demonstrations import trajectory_demonstrations
 
-__all__ = ["ROLLOUT_ENVS", "WARM_STARTS", "DaggerRelabeler", "covariate_shift", "relabel_times"]
+__all__ = ["WARM_STARTS", "DaggerRelabeler", "covariate_shift", "relabel_times"]
 
 #: Warm starts of the relabel solves (:class:`DaggerRelabeler`).
 WARM_STARTS = ("task", "policy", "demonstration", "best")
@@ -199,7 +199,7 @@ class DaggerRelabeler:
         if noise > 0:
             from torchrl.envs import TransformedEnv
 
-            from .envs import TransitionNoise
+            from ..envs import TransitionNoise
 
             env = TransformedEnv(env, TransitionNoise(noise))
         was_training = policy.training

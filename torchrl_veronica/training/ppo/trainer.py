@@ -1,35 +1,5 @@
-"""PPO baseline (paper Section 5: "PPO", there from Stable-Baselines3), on TorchRL components.
-
-:class:`PPOTrainer` learns a policy of the recipe's size by interaction alone (no
-demonstrations, no ADMM): TorchRL's :class:`~torchrl.collectors.Collector` rolls a
-``ProbabilisticActor`` (``TanhNormal`` in the control box, state-independent scale) out in
-:class:`~torchrl_veronica.envs.TorchTaskEnv` (the batched torch model of the task), TorchRL's
-:class:`~torchrl.objectives.value.GAE` computes advantages and TorchRL's
-:class:`~torchrl.objectives.ClipPPOLoss` (clipped surrogate, critic, entropy bonus) is minimised
-with Adam over shuffled minibatches for a few epochs per batch.
-
-Reward: ``−ℓ(x_t, u_t)`` (what ``TorchTaskEnv`` emits), plus ``−ℓ_f(x_T)`` at the horizon, where
-the episode *terminates* (no bootstrap past T): with γ = 1 an episode's return is then exactly
-``−J``, the cumulative cost the evaluation reports. A transition whose next state is
-non-finite or beyond ``divergence_bound`` terminates too, with reward ``−divergence_cost``
-(the torch model can blow up under huge torques). Rewards are multiplied by ``reward_scale``
-(default: 1 / the std of the first batch's discounted returns-to-go, then frozen, as
-SB3's ``VecNormalize`` scales rewards by a return std).
-
-Inputs are standardized with the running mean / std of every observation collected so far,
-updated only at batch boundaries (a batch is collected and optimised with fixed statistics, so
-its stored log-probabilities stay valid), as SB3's ``VecNormalize`` does.
-
-The deterministic policy handed to the evaluation is the actor's mode,
-``π(o) = c + h·tanh(μ((o − m)/s))`` with the box centre ``c`` and half-range ``h``:
-``make_policy(kind, ..., action_low, action_high, normalize=True)``, which shares its modules
-with the actor (see :func:`make_ppo_policy`).
-
-Determinism and resuming: batch ``k`` re-seeds the env's sampler and torch's RNG from
-``(seed, k)`` and starts from fresh resets, and the trainer state (networks, optimiser,
-statistics, history) is written atomically after every batch, so a killed run resumed from its
-checkpoint ends exactly as an uninterrupted one.
-"""
+"""The PPO baseline's trainer: TorchRL's ``Collector``, ``GAE`` and ``ClipPPOLoss`` on the task's
+``TorchTaskEnv``, resumable batch by batch (the package docstring tells the whole recipe)."""
 
 from __future__ import annotations
 
@@ -42,103 +12,21 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import AddStateIndependentNormalScale, TensorDictModule
 from torch import nn
-from torchrl.envs import Transform, TransformedEnv
+from torchrl.envs import TransformedEnv
 
-from ._utils import atomic_torch_save, check_finite, check_settings, load_checkpoint
-from .keys import (
+from ..._utils import atomic_torch_save, check_finite, check_settings, derive_seed, load_checkpoint
+from ...keys import (
     ACTION,
     DONE,
-    GOAL,
     OBSERVATION,
     REWARD,
-    STATE,
     STEP_COUNT,
-    TERMINATED,
-    TRUNCATED,
 )
-from .learner import derive_seed, maybe_kill
+from ..learner import maybe_kill
+from .networks import TimeAwareValue, make_ppo_policy
+from .reward import TerminalCostReward
 
-__all__ = ["PPOTrainer", "TerminalCostReward", "make_ppo_policy"]
-
-
-def make_ppo_policy(task, *, kind="mlp", hidden=(64, 64), activation="tanh"):
-    """The deterministic PPO policy ``"observation" -> "action"`` (the actor's mode).
-
-    ``make_policy(kind, obs_dim, nu, normalize=True, action_low, action_high)`` with unit action
-    statistics: ``module[0]`` is ``Sequential(Standardize, net, Destandardize)`` (the pre-tanh
-    location μ of the actor's ``TanhNormal``) and ``module[1]`` the ``TanhSquash`` onto the
-    control box. A saved ``state_dict`` of it is a self-contained evaluation policy.
-    """
-    from .modules import make_policy
-
-    policy = make_policy(
-        kind,
-        task.obs_dim,
-        task.control_dim,
-        hidden=tuple(hidden),
-        activation=activation,
-        action_low=task.control_low,
-        action_high=task.control_high,
-        normalize=True,
-    )
-    return policy.to(task.dtype)
-
-
-class TerminalCostReward(Transform):
-    """Episode end for PPO on a finite-horizon task (see the module docstring).
-
-    On each step: where the episode reaches the horizon (``truncated``), subtract the terminal
-    cost ``ℓ_f(x_T)`` (if ``terminal_cost``) and mark the step ``terminated``; where the next
-    state is non-finite or exceeds ``bound`` in absolute value, mark it ``terminated`` and
-    ``done``, set its reward to ``−divergence_cost`` and zero its next state / observation (so
-    that no NaN reaches the networks).
-    """
-
-    def __init__(self, task, *, terminal_cost: bool, divergence_cost: float, bound: float):
-        super().__init__(in_keys=[], out_keys=[])
-        self.task = task
-        self.terminal_cost = bool(terminal_cost)
-        self.divergence_cost = float(divergence_cost)
-        self.bound = float(bound)
-
-    def _step(self, tensordict: TensorDictBase, next_td: TensorDictBase) -> TensorDictBase:
-        state, reward = next_td.get(STATE), next_td.get(REWARD)
-        trunc = next_td.get(TRUNCATED)
-        if self.terminal_cost:
-            final = self.task.terminal_cost(state, next_td.get(GOAL).to(state)).unsqueeze(-1)
-            reward = torch.where(trunc, reward - final.to(reward), reward)
-        diverged = (~torch.isfinite(state) | (state.abs() > self.bound)).any(-1, keepdim=True)
-        diverged = diverged | ~torch.isfinite(reward)
-        reward = torch.where(diverged, reward.new_tensor(-self.divergence_cost), reward)
-        if bool(diverged.any()):
-            rows = diverged.squeeze(-1)
-            for key in (STATE, OBSERVATION):
-                value = next_td.get(key).clone()
-                value[rows] = 0.0
-                next_td.set(key, value)
-        next_td.set(REWARD, reward)
-        next_td.set(TERMINATED, next_td.get(TERMINATED) | trunc | diverged)
-        next_td.set(DONE, next_td.get(DONE) | diverged)
-        return next_td
-
-    def _reset(self, tensordict, tensordict_reset):
-        return tensordict_reset
-
-
-class _TimeAwareValue(nn.Module):
-    """``V(o, t) = net([(o − m)/s, t/T])``: the critic also sees the time step (Pardo et al.
-    2018, "Time limits in RL"): on a finite horizon with a terminal cost the value depends on
-    the time to go, which the (time-invariant) policy's observation lacks. Only the critic
-    sees it; the evaluated policy is ``π(o)``."""
-
-    def __init__(self, standardize: nn.Module, net: nn.Module, horizon: int) -> None:
-        super().__init__()
-        self.standardize, self.net, self.horizon = standardize, net, int(horizon)
-
-    def forward(self, observation: torch.Tensor, step_count: torch.Tensor) -> torch.Tensor:
-        z = self.standardize(observation)
-        t = step_count.to(z) / self.horizon
-        return self.net(torch.cat([z, t], -1))
+__all__ = ["PPOTrainer"]
 
 
 def _check(name: str, ok: bool, rule: str, value) -> None:
@@ -259,7 +147,7 @@ class PPOTrainer:
         from torchrl.objectives import ClipPPOLoss
         from torchrl.objectives.value import GAE
 
-        from .modules import MLP
+        from ...modules import MLP
 
         task = self.task
         torch.manual_seed(derive_seed(self.seed, "ppo_init"))
@@ -288,7 +176,7 @@ class PPOTrainer:
         )
         value_net = MLP(task.obs_dim + 1, 1, hidden=tuple(hidden), activation=activation)
         self.critic = ValueOperator(
-            _TimeAwareValue(self.standardize, value_net.to(task.dtype), task.horizon),
+            TimeAwareValue(self.standardize, value_net.to(task.dtype), task.horizon),
             in_keys=[OBSERVATION, STEP_COUNT],
         )
         self.advantage = GAE(
@@ -314,7 +202,7 @@ class PPOTrainer:
         }
 
     def _make_env(self):
-        from .envs import TorchTaskEnv
+        from ...envs import TorchTaskEnv
 
         base = TorchTaskEnv(self.task, self.num_envs, seed=derive_seed(self.seed, "ppo_env"))
         return TransformedEnv(base, TerminalCostReward(self.task, **self._env_options))

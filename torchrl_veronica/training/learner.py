@@ -15,22 +15,19 @@ from __future__ import annotations
 
 import os
 import signal
-import zlib
 from pathlib import Path
-from typing import Any
 
 import torch
 from torch.optim.swa_utils import AveragedModel
 from tqdm.auto import tqdm
 
-from ._utils import atomic_torch_save, check_finite, check_settings, load_checkpoint
+from .._utils import atomic_torch_save, check_finite, check_settings, derive_seed, load_checkpoint
 
 __all__ = [
     "DIAGNOSTICS",
     "KILL_AFTER_BATCHES_ENV",
     "PolicyLearner",
     "check_training_settings",
-    "derive_seed",
 ]
 
 #: Testing hook: when set to ``k``, the process SIGKILLs itself after ``k`` optimisation steps.
@@ -40,12 +37,6 @@ _BATCHES_THIS_PROCESS = 0
 
 #: Detached loss diagnostics averaged per epoch next to the ``loss_*`` terms (r_adv, ‖δᴷ‖).
 DIAGNOSTICS = ("r_adv", "delta_norm", "lipschitz")
-
-
-def derive_seed(seed: int, *parts: Any) -> int:
-    """A stable 63-bit seed from ``seed`` and any printable ``parts`` (crc32 based)."""
-    text = "/".join(str(p) for p in (seed, *parts))
-    return (int(seed) * 1_000_003 + zlib.crc32(text.encode())) % (2**63 - 1)
 
 
 def check_training_settings(

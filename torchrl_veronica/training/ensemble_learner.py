@@ -1,6 +1,6 @@
 """Train S seeds of one variant as one vmapped ensemble (one batched policy update for S runs).
 
-:class:`EnsembleLearner` is :class:`~torchrl_veronica.learner.PolicyLearner` for S policies of
+:class:`EnsembleLearner` is :class:`~torchrl_veronica.training.PolicyLearner` for S policies of
 the same architecture that differ only by seed (initial weights, minibatch order, perturbation
 draws), e.g. a recipe's ``seeds: [0, 1, 2]``. The members' parameters and buffers are stacked
 (``torch.func.stack_module_state``), the loss of ONE member is a pure function of
@@ -34,11 +34,10 @@ from tensordict.nn import TensorDictModule
 from torch import Tensor
 from torch.func import functional_call, stack_module_state, vmap
 
-from ._utils import check_choice
-from .keys import ACTION, OBSERVATION
-from .learner import DIAGNOSTICS, check_training_settings, derive_seed
-from .objectives._smoothness_base import check_scale
-from .objectives.functional import (
+from .._utils import check_choice, derive_seed
+from ..keys import ACTION, OBSERVATION
+from ..objectives import check_scale
+from ..objectives.functional import (
     discrepancy,
     follower_ascent,
     jacobian_frobenius_sq,
@@ -46,7 +45,8 @@ from .objectives.functional import (
     project_l2_ball,
     sample_initial_delta,
 )
-from .objectives.veronica import REGULARIZERS, VeronicaLoss
+from ..objectives.veronica import REGULARIZERS, VeronicaLoss
+from .learner import DIAGNOSTICS, check_training_settings
 
 __all__ = ["EnsembleLearner"]
 
