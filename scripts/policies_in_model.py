@@ -20,8 +20,8 @@ from pathlib import Path
 import torch
 
 from torchrl_veronica import load_policy
+from torchrl_veronica.collectors import model_rollout_summary
 from torchrl_veronica.config import load_config
-from torchrl_veronica.model_validation import model_rollout_summary
 from torchrl_veronica.policy_loading import run_task
 
 

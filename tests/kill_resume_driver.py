@@ -27,6 +27,7 @@ from pathlib import Path
 import torch
 
 import torchrl_veronica.collectors as collectors
+import torchrl_veronica.collectors.disturbed as disturbed
 import torchrl_veronica.evaluation.plots as plots
 import torchrl_veronica.run.chain as chain
 import torchrl_veronica.training.learner as learner
@@ -42,7 +43,7 @@ STAGES = {
     "dumps": (DemonstrationBuffer, "dumps"),
     "q_bc": (chain, "q_bc"),
     "baseline": (collectors, "solve_baseline"),
-    "rollout": (collectors, "rollout"),
+    "rollout": (disturbed, "rollout"),  # the evaluation's rollouts
     "plot_controls": (plots, "plot_controls"),  # the second plot of a report
 }
 

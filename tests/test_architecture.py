@@ -22,7 +22,7 @@ LAYERS = [
     ("modules",),
     # the components: metrics, reports and plots; rollouts and their evaluation; training
     ("evaluation",),
-    ("collectors", "sharded_evaluation", "model_validation"),
+    ("collectors",),  # disturbed rollouts, the TO baseline's, sharded, validation
     ("training",),  # the learners, DAgger and PPO
     ("config",),  # the recipe schema: reads the components' vocabularies, never the reverse
     # a run of a recipe and what reads finished run folders (evaluation.compare: Table 2)

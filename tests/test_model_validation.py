@@ -5,7 +5,7 @@ import pytest
 import torch
 from tensordict.nn import TensorDictModule
 
-from torchrl_veronica.model_validation import (
+from torchrl_veronica.collectors import (
     model_rollout_summary,
     rollout_summary,
     validation_starts,

@@ -7,10 +7,9 @@ from __future__ import annotations
 import pytest
 import torch
 
-from torchrl_veronica.collectors import evaluate_policies, solve_baseline
+from torchrl_veronica.collectors import evaluate_policies, evaluate_policies_sharded, solve_baseline
 from torchrl_veronica.config import EvaluationConfig, TeacherConfig
 from torchrl_veronica.modules import make_policy
-from torchrl_veronica.sharded_evaluation import evaluate_policies_sharded
 from torchrl_veronica.tasks import make_task
 
 B = 5  # 2 workers: starts 0-2 and 3-4

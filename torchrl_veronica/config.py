@@ -233,7 +233,7 @@ class AdmmConfig:
             ``max_iterations`` and keeps the iteration whose policy, rolled out in the torch
             model from ``validation_starts`` starts of the training distribution drawn with
             their own seed, has the lowest mean task cost;
-            :mod:`~torchrl_veronica.model_validation`; beyond the paper).
+            :mod:`~torchrl_veronica.collectors.model_validation`; beyond the paper).
         validation_starts: number of those starts (read by ``select: validation`` only).
         validation_env: where the validation rollouts run: ``"model"`` (the torch model) or
             ``"pybullet"`` (the evaluation simulator, on the same validation starts; the torch

@@ -13,8 +13,8 @@
    reached. The policy of the best Q_BC is kept (``admm.select: last``: the chain runs
    ``max_iterations`` and keeps the last policy; ``validation``: it keeps the policy of the
    lowest mean cost on validation starts, rolled out in the torch model or PyBullet,
-   :mod:`~torchrl_veronica.model_validation`). ``final.pt`` holds every iteration's policy
-   (``iteration_policies``) beside the kept one. The ``ppo`` method instead trains by
+   :mod:`~torchrl_veronica.collectors.model_validation`). ``final.pt`` holds every iteration's
+   policy (``iteration_policies``) beside the kept one. The ``ppo`` method instead trains by
    interaction (:class:`~torchrl_veronica.training.PPOTrainer`, settings in ``ppo:``): no
    demonstrations, no ADMM.
 3. Every variant and the TO baseline (DDP with its gains) are evaluated in PyBullet under the

@@ -23,9 +23,9 @@ from .._utils import (
     load_checkpoint,
     payload_bytes,
 )
+from ..collectors import rollout_summary, validation_starts
 from ..config import RecipeConfig
 from ..keys import ACTION
-from ..model_validation import rollout_summary, validation_starts
 from ..training import DIAGNOSTICS, PolicyLearner
 from .builders import (
     ModelSteps,

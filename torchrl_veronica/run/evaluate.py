@@ -164,7 +164,7 @@ def evaluate_run(
     log(f"evaluation: {len(policies)} variants x {len(ev.conditions)} conditions in PyBullet")
     started = clock()
     if cfg.teacher.backend == "ray":  # the rollouts shard like the teacher's solves
-        from ..sharded_evaluation import evaluate_policies_sharded
+        from ..collectors import evaluate_policies_sharded
 
         results = evaluate_policies_sharded(
             task, policies, initial, ev, baseline=baseline, num_workers=cfg.teacher.num_workers,

@@ -26,10 +26,10 @@ from typing import Protocol
 import torch
 from tensordict import TensorDict
 
-from ._utils import derive_seed
-from .evaluation.metrics import cumulative_cost, local_lipschitz, total_variation
-from .keys import ACTION, CONVERGED, FEEDBACK_GAIN, GOAL, OBSERVATION, REWARD, STATE
-from .teacher import SolverSettings, make_solver
+from .._utils import derive_seed
+from ..keys import ACTION, CONVERGED, FEEDBACK_GAIN, GOAL, STATE
+from .baseline import OpenLoopPolicy, TrackingPolicy
+from .rollout import rollout, rollout_metrics
 
 #: The disturbance conditions a policy is evaluated under (paper Section 4).
 CONDITIONS = ("undisturbed", "sensor_noise", "transition_noise", "model_mismatch")
@@ -51,75 +51,11 @@ class EvaluationSettings(Protocol):
 __all__ = [
     "CONDITIONS",
     "EvaluationSettings",
-    "OpenLoopPolicy",
-    "TrackingPolicy",
     "evaluate_policies",
     "grasp_traces",
     "make_condition_env",
-    "rollout",
-    "rollout_metrics",
-    "solve_baseline",
+    "model_mismatch_masses",
 ]
-
-
-class OpenLoopPolicy:
-    """Replays a fixed control sequence ``actions [B, T, nu]`` (one step per call).
-
-    Examples:
-        >>> pi = OpenLoopPolicy(torch.zeros(2, 3, 1))
-        >>> pi(TensorDict({}, batch_size=[2]))["action"].shape
-        torch.Size([2, 1])
-    """
-
-    def __init__(self, actions: torch.Tensor) -> None:
-        if actions.dim() != 3:
-            raise ValueError(f"actions must be [B, T, nu], got shape {tuple(actions.shape)}")
-        self.actions = actions
-        self.t = 0
-
-    def _next_step(self) -> int:
-        t = min(self.t, self.actions.shape[1] - 1)
-        self.t += 1
-        return t
-
-    def __call__(self, td: TensorDict) -> TensorDict:
-        td.set(ACTION, self.actions[:, self._next_step()])
-        return td
-
-
-class TrackingPolicy(OpenLoopPolicy):
-    """DDP's local policy ``u_t = clip(U_t + K_t (x_t − X_t))`` along a solution (one step per
-    call); reads the true ``state`` of the TensorDict it is given.
-
-    Args:
-        actions: ``U [B, T, nu]``; states: ``X [B, T+1, nx]``; gains: ``K [B, T, nu, nx]``;
-        low, high: control bounds ``[nu]`` (the clip keeps ``u`` in the actuator limits).
-
-    Examples:
-        >>> pi = TrackingPolicy(torch.zeros(1, 2, 1), torch.zeros(1, 3, 2),
-        ...                     torch.ones(1, 2, 1, 2), -torch.ones(1), torch.ones(1))
-        >>> pi(TensorDict({"state": torch.tensor([[0.25, 0.5]])}, batch_size=[1]))["action"]
-        tensor([[0.7500]])
-    """
-
-    def __init__(self, actions, states, gains, low, high) -> None:
-        super().__init__(actions)
-        B, T, nu = actions.shape
-        nx = states.shape[-1]
-        if tuple(states.shape) != (B, T + 1, nx):
-            raise ValueError(f"states must be [{B}, {T + 1}, nx], got {tuple(states.shape)}")
-        if tuple(gains.shape) != (B, T, nu, nx):
-            raise ValueError(f"gains must be [{B}, {T}, {nu}, {nx}], got {tuple(gains.shape)}")
-        self.states, self.gains = states, gains
-        self.low, self.high = torch.as_tensor(low).to(actions), torch.as_tensor(high).to(actions)
-
-    def __call__(self, td: TensorDict) -> TensorDict:
-        t = self._next_step()
-        x = td.get(STATE).to(self.actions)
-        dx = (x - self.states[:, t]).unsqueeze(-1)
-        u = self.actions[:, t] + (self.gains[:, t] @ dx).squeeze(-1)
-        td.set(ACTION, torch.maximum(torch.minimum(u, self.high), self.low))
-        return td
 
 
 def model_mismatch_masses(task, cfg: EvaluationSettings) -> dict[str, tuple[float, float]]:
@@ -132,7 +68,7 @@ def model_mismatch_masses(task, cfg: EvaluationSettings) -> dict[str, tuple[floa
         ValueError: the offset leaves a link without mass (naming the link, its mass and the
             allowed offsets) and no ``evaluation.mass_floor`` is set.
     """
-    from .systems import offset_link_masses
+    from ..systems import offset_link_masses
 
     if "model_mismatch" not in cfg.conditions or getattr(task, "bullet", None) is None:
         return {}
@@ -152,7 +88,7 @@ def make_condition_env(task, num_envs: int, condition: str, cfg: EvaluationSetti
     :func:`evaluate_policies`."""
     from torchrl.envs import TransformedEnv
 
-    from .envs import BulletTaskEnv
+    from ..envs import BulletTaskEnv
 
     if condition not in CONDITIONS:
         raise ValueError(f"condition must be one of {list(CONDITIONS)}, got {condition!r}")
@@ -161,93 +97,14 @@ def make_condition_env(task, num_envs: int, condition: str, cfg: EvaluationSetti
         task, num_envs, mass_offset=mass_offset, mass_floor=cfg.mass_floor, seed=cfg.seed
     )
     if condition == "sensor_noise":
-        from .envs import SensorNoise
+        from ..envs import SensorNoise
 
         env = TransformedEnv(env, SensorNoise(cfg.sensor_noise_zeta, share=share))
     elif condition == "transition_noise":
-        from .envs import TransitionNoise
+        from ..envs import TransitionNoise
 
         env = TransformedEnv(env, TransitionNoise(cfg.transition_noise_zeta, share=share))
     return env
-
-
-#: Where a closed-loop rollout of training (DAgger visits, validation) runs: the teacher's torch
-#: model or the evaluation simulator.
-ROLLOUT_ENVS = ("model", "pybullet")
-
-
-def make_rollout_env(task, num_envs: int, where: str, *, name: str = "where"):
-    """An undisturbed env of ``num_envs`` for a training-side rollout: ``TorchTaskEnv`` for
-    ``where="model"``, ``BulletTaskEnv`` (a fresh PyBullet world; close it after) for
-    ``"pybullet"``; ``name`` is the setting named in the error for another value."""
-    from .envs import BulletTaskEnv, TorchTaskEnv
-
-    if where not in ROLLOUT_ENVS:
-        raise ValueError(f"{name} must be one of {list(ROLLOUT_ENVS)}, got {where!r}")
-    if where == "pybullet":
-        return BulletTaskEnv(task, num_envs, dtype=task.dtype)
-    return TorchTaskEnv(task, batch_size=num_envs)
-
-
-def rollout(env, policy, initial: TensorDict, max_steps: int) -> TensorDict:
-    """Roll ``policy`` out from ``initial`` (``"state"``, ``"goal"`` [B]) → TensorDict[B, T]."""
-    td0 = env.reset(initial.select(STATE, GOAL).clone())
-    with torch.no_grad():
-        return env.rollout(
-            max_steps=max_steps,
-            policy=policy,
-            tensordict=td0,
-            auto_reset=False,
-            break_when_any_done=False,
-        )
-
-
-#: the final steps over which ``wrist_torque_std`` is taken (the paper's torque figure: the hold)
-TAIL_STEPS = 100
-
-
-def rollout_metrics(task, traj: TensorDict) -> dict[str, torch.Tensor]:
-    """Per-rollout metrics of a TensorDict[B, T] rollout.
-
-    Returns ``cost`` (Σ stage cost + terminal cost), ``task_error`` (at the final true state),
-    ``total_variation`` and ``lipschitz`` (policy outputs vs the observations it saw), all
-    ``[B]``, plus ``states [B, T+1, nx]`` and ``actions [B, T, nu]``; for a task with an
-    ``upright(state)`` test (the hopper) also ``upright [B]`` (1.0 where the final state is),
-    and for one with a ``reached(state, goal)`` test also ``reached [B]`` (1.0 where the final
-    state succeeded: the hopper standing at its target), and for one with ``gait_metrics``
-    (the hopper) its ``flight_phases``, ``apex_height``, ``forward_distance`` and ``hopped``
-    ``[B]``. A task with a grasp flag
-    (pick-and-place) adds ``grasp [B]`` (the flag) and ``wrist_torque_std [B]``: the standard
-    deviation of the last joint's torque over the last :data:`TAIL_STEPS` steps (N m; 0 for a
-    steady hold, large for chatter).
-    """
-    stage = -traj.get(("next", REWARD))
-    stage = stage.reshape(*traj.batch_size[:2])
-    states = torch.cat([traj.get(STATE)[:, :1], traj.get(("next", STATE))], dim=1)
-    goal = traj.get(GOAL)[:, 0]
-    final = states[:, -1]
-    actions = traj.get(ACTION)
-    cost = cumulative_cost(stage, task.terminal_cost(final, goal.to(final)))
-    extra = {}
-    if hasattr(task, "upright"):  # e.g. the hopper: still standing at the end?
-        extra["upright"] = task.upright(final).double()
-    if hasattr(task, "reached"):  # e.g. the hopper: standing at the target at the end?
-        extra["reached"] = task.reached(final, goal.to(final)).double()
-    if hasattr(task, "gait_metrics"):  # the hopper: flight phases, apex, distance, hopped
-        extra.update(task.gait_metrics(states, goal))
-    flag = getattr(getattr(task, "bullet", None), "flag_index", None)
-    if flag is not None:  # pick-and-place: is the hold at the end steady, free and loaded?
-        extra["grasp"] = states[:, 0, flag].double()
-        extra["wrist_torque_std"] = actions[:, -TAIL_STEPS:, -1].double().std(dim=1)
-    return {
-        **extra,
-        "cost": cost.double(),
-        "task_error": task.task_error(final, goal.to(final)).double(),
-        "total_variation": total_variation(actions).double(),
-        "lipschitz": local_lipschitz(traj.get(OBSERVATION), actions).double(),
-        "states": states,
-        "actions": actions,
-    }
 
 
 def _trace(task, m: dict, idx: int) -> dict:
@@ -258,12 +115,6 @@ def _trace(task, m: dict, idx: int) -> dict:
     if gaps is not None:
         trace["contact_gap"] = gaps(m["states"][idx].to(task.dtype)).double()
     return trace
-
-
-def solve_baseline(task, initial: TensorDict, cfg: SolverSettings) -> TensorDict:
-    """Box-DDP (no ADMM terms) from ``initial`` → TensorDict[B] (``state``, ``action``, ...)."""
-    solver = make_solver(task, cfg)
-    return solver.solve(initial.get(STATE), x_goal=task.goal_state(initial.get(GOAL)))
 
 
 def evaluate_policies(
@@ -287,7 +138,7 @@ def evaluate_policies(
         progress: print one line per rollout batch.
         share: ``(start, stop, total)`` when ``initial`` and ``baseline`` are rows
             ``[start, stop)`` of ``total`` held-out starts split over workers
-            (:func:`~torchrl_veronica.sharded_evaluation.evaluate_policies_sharded`): the
+            (:func:`~torchrl_veronica.collectors.evaluate_policies_sharded`): the
             noise is that of the whole batch's rows, and the traces come only from the share
             holding ``cfg.plot_index`` (the others return none).
 

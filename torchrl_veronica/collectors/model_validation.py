@@ -22,8 +22,8 @@ from __future__ import annotations
 import torch
 from tensordict import TensorDict
 
-from ._utils import derive_seed
-from .collectors import make_rollout_env, rollout, rollout_metrics
+from .._utils import derive_seed
+from .rollout import make_rollout_env, rollout, rollout_metrics
 
 __all__ = ["model_rollout_summary", "rollout_summary", "validation_starts"]
 

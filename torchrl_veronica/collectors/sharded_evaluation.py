@@ -15,16 +15,16 @@ from typing import TYPE_CHECKING
 import torch
 from tensordict import TensorDict
 
-from .teacher.sharded_solver import contiguous_shares, init_ray, ray_map
+from ..teacher.sharded_solver import contiguous_shares, init_ray, ray_map
 
 if TYPE_CHECKING:
-    from .collectors import EvaluationSettings
+    from .disturbed import EvaluationSettings
 
 __all__ = ["evaluate_policies_sharded"]
 
 
 def _evaluate_share(task, policies, initial, cfg, baseline, share):
-    from .collectors import evaluate_policies
+    from .disturbed import evaluate_policies
 
     return evaluate_policies(task, policies, initial, cfg, baseline=baseline, share=share)
 
