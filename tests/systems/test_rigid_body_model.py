@@ -68,6 +68,33 @@ def test_forward_kinematics_matches_pybullet_link_state(bullet):
     )
 
 
+def test_link_pose_of_prismatic_only_bodies_is_batched_and_matches_pybullet(bullet):
+    """The cart-pole's cart sits behind the prismatic slider only (its world rotation does not
+    depend on q): batched queries ``[2, 3, nq]`` once failed there; both links against PyBullet."""
+    model = RigidBodyModel.from_urdf(CARTPOLE).double()
+    q = np.random.default_rng(3).uniform(-1.5, 1.5, (6, 2))
+    with bullet.robot(CARTPOLE) as (cid, rid, nj):
+        names = [p.getJointInfo(rid, j, physicsClientId=cid)[12].decode() for j in range(nj)]
+        ref_pos, ref_rot = [], []
+        for qi in q:
+            bullet.set_state(cid, rid, range(nj), qi, np.zeros(nj))
+            states = [
+                p.getLinkState(rid, j, computeForwardKinematics=True, physicsClientId=cid)
+                for j in range(nj)
+            ]
+            ref_pos.append([s[4] for s in states])
+            ref_rot.append([np.reshape(p.getMatrixFromQuaternion(s[5]), (3, 3)) for s in states])
+    qt = torch.tensor(q).reshape(2, 3, 2)
+    for k, name in enumerate(names):
+        rot, pos = model.link_pose(qt, name)
+        assert rot.shape == (2, 3, 3, 3) and pos.shape == (2, 3, 3)
+        ref_p = torch.tensor(np.array(ref_pos))[:, k].reshape(2, 3, 3)
+        ref_r = torch.tensor(np.array(ref_rot))[:, k].reshape(2, 3, 3, 3)
+        torch.testing.assert_close(pos, ref_p, rtol=0, atol=1e-6)
+        torch.testing.assert_close(rot, ref_r, rtol=0, atol=1e-6)
+    assert names == ["cart", "pole"]
+
+
 def test_forward_dynamics_solves_the_equations_of_motion():
     model = RigidBodyModel.from_urdf(KUKA).double()
     q, qd, tau = (torch.tensor(a) for a in _samples(np.random.default_rng(2), 6, 7))

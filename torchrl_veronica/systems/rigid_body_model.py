@@ -247,8 +247,9 @@ class RigidBodyModel(torch.nn.Module):
         if b < 0:
             return r_l.expand(*batch, 3, 3), p_l.expand(*batch, 3)
         wr, wp = world_poses(self.tree, to_cm(q, self.nq), prm)
-        rot = mm(wr[b], r_l.unsqueeze(-1)).expand(3, 3, -1)
-        pos = (wp[b] + mv(wr[b], p_l.unsqueeze(-1))).expand(3, -1)
+        n = q[..., 0].numel()  # a body behind prismatic joints only has one (q-free) rotation
+        rot = mm(wr[b], r_l.unsqueeze(-1)).expand(3, 3, n)
+        pos = (wp[b] + mv(wr[b], p_l.unsqueeze(-1))).expand(3, n)
         return rot.permute(2, 0, 1).reshape(*batch, 3, 3), pos.transpose(0, 1).reshape(*batch, 3)
 
     def link_position(self, q: torch.Tensor, link: str) -> torch.Tensor:
