@@ -1,5 +1,5 @@
 """Write ``docs/recipe_reference.md``: every recipe key, one table per section, generated from the
-schema in ``torchrl_veronica/config.py``.
+schema in ``torchrl_veronica/config/schema.py``.
 
 * **key, type, default**: the dataclass fields of ``RecipeConfig`` and its sections, their
   annotations and defaults;
@@ -37,7 +37,7 @@ from torchrl_veronica import config  # noqa: E402
 HEADER = """# Recipe reference
 
 Every key a recipe (`veronica train RECIPE.yaml`) or a `key=value` override may set, one table per
-section. **Generated** from the schema in `torchrl_veronica/config.py` by
+section. **Generated** from the schema in `torchrl_veronica/config/schema.py` by
 `python scripts/recipe_reference.py` (do not edit by hand: `tests/test_recipe_reference.py`
 fails when this file and the schema disagree). *Allowed* is what the recipe validation accepts,
 read from its error messages; a wrong key, type or value is an error naming the key before any

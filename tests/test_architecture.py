@@ -161,10 +161,19 @@ def test_the_checks_see_what_they_check():
 
 
 def test_config_reads_the_components_vocabularies():
-    """``config.CONDITIONS`` (the default of ``evaluation.conditions``) is the collectors'."""
-    from torchrl_veronica import collectors, config
+    """The recipe's allowed values are the components' own (``config.CONDITIONS``, the default
+    of ``evaluation.conditions``, is the collectors'), not copies of them."""
+    from torchrl_veronica import collectors, config, training
+    from torchrl_veronica.config import vocabulary
     from torchrl_veronica.evaluation import report
+    from torchrl_veronica.objectives.veronica import REGULARIZERS
+    from torchrl_veronica.teacher.admm_teacher import PL_METHODS
 
-    assert config.CONDITIONS == collectors.CONDITIONS
-    assert config.EvaluationConfig().conditions == collectors.CONDITIONS
+    assert config.CONDITIONS is collectors.CONDITIONS
+    assert config.EvaluationConfig().conditions is collectors.CONDITIONS
+    assert config.BASELINE_MODES is collectors.BASELINE_MODES
+    assert vocabulary.ROLLOUT_ENVS is collectors.ROLLOUT_ENVS
+    assert vocabulary.WARM_STARTS is training.WARM_STARTS
+    assert vocabulary.PL_METHODS is PL_METHODS
+    assert config.VARIANTS == tuple(REGULARIZERS)
     assert config.VARIANT_LABELS is report.VARIANT_LABELS

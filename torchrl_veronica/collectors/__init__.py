@@ -15,7 +15,7 @@ starts, under the disturbance ``CONDITIONS``, beside the TO baseline.
 None of them imports ``config``: they read the settings objects they are given.
 """
 
-from .baseline import OpenLoopPolicy, TrackingPolicy, solve_baseline
+from .baseline import BASELINE_MODES, OpenLoopPolicy, TrackingPolicy, solve_baseline
 from .disturbed import (
     CONDITIONS,
     EvaluationSettings,
@@ -29,6 +29,7 @@ from .rollout import ROLLOUT_ENVS, TAIL_STEPS, make_rollout_env, rollout, rollou
 from .sharded_evaluation import evaluate_policies_sharded
 
 __all__ = [
+    "BASELINE_MODES",
     "CONDITIONS",
     "ROLLOUT_ENVS",
     "TAIL_STEPS",

@@ -14,7 +14,11 @@ from tensordict import TensorDict
 from ..keys import ACTION, GOAL, STATE
 from ..teacher import SolverSettings, make_solver
 
-__all__ = ["OpenLoopPolicy", "TrackingPolicy", "solve_baseline"]
+__all__ = ["BASELINE_MODES", "OpenLoopPolicy", "TrackingPolicy", "solve_baseline"]
+
+#: How the TO baseline is played in the simulator: with its gains (:class:`TrackingPolicy`) or
+#: its controls alone (:class:`OpenLoopPolicy`).
+BASELINE_MODES = ("tracking", "open_loop")
 
 
 class OpenLoopPolicy:
