@@ -67,7 +67,7 @@ def _run_setup(run_dir: str, variant: str):
     from torchrl_veronica._utils import load_checkpoint
     from torchrl_veronica.config import load_config
     from torchrl_veronica.pipeline import build_policy, variant_teacher
-    from torchrl_veronica.policy_loading import run_task
+    from torchrl_veronica.run import run_task
 
     run = Path(run_dir)
     cfg = load_config(run / "config.yaml")

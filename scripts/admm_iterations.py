@@ -26,8 +26,7 @@ import torch
 from torchrl_veronica import pipeline
 from torchrl_veronica.collectors import evaluate_policies
 from torchrl_veronica.config import load_config
-from torchrl_veronica.policy_loading import final_checkpoint, run_task
-from torchrl_veronica.run import SELECT_SCORE
+from torchrl_veronica.run import SELECT_SCORE, final_checkpoint, run_task
 
 
 def selections(history: list[dict]) -> dict[str, int]:

@@ -37,7 +37,7 @@ from torchrl_veronica.collectors import (
 )
 from torchrl_veronica.config import load_config
 from torchrl_veronica.envs import TorchTaskEnv, TransitionNoise
-from torchrl_veronica.policy_loading import run_task
+from torchrl_veronica.run import run_task
 from torchrl_veronica.tasks.hopper_hop import DesignedHopController
 
 

@@ -26,7 +26,7 @@ from torchrl_veronica import load_policy
 from torchrl_veronica.collectors import rollout, rollout_metrics
 from torchrl_veronica.config import load_config
 from torchrl_veronica.envs import BulletTaskEnv, TorchTaskEnv
-from torchrl_veronica.policy_loading import run_task
+from torchrl_veronica.run import run_task
 
 #: Gap (m) above which a contact point counts as off the ground.
 AIR_GAP = 0.005

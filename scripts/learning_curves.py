@@ -62,7 +62,7 @@ from torchrl_veronica.pipeline import (
     normalization_stats,
     q_bc,
 )
-from torchrl_veronica.policy_loading import run_task
+from torchrl_veronica.run import run_task
 from torchrl_veronica.run.builders import make_buffer
 from torchrl_veronica.teacher import trajectory_demonstrations
 from torchrl_veronica.training import PolicyLearner, derive_seed

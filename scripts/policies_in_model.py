@@ -22,7 +22,7 @@ import torch
 from torchrl_veronica import load_policy
 from torchrl_veronica.collectors import model_rollout_summary
 from torchrl_veronica.config import load_config
-from torchrl_veronica.policy_loading import run_task
+from torchrl_veronica.run import run_task
 
 
 def model_rollouts(run_dir: Path) -> dict[str, dict[str, float]]:

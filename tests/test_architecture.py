@@ -26,7 +26,7 @@ LAYERS = [
     ("training",),  # the learners, DAgger and PPO
     ("config",),  # the recipe schema: reads the components' vocabularies, never the reverse
     # a run of a recipe and what reads finished run folders (evaluation.compare: Table 2)
-    ("run", "pipeline", "sweep", "policy_loading", "export", "evaluation.compare", ""),
+    ("run", "pipeline", "export", "evaluation.compare", ""),
     ("cli",),
 ]
 #: Cycles kept for now, by their modules (none).

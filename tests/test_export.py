@@ -18,7 +18,7 @@ from torchrl_veronica.cli import main
 from torchrl_veronica.collectors import evaluate_policies
 from torchrl_veronica.config import load_config
 from torchrl_veronica.export import FORMATS, export_policy
-from torchrl_veronica.policy_loading import run_task
+from torchrl_veronica.run import run_task
 
 VARIANTS = ("none", "stackelberg")
 # torch 2.13 deprecates TorchScript; loading the exported file is what a user does

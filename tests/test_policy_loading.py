@@ -10,7 +10,7 @@ import torchrl_veronica
 from torchrl_veronica import load_policy
 from torchrl_veronica.config import dump_config, load_config
 from torchrl_veronica.pipeline import load_policies
-from torchrl_veronica.policy_loading import run_task
+from torchrl_veronica.run import run_task
 
 
 def _act(policy, obs):

@@ -8,7 +8,7 @@ import torch
 from tiny_recipe import tiny_overrides
 
 from torchrl_veronica.cli import main
-from torchrl_veronica.sweep import parse_sweep, point_overrides, split_values
+from torchrl_veronica.run.sweep import parse_sweep, point_overrides, split_values
 
 ROOT = Path(__file__).resolve().parents[1]
 RECIPE = ROOT / "recipes" / "quick.yaml"
@@ -153,7 +153,7 @@ def test_stage_settings_name_what_each_shared_stage_depends_on():
 def test_multi_seed_sweep_shares_per_seed_and_reports_across_seeds(tmp_path):
     import statistics
 
-    from torchrl_veronica.sweep import run_sweep
+    from torchrl_veronica.run.sweep import run_sweep
 
     over = [o for o in TINY if not o.startswith(("loss.variants", "evaluation.conditions"))]
     over += ["loss.variants=[gaussian]", "evaluation.conditions=[undisturbed]", "seeds=[0, 1]"]

@@ -9,7 +9,7 @@ evaluation.sensor_noise_zeta=0.05`` evaluates under other settings into
 RUN [RUN ...] [--out compare.md]`` tabulates the median task error of several finished runs by
 task (paper Table 2, :mod:`torchrl_veronica.evaluation.compare`); ``veronica sweep RECIPE
 loss.epsilon=0,0.005,0.01 [--run-dir DIR] [--resume] [key=value ...]`` trains one run per value
-and compares them (:mod:`torchrl_veronica.sweep`); ``veronica render RUN_DIR [--variant V]
+and compares them (:mod:`torchrl_veronica.run.sweep`); ``veronica render RUN_DIR [--variant V]
 [--condition C] [--start I] [--out F]`` writes a GIF of the TO baseline beside a policy
 (:mod:`torchrl_veronica.run.render`); ``veronica export RUN_DIR --variant V --format
 torchscript|onnx [--seed K] [--out FILE]`` writes a policy that runs without this package
@@ -163,7 +163,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 share_from=args.share_from,
             )
         elif args.command == "sweep":
-            from .sweep import run_sweep
+            from .run import run_sweep
 
             run_sweep(
                 args.recipe,
@@ -218,7 +218,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         else:
             if args.run_dir is None:
                 raise ValueError("veronica report needs RUN_DIR (or --compare RUN [RUN ...])")
-            from .sweep import SPEC_FILE, report_sweep
+            from .run.sweep import SPEC_FILE, report_sweep
 
             if (Path(args.run_dir) / SPEC_FILE).is_file():  # a `veronica sweep` folder
                 report_sweep(args.run_dir)

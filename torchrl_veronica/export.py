@@ -21,7 +21,7 @@ from pathlib import Path
 import torch
 
 from .config import config_to_dict
-from .policy_loading import load_policy, resolve_run, run_task
+from .run import load_policy, resolve_run, run_task
 
 __all__ = ["FORMATS", "export_metadata", "export_policy"]
 

@@ -11,7 +11,9 @@ Algorithm 2), as a package of stages.
 * :mod:`.sharing`: finished stages linked from earlier runs (``veronica sweep``);
 * :mod:`.evaluate`: the policies, the TO baseline and the PyBullet evaluation;
 * :mod:`.report`: the reports of a run and across its seeds;
-* :mod:`.recipe`: :func:`run_recipe`, one run per seed, the run folder's preparation.
+* :mod:`.recipe`: :func:`run_recipe`, one run per seed, the run folder's preparation;
+* :mod:`.sweep`: :func:`run_sweep`, one run per value of a recipe key (``veronica sweep``);
+* :mod:`.policy_loading`: :func:`load_policy`, a finished run's policy by variant and seed.
 
 Resuming: every stage re-seeds torch's RNG from ``(seed, variant, iteration, stage)`` and every
 epoch from ``(seed, variant, iteration, epoch)``, so a run killed at any point and resumed with
@@ -39,11 +41,13 @@ from .chain import ADMMChain, run_variant
 from .evaluate import evaluate_run, evaluation_overrides, load_baseline, load_policies
 from .first_solve import first_solve
 from .folder import ChainStage, RunFolder, default_run_dir, log, stage_timings
+from .policy_loading import final_checkpoint, load_policy, resolve_run, run_task
 from .recipe import run_recipe, seed_config
 from .report import report_run, report_settings, training_cost
 from .selection import SELECT_SCORE
 from .settings import evaluation_bytes, first_solve_bytes, stage_settings
 from .sharing import adopt_stages, derive_shorter_chain
+from .sweep import report_sweep, run_sweep
 
 __all__ = [
     "LOSS_KEYS",
@@ -61,10 +65,12 @@ __all__ = [
     "evaluate_run",
     "evaluation_bytes",
     "evaluation_overrides",
+    "final_checkpoint",
     "first_solve",
     "first_solve_bytes",
     "load_baseline",
     "load_policies",
+    "load_policy",
     "log",
     "loss_action_scale",
     "make_logger",
@@ -76,7 +82,11 @@ __all__ = [
     "q_bc",
     "report_run",
     "report_settings",
+    "report_sweep",
+    "resolve_run",
     "run_recipe",
+    "run_sweep",
+    "run_task",
     "run_variant",
     "seed_config",
     "stage_settings",

@@ -12,7 +12,10 @@ import os
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from .config import RecipeConfig, load_config
+from ..config import RecipeConfig, load_config
+from .builders import make_task
+from .evaluate import load_policies
+from .folder import RunFolder
 
 if TYPE_CHECKING:
     from tensordict.nn import TensorDictModule
@@ -28,15 +31,11 @@ def run_task(cfg: RecipeConfig):
         >>> run_task(load_config("recipes/quick.yaml")).name
         'kuka3_reach'
     """
-    from .run.builders import make_task
-
     return make_task(cfg)
 
 
 def final_checkpoint(run_dir: str | os.PathLike, variant: str) -> Path:
     """Path of a variant's final checkpoint in a (single-seed) run folder."""
-    from .run.folder import RunFolder
-
     return RunFolder(run_dir).final(variant)
 
 
@@ -50,8 +49,6 @@ def resolve_run(
         ValueError: unknown variant (lists the trained ones); a multi-seed run without
             ``seed`` or with a seed it did not train (lists its seeds).
     """
-    from .run.folder import RunFolder
-
     run_dir = Path(run_dir)
     if not run_dir.is_dir():
         raise FileNotFoundError(f"no run folder {str(run_dir)!r}")
@@ -111,8 +108,6 @@ def load_policy(
         ...
         FileNotFoundError: no run folder 'no/such/run'
     """
-    from .run.evaluate import load_policies
-
     run_dir, cfg = resolve_run(run_dir, variant, seed=seed)
     policy = load_policies(run_dir, cfg, run_task(cfg), variants=[variant])[variant]
     return policy.eval()

@@ -28,8 +28,12 @@ import os
 from collections.abc import Iterable
 from pathlib import Path
 
-from ._utils import atomic_write
-from .config import config_to_dict, load_config, parse_yaml_value
+from .._utils import atomic_write
+from ..config import config_to_dict, load_config, parse_yaml_value
+from ..evaluation.sweep_report import build_sweep_report, write_sweep_report
+from .folder import default_run_dir, log
+from .recipe import run_recipe, seed_config
+from .settings import stage_settings
 
 __all__ = [
     "EPSILON_VARIANTS",
@@ -173,8 +177,6 @@ def run_sweep(
     Returns:
         The sweep report (also in ``sweep.json``).
     """
-    from .run import default_run_dir, log, run_recipe
-
     key, values, fixed = parse_sweep(overrides)
     plan = _plan(recipe, fixed, key, values)  # every point's recipe is checked first
     if run_dir is None:
@@ -211,8 +213,6 @@ def run_sweep(
 def _plan(recipe, fixed: list[str], key: str, values: list[str]) -> list[dict]:
     """Per value: its overrides, aliases, config and which point first computes each of its
     shareable stages (the later points link to it)."""
-    from .run import seed_config, stage_settings
-
     plan = []
     for v in values:
         over, aliases = point_overrides(recipe, fixed, key, v)
@@ -231,8 +231,6 @@ def _plan(recipe, fixed: list[str], key: str, values: list[str]) -> list[dict]:
 
 
 def _write(run_dir: Path, key: str, plan: list[dict]) -> dict:
-    from .evaluation.sweep_report import build_sweep_report, write_sweep_report
-
     points = [
         {
             "value": p["value"],
