@@ -33,6 +33,14 @@ LAYERS = [
 KNOWN_CYCLES: list[set[str]] = []
 #: Private names imported across packages, kept for now (none).
 KNOWN_PRIVATE: set[tuple[str, str]] = set()
+#: Private names imported from another module of the same package, kept for now: the tasks'
+#: sampling helpers (``tasks.task._as_box`` / ``_uniform``; ``tasks/hopper_hop.py`` imports them
+#: too).
+KNOWN_PRIVATE_IN_PACKAGE = {
+    (module, f"tasks.task.{name}")
+    for module in ("tasks.cartpole_swingup", "tasks.hopper_hop", "tasks.reach_task")
+    for name in ("_as_box", "_uniform")
+}
 
 
 def _name(path: pathlib.Path) -> str:
@@ -148,6 +156,18 @@ def test_no_private_name_crosses_packages():
             if private and _package(target) != _package(module):
                 bad.add((module, f"{target}.{name}"))
     assert bad - KNOWN_PRIVATE == set()
+
+
+def test_no_private_name_crosses_modules():
+    """Within a package too: a name one module imports from another is public there (a private
+    module, ``_smoothness_base``, may hold such names: the package's face does not export them)."""
+    bad = set()
+    for module in MODULES:
+        for target, name in _imports(module):
+            private = name is not None and name.startswith("_") and not name.startswith("__")
+            if private and target != module:
+                bad.add((module, f"{target}.{name}"))
+    assert bad - KNOWN_PRIVATE - KNOWN_PRIVATE_IN_PACKAGE == set()
 
 
 def test_the_checks_see_what_they_check():

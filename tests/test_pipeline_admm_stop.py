@@ -219,7 +219,7 @@ def test_unstable_factor_reaches_report_and_plot_cap(scripted_run, tmp_path, mon
     real = torch.load(run_dir / "evaluation.pt", weights_only=False)
     torch.save(_hand_results(real), run_dir / "evaluation.pt")
     figures = {}
-    real_save = plots._save
+    real_save = plots.save_figure
 
     def keep(fig, path):
         figures[Path(path).name] = [
@@ -228,7 +228,7 @@ def test_unstable_factor_reaches_report_and_plot_cap(scripted_run, tmp_path, mon
         ]
         return real_save(fig, path)
 
-    monkeypatch.setattr(plots, "_save", keep)
+    monkeypatch.setattr(plots, "save_figure", keep)
     report = pipeline.report_run(run_dir)
     assert report["unstable_factor"] == 3.0
     assert report["baseline"]["max_cost"] == 4.0

@@ -43,7 +43,7 @@ import torch
 
 from ..systems import PAYLOAD_LINK_NAME, offset_link_masses, write_simulator_urdf
 from ..tasks import Task
-from .task_env_base import _RESET, TaskEnvBase, batch_size_arg
+from .task_env_base import RESET_KEY, TaskEnvBase, batch_size_arg
 
 MIN_LINK_MASS = 1e-3
 """The floor (kg) the simulator applied to every offset link mass, silently, before issue 25;
@@ -204,7 +204,7 @@ class BulletTaskEnv(TaskEnvBase):
         self._pristine = True
 
     def _reset(self, tensordict=None, **kwargs):
-        reset = None if tensordict is None else tensordict.get(_RESET, None)
+        reset = None if tensordict is None else tensordict.get(RESET_KEY, None)
         everyone = reset is None or bool(reset.all())
         if self._friction is not None and everyone and not self._pristine:
             # With contacts, PyBullet keeps contact caches (the solver's warm start) across

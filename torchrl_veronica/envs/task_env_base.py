@@ -27,7 +27,8 @@ from ..keys import (
 )
 from ..tasks import Task
 
-_RESET = "_reset"
+#: TorchRL's key of the rows a partial reset resets.
+RESET_KEY = "_reset"
 
 
 def batch_size_arg(value, name: str = "batch_size") -> int:
@@ -183,8 +184,8 @@ class TaskEnvBase(EnvBase):
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         n = self.batch_size[0]
         rows = torch.ones(n, dtype=torch.bool, device=self.device)
-        if tensordict is not None and _RESET in tensordict.keys():
-            rows = tensordict.get(_RESET).reshape(n).to(device=self.device, dtype=torch.bool)
+        if tensordict is not None and RESET_KEY in tensordict.keys():
+            rows = tensordict.get(RESET_KEY).reshape(n).to(device=self.device, dtype=torch.bool)
         k = int(rows.sum())
         state, goal = self._state.clone(), self._goal.clone()
         if k:

@@ -26,7 +26,7 @@ from collections.abc import Iterable
 from pathlib import Path
 
 from .._utils import atomic_write
-from .report import _label, format_number
+from .report import format_number, variant_label
 
 __all__ = ["compare_runs", "render_compare_markdown", "run_summary", "write_compare"]
 
@@ -155,13 +155,13 @@ def render_compare_markdown(comparison: dict) -> str:
         ]
         for v in variants:
             cells = [_fmt(r["results"].get(first, {}).get(v)) for r in runs]
-            out.append(f"| {_label(v)} | " + " | ".join(cells) + " |")
+            out.append(f"| {variant_label(v)} | " + " | ".join(cells) + " |")
     for cond in conds:
         out += [
             "",
             f"## {cond}",
             "",
-            "| run | TO baseline | " + " | ".join(_label(v) for v in variants) + " |",
+            "| run | TO baseline | " + " | ".join(variant_label(v) for v in variants) + " |",
             "|---|---|" + "---|" * len(variants),
         ]
         for r in comparison["runs"]:

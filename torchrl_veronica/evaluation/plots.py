@@ -16,7 +16,7 @@ import matplotlib.pyplot as plt
 import torch
 
 from .metrics import percentile_curve
-from .report import VARIANT_LABELS, baseline_threshold_cost
+from .report import baseline_threshold_cost, variant_label
 
 __all__ = [
     "make_plots",
@@ -29,11 +29,8 @@ __all__ = [
 ]
 
 
-def _label(variant: str) -> str:
-    return VARIANT_LABELS.get(variant, variant)
-
-
-def _save(fig, path: str | os.PathLike) -> Path:
+def save_figure(fig, path: str | os.PathLike) -> Path:
+    """Write ``fig`` to ``path`` (its folder created) at 100 dpi and close it."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=100)
@@ -55,14 +52,14 @@ def plot_cost_percentiles(
         for variant, m in results["rollouts"][cond].items():
             c = torch.as_tensor(m["cost"]).double().nan_to_num(nan=cap, posinf=cap)
             pct, val = percentile_curve(c)
-            ax.plot(pct, val.clamp(max=cap), label=_label(variant))
+            ax.plot(pct, val.clamp(max=cap), label=variant_label(variant))
         ax.set_ylim(0, cap * 1.05)
         ax.set_title(cond)
         ax.set_xlabel("percentile (%)")
         ax.set_ylabel("cumulative cost")
     axes[0][0].legend(fontsize=7)
     fig.tight_layout()
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_controls(traces: dict, path: str | os.PathLike, *, joint_index: int = 0) -> Path:
@@ -74,7 +71,7 @@ def plot_controls(traces: dict, path: str | os.PathLike, *, joint_index: int = 0
         u = torch.as_tensor(tr["action"]).double()
         x = torch.as_tensor(tr["state"]).double()[: u.shape[0]]
         style = "k--" if name == "baseline" else "-"
-        label = "TO baseline" if name == "baseline" else _label(name)
+        label = "TO baseline" if name == "baseline" else variant_label(name)
         for j in range(nu):
             axes[j][0].plot(u[:, j], style, label=label)
             axes[j][1].plot(x[:, joint_index], u[:, j], style, label=label)
@@ -85,7 +82,7 @@ def plot_controls(traces: dict, path: str | os.PathLike, *, joint_index: int = 0
         axes[j][1].set_ylabel(f"u[{j}]")
     axes[0][0].legend(fontsize=7)
     fig.tight_layout()
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_grasp_torques(grasp_traces: dict, path: str | os.PathLike) -> Path:
@@ -99,14 +96,14 @@ def plot_grasp_torques(grasp_traces: dict, path: str | os.PathLike) -> Path:
         for name, style in (("free", "-"), ("loaded", "--")):
             u = torch.as_tensor(tr[name]["action"]).double()
             for j in range(nu):
-                lab = f"{_label(variant)}, {'no object' if name == 'free' else 'object'}"
+                lab = f"{variant_label(variant)}, {'no object' if name == 'free' else 'object'}"
                 axes[j][0].plot(u[:, j], style, color=color, label=lab)
     for j in range(nu):
         axes[j][0].set_ylabel(f"torque u[{j}] (N m)")
     axes[-1][0].set_xlabel("time step")
     axes[0][0].legend(fontsize=6, ncol=2)
     fig.tight_layout()
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_rollout(traces: dict, path: str | os.PathLike, *, height_index: int = 1) -> Path:
@@ -121,7 +118,7 @@ def plot_rollout(traces: dict, path: str | os.PathLike, *, height_index: int = 1
         tr = traces[name]
         x = torch.as_tensor(tr["state"]).double()
         style = "k--" if name == "baseline" else "-"
-        label = "TO baseline" if name == "baseline" else _label(name)
+        label = "TO baseline" if name == "baseline" else variant_label(name)
         (line,) = ax_z.plot(x[:, height_index], style, label=label)
         gaps = torch.as_tensor(tr["contact_gap"]).double()
         for c, offset in zip(range(gaps.shape[-1]), (-0.15, 0.15), strict=False):
@@ -133,11 +130,11 @@ def plot_rollout(traces: dict, path: str | os.PathLike, *, height_index: int = 1
     ax_z.set_ylabel("base height (m)")
     ax_z.legend(fontsize=7)
     ax_c.set_yticks(range(len(names)))
-    ax_c.set_yticklabels(["TO baseline" if n == "baseline" else _label(n) for n in names])
+    ax_c.set_yticklabels(["TO baseline" if n == "baseline" else variant_label(n) for n in names])
     ax_c.set_xlabel("time step")
     ax_c.set_title("contact phases (| heel, _ toe in contact)", fontsize=9)
     fig.tight_layout()
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_gait(results: dict, path: str | os.PathLike, *, tolerance: float = 0.05) -> Path:
@@ -148,7 +145,9 @@ def plot_gait(results: dict, path: str | os.PathLike, *, tolerance: float = 0.05
     base = results["baseline"]
     plan = {k.removeprefix("plan_"): v for k, v in base.items() if k.startswith("plan_")}
     rows = {"TO plan (model)": plan, "TO baseline": base}
-    rows.update({_label(v): m for v, m in results["rollouts"].get("undisturbed", {}).items()})
+    rows.update(
+        {variant_label(v): m for v, m in results["rollouts"].get("undisturbed", {}).items()}
+    )
     rows = {n: m for n, m in rows.items() if "hopped" in m and "flight_phases" in m}
     fig, (ax_b, ax_s) = plt.subplots(1, 2, figsize=(10, 3.8))
     names = list(rows)
@@ -174,7 +173,7 @@ def plot_gait(results: dict, path: str | os.PathLike, *, tolerance: float = 0.05
     ax_s.set_ylabel("final distance to the target (m)")
     ax_s.legend(fontsize=6)
     fig.tight_layout()
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_qbc(admm_history: dict, path: str | os.PathLike) -> Path:
@@ -182,14 +181,17 @@ def plot_qbc(admm_history: dict, path: str | os.PathLike) -> Path:
     fig, ax = plt.subplots(figsize=(5, 3.5))
     for variant, hist in admm_history.items():
         ax.plot(
-            [h["iteration"] for h in hist], [h["q_bc"] for h in hist], "o-", label=_label(variant)
+            [h["iteration"] for h in hist],
+            [h["q_bc"] for h in hist],
+            "o-",
+            label=variant_label(variant),
         )
     ax.set_xlabel("ADMM iteration")
     ax.set_ylabel("Q_BC")
     ax.set_yscale("log")
     ax.legend(fontsize=7)
     fig.tight_layout()
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_ppo_training(history: list[dict], path: str | os.PathLike) -> Path:
@@ -199,9 +201,9 @@ def plot_ppo_training(history: list[dict], path: str | os.PathLike) -> Path:
     ax.set_xlabel("env steps")
     ax.set_ylabel("mean episode cost (training)")
     ax.set_yscale("log")
-    ax.set_title(_label("ppo"))
+    ax.set_title(variant_label("ppo"))
     fig.tight_layout()
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def make_plots(

@@ -49,7 +49,8 @@ VARIANT_LABELS = {
 }
 
 
-def _label(variant: str) -> str:
+def variant_label(variant: str) -> str:
+    """A method's column name in the reports (:data:`VARIANT_LABELS`, else the name)."""
     return VARIANT_LABELS.get(variant, variant)
 
 
@@ -169,7 +170,9 @@ def _training_table(training: dict) -> list[str]:
         "|---|" + ("---|" if walls else "") + "---|---|",
     ]
     for name, entry in training.items():
-        label = "Teacher: first box-DDP solve (shared)" if name == "teacher" else _label(name)
+        label = (
+            "Teacher: first box-DDP solve (shared)" if name == "teacher" else variant_label(name)
+        )
         wall = f" {cell(entry, 'wall_time_s', lambda v: f'{v:.1f}')} |" if walls else ""
         lines.append(
             f"| {label} |{wall} "
@@ -184,10 +187,11 @@ def render_training_cost(training: dict) -> str:
     return "\n".join(["# Training cost", "", *_training_table(training)]) + "\n"
 
 
-def _table(report: dict, cell) -> list[str]:
+def variant_table(report: dict, cell) -> list[str]:
+    """A Markdown table of ``cell(entry)`` by condition (rows) and variant (columns)."""
     variants = report["variants"]
     lines = [
-        "| | " + " | ".join(_label(v) for v in variants) + " |",
+        "| | " + " | ".join(variant_label(v) for v in variants) + " |",
         "|---|" + "---|" * len(variants),
     ]
     for cond in report["conditions"]:
@@ -249,7 +253,7 @@ def render_markdown(report: dict) -> str:
         ),
         "## Task error (mean ± std)",
         "",
-        *_table(
+        *variant_table(
             report,
             lambda e: (
                 f"{format_number(e['task_error']['mean'])} ± "
@@ -259,13 +263,13 @@ def render_markdown(report: dict) -> str:
         "",
         "## Unstable rollouts (%)",
         "",
-        *_table(report, lambda e: f"{e['unstable_percent']:.1f}"),
+        *variant_table(report, lambda e: f"{e['unstable_percent']:.1f}"),
         "",
         *(
             [
                 "## Rollouts ending upright (%)",
                 "",
-                *_table(report, lambda e: f"{e.get('upright_percent', float('nan')):.1f}"),
+                *variant_table(report, lambda e: f"{e.get('upright_percent', float('nan')):.1f}"),
                 "",
             ]
             if "upright_percent" in b
@@ -275,7 +279,7 @@ def render_markdown(report: dict) -> str:
             [
                 "## Rollouts ending upright at the target (%)",
                 "",
-                *_table(report, lambda e: f"{e.get('reached_percent', float('nan')):.1f}"),
+                *variant_table(report, lambda e: f"{e.get('reached_percent', float('nan')):.1f}"),
                 "",
             ]
             if "reached_percent" in b
@@ -288,7 +292,7 @@ def render_markdown(report: dict) -> str:
                 "",
                 _gait_line(b),
                 "",
-                *_table(report, _gait_cell),
+                *variant_table(report, _gait_cell),
                 "",
             ]
             if "hopped_percent" in b
@@ -298,7 +302,7 @@ def render_markdown(report: dict) -> str:
             [
                 "## Wrist torque std over the last 100 steps (N m): median / max, free | loaded",
                 "",
-                *_table(report, _wrist_cell),
+                *variant_table(report, _wrist_cell),
                 "",
             ]
             if any(
@@ -310,7 +314,7 @@ def render_markdown(report: dict) -> str:
         ),
         "## Cumulative cost (median)",
         "",
-        *_table(report, lambda e: format_number(e["cost"]["median"])),
+        *variant_table(report, lambda e: format_number(e["cost"]["median"])),
     ]
     first = report["results"][report["conditions"][0]] if report["conditions"] else {}
     if any("total_variation" in e for e in first.values()):
@@ -318,11 +322,11 @@ def render_markdown(report: dict) -> str:
             "",
             "## Smoothness: control total variation (mean)",
             "",
-            *_table(report, lambda e: format_number(e["total_variation"]["mean"])),
+            *variant_table(report, lambda e: format_number(e["total_variation"]["mean"])),
             "",
             "## Smoothness: local Lipschitz constant along the rollout (median)",
             "",
-            *_table(report, lambda e: format_number(e["lipschitz"]["median"])),
+            *variant_table(report, lambda e: format_number(e["lipschitz"]["median"])),
         ]
     if report.get("training"):
         out += [
@@ -342,7 +346,7 @@ def render_markdown(report: dict) -> str:
         out += ["", "## ADMM: Q_BC per iteration", ""]
         for variant, hist in report["admm"].items():
             vals = ", ".join(format_number(h["q_bc"]) for h in hist)
-            out.append(f"* {_label(variant)}: {vals}")
+            out.append(f"* {variant_label(variant)}: {vals}")
     return "\n".join(out) + "\n"
 
 

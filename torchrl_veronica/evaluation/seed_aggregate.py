@@ -22,8 +22,7 @@ import statistics
 from collections.abc import Mapping
 from pathlib import Path
 
-from .report import _label, format_number, write_report
-from .report import _table as _variant_table
+from .report import format_number, variant_label, variant_table, write_report
 
 __all__ = [
     "COMPARED_STATS",
@@ -248,7 +247,7 @@ def _pct(x: float) -> str:
 
 
 def _table(aggregate: dict, stat: str, fmt=format_number) -> list[str]:
-    return _variant_table(aggregate, lambda e: _pm(e[stat], fmt) if stat in e else "—")
+    return variant_table(aggregate, lambda e: _pm(e[stat], fmt) if stat in e else "—")
 
 
 def _has(aggregate: dict, stat: str) -> bool:
@@ -338,8 +337,9 @@ def render_seed_markdown(aggregate: dict) -> str:
             a = f"{format_number(c['a_mean'])} ± {format_number(c['a_std'])}"
             bb = f"{format_number(c['b_mean'])} ± {format_number(c['b_std'])}"
             ratio = "nan" if math.isnan(c["ratio"]) else f"{c['ratio']:.2f}"
+            pair = f"{variant_label(c['a'])} vs {variant_label(c['b'])}"
             out.append(
-                f"| {c['condition']} | {_label(c['a'])} vs {_label(c['b'])} | {a} | {bb} | "
+                f"| {c['condition']} | {pair} | {a} | {bb} | "
                 f"{ratio} | {'yes' if c['beyond_spread'] else 'no'} |"
             )
     else:
@@ -365,7 +365,7 @@ def _verdicts(aggregate: dict) -> list[str]:
         "A is below B by more than std_A + std_B (**yes**) or not (no).",
         "",
         "| Metric | Condition | "
-        + " | ".join(f"{_label(a)} vs {_label(b)}" for a, b in pairs)
+        + " | ".join(f"{variant_label(a)} vs {variant_label(b)}" for a, b in pairs)
         + " |",
         "|---|---|" + "---|" * len(pairs),
     ]

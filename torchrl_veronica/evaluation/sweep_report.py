@@ -28,7 +28,7 @@ from pathlib import Path
 import torch
 
 from .._utils import atomic_write, load_checkpoint
-from .report import _label, format_number
+from .report import format_number, variant_label
 
 __all__ = ["STATS", "build_sweep_report", "plot_sweep_percentiles", "write_sweep_report"]
 
@@ -134,7 +134,8 @@ def render_sweep_markdown(report: dict) -> str:
             "\\* ε = 0 gives r(x, W, 0) = 0: the ε-regularized variants are the unregularized "
             "objective (paper Appendix), so these cells are the run of "
             + ", ".join(
-                f"{_label(t)} in place of {_label(v)} at {key}={val}" for val, v, t in aliased
+                f"{variant_label(t)} in place of {variant_label(v)} at {key}={val}"
+                for val, v, t in aliased
             )
             + ".",
             "",
@@ -150,7 +151,7 @@ def render_sweep_markdown(report: dict) -> str:
             for variant in report["variants"]:
                 row = report["results"].get(cond, {}).get(variant, {})
                 cells = [_fmt(row.get(v), stat, variant) for v in values]
-                out.append(f"| {cond} | {_label(variant)} | " + " | ".join(cells) + " |")
+                out.append(f"| {cond} | {variant_label(variant)} | " + " | ".join(cells) + " |")
         out.append("")
     out += ["## Cost percentiles", "", "![cost percentiles](plots/cost_percentiles.png)"]
     return "\n".join(out) + "\n"
@@ -187,7 +188,7 @@ def plot_sweep_percentiles(
     import matplotlib.pyplot as plt
 
     from .metrics import percentile_curve
-    from .plots import _save
+    from .plots import save_figure
 
     pooled = [_pooled(Path(pt["run_dir"]), pt["seeds"]) for pt in report["points"]]
     cap = unstable_factor * max(p[2] for p in pooled)
@@ -211,16 +212,16 @@ def plot_sweep_percentiles(
                 c = costs[cond][trained].nan_to_num(nan=cap, posinf=cap)
                 pct, val = percentile_curve(c)
                 label = f"{key}={pt['value']}" + (
-                    f" (= {_label(trained)})" if trained != variant else ""
+                    f" (= {variant_label(trained)})" if trained != variant else ""
                 )
                 ax.plot(pct, val.clamp(max=cap), color=colors[k], label=label)
             ax.set_ylim(0, cap * 1.05)
-            ax.set_title(f"{_label(variant)}: {cond}", fontsize=9)
+            ax.set_title(f"{variant_label(variant)}: {cond}", fontsize=9)
             ax.set_xlabel("percentile (%)")
             ax.set_ylabel("cumulative cost")
             ax.legend(fontsize=6)
     fig.tight_layout()
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def write_sweep_report(report: dict, run_dir: str | os.PathLike) -> tuple[Path, Path, Path]:

@@ -46,7 +46,7 @@ def _check_bool(name: str, value) -> bool:
     return value
 
 
-def _check_generator(generator) -> torch.Generator | None:
+def check_generator(generator) -> torch.Generator | None:
     if generator is not None and not isinstance(generator, torch.Generator):
         raise ValueError(f"generator must be a torch.Generator or None, got {generator!r}")
     return generator
@@ -67,12 +67,12 @@ def check_scale(value, name: str = "observation_scale", dim: str = "d_x") -> Ten
     return t
 
 
-def _check_action_scale(value) -> Tensor | None:
+def check_action_scale(value) -> Tensor | None:
     """``action_scale``: :func:`check_scale` for a ``[d_u]`` vector."""
     return check_scale(value, "action_scale", "d_u")
 
 
-def _scaled_actions(scale: Tensor | None, *actions: Tensor) -> tuple[Tensor, ...]:
+def scaled_actions(scale: Tensor | None, *actions: Tensor) -> tuple[Tensor, ...]:
     """``actions / scale`` (each ``[..., d_u]``), checked against the scale's length."""
     if scale is None:
         return actions
@@ -84,7 +84,7 @@ def _scaled_actions(scale: Tensor | None, *actions: Tensor) -> tuple[Tensor, ...
     return tuple(None if a is None else a / scale.to(a) for a in actions)
 
 
-def _check_num_steps(value) -> int:
+def check_num_steps(value) -> int:
     if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 0:
         raise ValueError(f"num_steps must be an integer >= 0, got {value!r}")
     return int(value)
@@ -111,7 +111,7 @@ def _plain_module(actor, obs_key: NestedKey, out_key: NestedKey):
     return None
 
 
-class _ActorLoss(LossModule):
+class ActorLoss(LossModule):
     """Base of every loss here: stores the actor functionally and evaluates it safely."""
 
     actor_network: TensorDictModuleBase
@@ -256,7 +256,7 @@ class _ActorLoss(LossModule):
         return TensorDict(out, batch_size=[])
 
 
-class SmoothnessRegularizer(_ActorLoss):
+class SmoothnessRegularizer(ActorLoss):
     """Base of the smoothness regularizers: ``loss_smooth = α · mean_i r_i`` plus diagnostics.
 
     Subclasses implement :meth:`terms`, which :class:`VeronicaLoss` also calls with its own
@@ -299,7 +299,7 @@ class SmoothnessRegularizer(_ActorLoss):
         super().__init__(actor_network, check_finite=check_finite)
         self.alpha = check_nonnegative("alpha", alpha)
         self.observation_scale = check_scale(observation_scale)
-        self.action_scale = _check_action_scale(action_scale)
+        self.action_scale = check_action_scale(action_scale)
 
     def perturbation_terms(self, policy, obs: Tensor, clean_action: Tensor | None):
         """:meth:`terms` with δ (and ε, σ) in the units of ``observation_scale`` and the
@@ -315,10 +315,10 @@ class SmoothnessRegularizer(_ActorLoss):
         ascale = self.action_scale
         if ascale is not None:
             inner = policy
-            (clean_action,) = _scaled_actions(ascale, clean_action)
+            (clean_action,) = scaled_actions(ascale, clean_action)
 
             def policy(o):
-                return _scaled_actions(ascale, inner(o))[0]
+                return scaled_actions(ascale, inner(o))[0]
 
         scale = self.observation_scale
         if scale is None:

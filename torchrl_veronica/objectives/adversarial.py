@@ -8,9 +8,9 @@ from tensordict.nn import TensorDictModuleBase
 from torch import Tensor
 
 from .._utils import check_choice, check_nonnegative
-from ._smoothness_base import SmoothnessRegularizer, _check_generator, _check_num_steps
+from ._smoothness_base import SmoothnessRegularizer, check_generator, check_num_steps
 from .functional import FOLLOWERS, discrepancy, follower_ascent, sample_initial_delta
-from .gaussian import _perturbation_terms
+from .gaussian import perturbation_terms
 
 __all__ = ["AdversarialSmoothness"]
 
@@ -92,11 +92,11 @@ class AdversarialSmoothness(SmoothnessRegularizer):
             check_finite=check_finite,
         )
         self.epsilon = check_nonnegative("epsilon", epsilon)
-        self.num_steps = _check_num_steps(num_steps)
+        self.num_steps = check_num_steps(num_steps)
         self.step_size = check_nonnegative("step_size", step_size)
         self.init_std = check_nonnegative("init_std", init_std)
         self.follower = check_choice("follower", follower, FOLLOWERS)
-        self.generator = _check_generator(generator)
+        self.generator = check_generator(generator)
 
     def perturbation(self, policy, obs: Tensor, clean_action: Tensor) -> Tensor:
         """δᴷ: sample δ⁰ and run the follower (on the graph only for the Stackelberg variant)."""
@@ -118,4 +118,4 @@ class AdversarialSmoothness(SmoothnessRegularizer):
         """Run the follower, return ``loss_smooth`` = α · mean r(x, W, δᴷ) and diagnostics."""
         delta = self.perturbation(policy, obs, clean_action)
         r = discrepancy(policy, obs, delta, clean_action)
-        return _perturbation_terms(self.alpha, r, delta)
+        return perturbation_terms(self.alpha, r, delta)

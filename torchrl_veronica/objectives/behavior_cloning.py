@@ -10,23 +10,23 @@ from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey
 from torch import Tensor
 
-from ._smoothness_base import _ActorLoss, _check_action_scale, _scaled_actions
+from ._smoothness_base import ActorLoss, check_action_scale, scaled_actions
 
 __all__ = ["BehaviorCloningLoss"]
 
 
-def _bc_term(prediction: Tensor, expert: Tensor, expert_key, action_scale=None) -> Tensor:
+def bc_term(prediction: Tensor, expert: Tensor, expert_key, action_scale=None) -> Tensor:
     """``mean Σ_k ((π_k − u_k) / c_k)²`` (``c = action_scale``, ``None``: 1)."""
     if prediction.shape != expert.shape:
         raise ValueError(
             f"expert action {expert_key!r} has shape {tuple(expert.shape)} but the actor predicts "
             f"{tuple(prediction.shape)}"
         )
-    prediction, expert = _scaled_actions(action_scale, prediction, expert)
+    prediction, expert = scaled_actions(action_scale, prediction, expert)
     return (prediction - expert).pow(2).sum(-1).mean()
 
 
-class BehaviorCloningLoss(_ActorLoss):
+class BehaviorCloningLoss(ActorLoss):
     """Q_BC = (1/N) Σᵢ ||π(xᵢ|W) − uᵢ||² ("no perturbation"), summed over action dims.
 
     The mean runs over every sample of the batch (the paper's (1/N) Σ_{i,t} up to the number of
@@ -86,7 +86,7 @@ class BehaviorCloningLoss(_ActorLoss):
         check_finite: bool = True,
     ) -> None:
         super().__init__(actor_network, check_finite=check_finite)
-        self.action_scale = _check_action_scale(action_scale)
+        self.action_scale = check_action_scale(action_scale)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
         """Compute ``loss_bc`` for a batch with ``observation`` and expert ``action``."""
@@ -94,5 +94,5 @@ class BehaviorCloningLoss(_ActorLoss):
         expert = self._get_float(tensordict, self.tensor_keys.action, "action")
         with self.actor_network_params.to_module(self.actor_network):
             prediction = self._clean_action(tensordict, self._policy_fn(tensordict), obs)
-        bc = _bc_term(prediction, expert, self.tensor_keys.action, self.action_scale)
+        bc = bc_term(prediction, expert, self.tensor_keys.action, self.action_scale)
         return self._finish({"loss_bc": bc})

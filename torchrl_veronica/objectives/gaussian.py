@@ -8,7 +8,7 @@ from tensordict.nn import TensorDictModuleBase
 from torch import Tensor
 
 from .._utils import check_nonnegative
-from ._smoothness_base import SmoothnessRegularizer, _check_generator
+from ._smoothness_base import SmoothnessRegularizer, check_generator
 from .functional import discrepancy, lipschitz_ratio, project_l2_ball, sample_initial_delta
 
 __all__ = ["GaussianSmoothness"]
@@ -74,7 +74,7 @@ class GaussianSmoothness(SmoothnessRegularizer):
         )
         self.init_std = check_nonnegative("init_std", init_std)
         self.epsilon = None if epsilon is None else check_nonnegative("epsilon", epsilon)
-        self.generator = _check_generator(generator)
+        self.generator = check_generator(generator)
 
     def terms(self, policy, obs: Tensor, clean_action: Tensor) -> dict[str, Tensor]:
         """Sample δ, return ``loss_smooth`` and diagnostics."""
@@ -82,10 +82,10 @@ class GaussianSmoothness(SmoothnessRegularizer):
         if self.epsilon is not None:
             delta = project_l2_ball(delta, self.epsilon)
         r = discrepancy(policy, obs, delta, clean_action)
-        return _perturbation_terms(self.alpha, r, delta)
+        return perturbation_terms(self.alpha, r, delta)
 
 
-def _perturbation_terms(alpha: float, r: Tensor, delta: Tensor) -> dict[str, Tensor]:
+def perturbation_terms(alpha: float, r: Tensor, delta: Tensor) -> dict[str, Tensor]:
     """``loss_smooth = α · mean(r)`` plus detached diagnostics (shared by Gaussian/AR/SAR)."""
     rd = r.detach()
     dd = delta.detach()

@@ -9,9 +9,9 @@ from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey
 
 from .._utils import check_choice
-from ._smoothness_base import SmoothnessRegularizer, _ActorLoss, _check_action_scale
+from ._smoothness_base import ActorLoss, SmoothnessRegularizer, check_action_scale
 from .adversarial import AdversarialSmoothness
-from .behavior_cloning import _bc_term
+from .behavior_cloning import bc_term
 from .gaussian import GaussianSmoothness
 from .jacobian import JacobianSmoothness
 from .stackelberg import StackelbergSmoothness
@@ -46,7 +46,7 @@ _ACCEPTS = {
 }
 
 
-class VeronicaLoss(_ActorLoss):
+class VeronicaLoss(ActorLoss):
     """``loss_bc`` (Q_BC) plus ``loss_smooth`` (α·R) of one regularizer, sharing π(x).
 
     π(x) is computed once and used both for Q_BC and as the clean term of r, so the total
@@ -168,7 +168,7 @@ class VeronicaLoss(_ActorLoss):
             )
         self.regularizer = reg
         self.action_scale = (
-            reg.action_scale if reg is not None else _check_action_scale(given.get("action_scale"))
+            reg.action_scale if reg is not None else check_action_scale(given.get("action_scale"))
         )
         self.out_keys = ["loss_bc", *(reg.out_keys if reg is not None else [])]
 
@@ -179,7 +179,7 @@ class VeronicaLoss(_ActorLoss):
         with self.actor_network_params.to_module(self.actor_network):
             policy = self._policy_fn(tensordict)
             clean = self._clean_action(tensordict, policy, obs)
-            out = {"loss_bc": _bc_term(clean, expert, self.tensor_keys.action, self.action_scale)}
+            out = {"loss_bc": bc_term(clean, expert, self.tensor_keys.action, self.action_scale)}
             if self.regularizer is not None:
                 out.update(self.regularizer.perturbation_terms(policy, obs, clean))
         return self._finish(out)
