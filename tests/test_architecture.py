@@ -33,14 +33,8 @@ LAYERS = [
 KNOWN_CYCLES: list[set[str]] = []
 #: Private names imported across packages, kept for now (none).
 KNOWN_PRIVATE: set[tuple[str, str]] = set()
-#: Private names imported from another module of the same package, kept for now: the tasks'
-#: sampling helpers (``tasks.task._as_box`` / ``_uniform``; ``tasks/hopper_hop.py`` imports them
-#: too).
-KNOWN_PRIVATE_IN_PACKAGE = {
-    (module, f"tasks.task.{name}")
-    for module in ("tasks.cartpole_swingup", "tasks.hopper_hop", "tasks.reach_task")
-    for name in ("_as_box", "_uniform")
-}
+#: Private names imported from another module of the same package, kept for now (none).
+KNOWN_PRIVATE_IN_PACKAGE: set[tuple[str, str]] = set()
 
 
 def _name(path: pathlib.Path) -> str:

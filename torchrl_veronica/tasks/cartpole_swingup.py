@@ -15,7 +15,7 @@ import torch
 from .._utils import atomic_write, check_positive
 from ..systems import RigidBodyDynamics, RigidBodyModel
 from .registry import register
-from .task import BulletInfo, Task, _as_box, _uniform
+from .task import BulletInfo, Task, as_box, uniform_box
 
 POLE_LENGTH = 1.0
 """Length (m) of the pole of ``cartpole.urdf`` (its tip is 1 m from the pivot)."""
@@ -75,7 +75,7 @@ class CartPoleSwingUpTask(Task):
 
     def __init__(self, *, init_low, init_high, **kw) -> None:
         super().__init__(**kw)
-        self.init_low, self.init_high = _as_box("initial state", init_low, init_high, 4)
+        self.init_low, self.init_high = as_box("initial state", init_low, init_high, 4)
         self._lqr_gain: torch.Tensor | None = None
 
     def _upright_lqr_gain(self) -> torch.Tensor:
@@ -127,7 +127,7 @@ class CartPoleSwingUpTask(Task):
         return torch.stack(us, 1)
 
     def _sample(self, n, generator):
-        state = _uniform(n, self.init_low, self.init_high, generator)
+        state = uniform_box(n, self.init_low, self.init_high, generator)
         return state, torch.zeros(n, 0, dtype=torch.float64)
 
     def goal_state(self, goal: torch.Tensor) -> torch.Tensor:

@@ -15,7 +15,7 @@ from tensordict import TensorDictBase
 from .._utils import check_positive
 from ..systems import PlanarHopper
 from .registry import register
-from .task import BulletInfo, Task, _as_box, _uniform
+from .task import BulletInfo, Task, as_box, uniform_box
 
 #: Designed hop (the DDP warm start): crouch until ``t_crouch`` towards ``(q_hip, q_knee) =
 #: crouch``, then ``push`` torques (N m) for ``t_push`` s, then the ``flight`` posture until the
@@ -73,11 +73,11 @@ class HopperHopTask(Task):
         super().__init__(**kw)
         self.rest_state = rest_state.detach().double()
         self.rest_controls = rest_controls.detach().double()
-        self.joint_box = _as_box("initial joint offset", *joint_box, 2)
-        self.pitch_box = _as_box("initial pitch offset", *pitch_box, 1)
-        self.x_box = _as_box("initial base x", *x_box, 1)
-        self.velocity_box = _as_box("initial velocity", *velocity_box, 5)
-        self.distance_box = _as_box("hop distance", *distance_box, 1)
+        self.joint_box = as_box("initial joint offset", *joint_box, 2)
+        self.pitch_box = as_box("initial pitch offset", *pitch_box, 1)
+        self.x_box = as_box("initial base x", *x_box, 1)
+        self.velocity_box = as_box("initial velocity", *velocity_box, 5)
+        self.distance_box = as_box("hop distance", *distance_box, 1)
         self._rest_lowest_gap = float(self.dynamics.contact_gaps(self.rest_state).min())
 
     # ------------------------------------------------------------------ sampling
@@ -85,13 +85,13 @@ class HopperHopTask(Task):
         """Rest posture + uniform offsets of the joints, pitch and velocities, base x uniform;
         the base height puts the lowest of heel/toe at its rest penetration (standing on it)."""
         state = self.rest_state.expand(n, 10).clone()
-        state[:, 3:5] += _uniform(n, *self.joint_box, generator)
-        state[:, 2:3] += _uniform(n, *self.pitch_box, generator)
-        state[:, 0:1] = _uniform(n, *self.x_box, generator)
-        state[:, 5:] = _uniform(n, *self.velocity_box, generator)
+        state[:, 3:5] += uniform_box(n, *self.joint_box, generator)
+        state[:, 2:3] += uniform_box(n, *self.pitch_box, generator)
+        state[:, 0:1] = uniform_box(n, *self.x_box, generator)
+        state[:, 5:] = uniform_box(n, *self.velocity_box, generator)
         gaps = self.dynamics.contact_gaps(state)  # float64 kinematics, whatever the model dtype
         state[:, 1] -= gaps.min(-1).values - self._rest_lowest_gap
-        goal = state[:, 0:1] + _uniform(n, *self.distance_box, generator)
+        goal = state[:, 0:1] + uniform_box(n, *self.distance_box, generator)
         return state, goal
 
     def goal_layout(self) -> list[dict[str, str]]:

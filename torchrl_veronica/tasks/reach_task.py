@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import torch
 
-from .task import BulletInfo, Task, _as_box, _uniform
+from .task import BulletInfo, Task, as_box, uniform_box
 
 
 class ReachTask(Task):
@@ -25,14 +25,14 @@ class ReachTask(Task):
         self.kinematics = kinematics
         self.ee_link = ee_link
         self.nq = nq
-        self.q_box = _as_box("initial position", *q_box, nq)
-        self.qd_box = _as_box("initial velocity", *qd_box, nq)
-        self.goal_box = _as_box("goal", *goal_box, nq)
+        self.q_box = as_box("initial position", *q_box, nq)
+        self.qd_box = as_box("initial velocity", *qd_box, nq)
+        self.goal_box = as_box("goal", *goal_box, nq)
 
     def _sample(self, n, generator):
-        q = _uniform(n, *self.q_box, generator)
-        qd = _uniform(n, *self.qd_box, generator)
-        goal = _uniform(n, *self.goal_box, generator)
+        q = uniform_box(n, *self.q_box, generator)
+        qd = uniform_box(n, *self.qd_box, generator)
+        goal = uniform_box(n, *self.goal_box, generator)
         return torch.cat([q, qd], -1), goal
 
     def goal_layout(self) -> list[dict[str, str]]:

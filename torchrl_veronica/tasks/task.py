@@ -66,7 +66,7 @@ class BulletInfo:
         return float(self.model.payload_mass)
 
 
-def _uniform(
+def uniform_box(
     n: int, low: torch.Tensor, high: torch.Tensor, generator: torch.Generator | None
 ) -> torch.Tensor:
     """``n`` samples uniform in the box ``[low, high]`` (CPU, float64), shape ``[n, d]``."""
@@ -76,7 +76,7 @@ def _uniform(
     return low + (high - low) * u
 
 
-def _as_box(name: str, low, high, dim: int) -> tuple[torch.Tensor, torch.Tensor]:
+def as_box(name: str, low, high, dim: int) -> tuple[torch.Tensor, torch.Tensor]:
     """Broadcast a sampling box to ``[dim]`` and check ``low <= high``."""
     lo = torch.as_tensor(low, dtype=torch.float64).reshape(-1)
     hi = torch.as_tensor(high, dtype=torch.float64).reshape(-1)
