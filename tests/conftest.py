@@ -1,14 +1,37 @@
+import fcntl
 import os
+import shutil
+from pathlib import Path
 
 import pytest
 import torch
-from tiny_recipe import TINY_RUN
+from tiny_recipe import TINY_RUN, train_in_process
 
 # One intra-op thread, here and in the subprocesses the tests start: the tests' batches are
 # small, and on a loaded 2-core machine two spinning threads per process cost more than they
 # gain (the seeds/relabel run: 20 s against 53 s at load 12).
 torch.set_num_threads(1)
 os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+
+def pytest_collection_modifyitems(items):
+    """For ``scripts/test.sh``'s pytest-xdist workers (``--dist loadgroup``): the tests that use
+    a module's module-scoped fixture run on one worker, so each such fixture (a trained run, an
+    export, a task) is built once; every test of a module that uses Ray runs on one worker with
+    the session's one local Ray (``ray_session``). Other tests go to whichever worker is free."""
+
+    def shared(item):
+        defs = item._fixtureinfo.name2fixturedefs
+        return {n for n in item.fixturenames if n in defs and defs[n][-1].scope == "module"}
+
+    def module(item):
+        return item.nodeid.split("::")[0]
+
+    ray_modules = {module(item) for item in items if "ray_session" in item.fixturenames}
+    for item in items:
+        if "ray_session" in item.fixturenames or shared(item):
+            name = "ray" if module(item) in ray_modules else module(item)
+            item.add_marker(pytest.mark.xdist_group(name))
 
 
 @pytest.fixture(autouse=True)
@@ -36,27 +59,38 @@ def ray_session():
         ray.shutdown()
 
 
+def shared_folder(tmp_path_factory, name: str, make) -> Path:
+    """``make(folder)`` once per test run, its folder shared by every pytest-xdist worker (the
+    first worker to ask makes it under a file lock, the others wait for it and reuse it; a
+    failed ``make`` leaves no folder, so the next one asking fails the same way). Without xdist,
+    the session's own ``tmp_path_factory.mktemp(name)``."""
+    if os.environ.get("PYTEST_XDIST_WORKER") is None:
+        folder = tmp_path_factory.mktemp(name)
+        make(folder)
+        return folder
+    root = tmp_path_factory.getbasetemp().parent  # the workers' common base
+    folder, done = root / name, root / f"{name}.done"
+    with open(root / f"{name}.lock", "w") as lock:
+        fcntl.flock(lock.fileno(), fcntl.LOCK_EX)
+        if not done.exists():
+            shutil.rmtree(folder, ignore_errors=True)
+            folder.mkdir()
+            try:
+                make(folder)
+            except BaseException:
+                shutil.rmtree(folder, ignore_errors=True)
+                raise
+            done.touch()
+    return folder
+
+
 @pytest.fixture(scope="session")
 def tiny_run(tmp_path_factory):
     """A finished ``recipes/quick.yaml`` run (kuka3_reach, ``none`` and ``stackelberg``,
-    :data:`TINY_RUN`), made once per session; do not modify it (copy it first)."""
-    import os
-    import subprocess
-    import sys
-    from pathlib import Path
-
-    root = Path(__file__).resolve().parents[1]
-    run_dir = tmp_path_factory.mktemp("tiny_run") / "run"
-    cmd = [
-        sys.executable,
-        "-m",
-        "torchrl_veronica.cli",
-        "train",
-        str(root / "recipes" / "quick.yaml"),
-    ]
-    cmd += ["--run-dir", str(run_dir), "--no-progress", *TINY_RUN]
-    env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    env.pop("VERONICA_KILL_AFTER_BATCHES", None)
-    out = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env, cwd=root)
-    assert out.returncode == 0, out.stderr[-3000:]
-    return run_dir
+    :data:`TINY_RUN`), made once per test run (once for all xdist workers); do not modify it
+    (copy it first)."""
+    recipe = Path(__file__).resolve().parents[1] / "recipes" / "quick.yaml"
+    folder = shared_folder(
+        tmp_path_factory, "tiny_run", lambda d: train_in_process(d / "run", recipe, TINY_RUN)
+    )
+    return folder / "run"

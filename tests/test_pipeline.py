@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 import torch
-from tiny_recipe import TINY_RUN
+from tiny_recipe import TINY_RUN, train_in_process
 
 from torchrl_veronica.pipeline import run_recipe
 from torchrl_veronica.training import KILL_AFTER_BATCHES_ENV
@@ -87,7 +87,12 @@ def test_smoke_run_writes_the_run_folder(reference_run):
     ]
 
 
-def test_kill_mid_epoch_then_resume_equals_uninterrupted(reference_run, tmp_path):
+def test_kill_mid_epoch_then_resume_equals_uninterrupted(reference_run, tmp_path, capsys):
+    """A `veronica train` process SIGKILLed in the middle of an epoch; `--resume` (in this
+    process: what it reads is only the folder the killed one left) redoes nothing finished and
+    ends with the uninterrupted run's policies, metrics and report."""
+    from torchrl_veronica.cli import main
+
     run_dir = tmp_path / "killed"
     # die in variant 2 (stackelberg), ADMM iteration 1, in the middle of epoch 3
     out = _train(run_dir, env={KILL_AFTER_BATCHES_ENV: "42"})
@@ -101,10 +106,13 @@ def test_kill_mid_epoch_then_resume_equals_uninterrupted(reference_run, tmp_path
         p: p.stat().st_mtime_ns
         for p in [run_dir / "checkpoints" / "initial.pt", run_dir / "checkpoints/none/final.pt"]
     }
-    out = _train(run_dir, "--resume")
-    assert out.returncode == 0, out.stderr[-3000:]
-    assert "first box-DDP solve" not in out.stderr  # finished stages were not redone
-    assert "variant none" in out.stderr and "none: ADMM iteration" not in out.stderr
+    capsys.readouterr()
+    args = ["train", str(RECIPE), "--run-dir", str(run_dir), *TINY, CONDITIONS, "--resume"]
+    assert main(args) == 0
+    err = capsys.readouterr().err
+    assert "first box-DDP solve" not in err  # finished stages were not redone
+    assert "variant none" in err and "none: ADMM iteration" not in err
+    assert "stackelberg: ADMM iteration 1" in err  # the killed stage is
     for p, mtime in finished.items():
         assert p.stat().st_mtime_ns == mtime
     for v in VARIANTS:
@@ -286,9 +294,10 @@ SEEDS = ["seeds=[0, 1]", "evaluation.conditions=[undisturbed]"]
 
 @pytest.fixture(scope="module")
 def multi_seed_reference(tmp_path_factory):
+    """The uninterrupted `seeds` run, trained in this process (the kill/resume tests' runs are
+    processes of their own)."""
     ref = tmp_path_factory.mktemp("seeds") / "ref"
-    out = _train(ref, *SEEDS)
-    assert out.returncode == 0, out.stderr[-3000:]
+    train_in_process(ref, RECIPE, [*TINY, CONDITIONS, *SEEDS])
     return ref
 
 

@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 import torch
 from tensordict import TensorDict
-from tiny_recipe import tiny_overrides
+from tiny_recipe import tiny_overrides, train_in_process
 from torchrl.envs import TransformedEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
@@ -244,9 +244,10 @@ def _train(run_dir, *extra, env=None):
 
 @pytest.fixture(scope="module")
 def ppo_run(tmp_path_factory):
+    """`veronica train` of :data:`TINY`, in this process (the slow kill/resume test below checks
+    its own processes' run against this one, bit for bit)."""
     run_dir = tmp_path_factory.mktemp("runs") / "ppo"
-    out = _train(run_dir)
-    assert out.returncode == 0, out.stderr[-3000:]
+    train_in_process(run_dir, RECIPE, TINY)
     return run_dir
 
 

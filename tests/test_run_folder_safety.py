@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from tiny_recipe import tiny_overrides
+from tiny_recipe import tiny_overrides, train_in_process, umask
 
 from torchrl_veronica._utils import (
     CorruptCheckpointError,
@@ -34,21 +34,22 @@ TINY = tiny_overrides({"learner.epochs": "2", "evaluation.conditions": "[undistu
 RUN_UMASK = 0o027
 
 
-def _train(run_dir, *extra, umask=None):
+def _train(run_dir, *extra):
+    """`veronica train` in a process of its own."""
     cmd = [sys.executable, "-m", "torchrl_veronica.cli", "train", str(RECIPE)]
     cmd += ["--run-dir", str(run_dir), "--no-progress", *TINY, *extra]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     env.pop("VERONICA_KILL_AFTER_BATCHES", None)
-    return subprocess.run(
-        cmd, capture_output=True, text=True, timeout=300, env=env, cwd=ROOT, umask=umask or -1
-    )
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env, cwd=ROOT)
 
 
 @pytest.fixture(scope="module")
 def finished_run(tmp_path_factory):
+    """`veronica train` under :data:`RUN_UMASK`, in this process (imported under another
+    umask: a mode fixed at import time would show)."""
     run_dir = tmp_path_factory.mktemp("safety") / "run"
-    out = _train(run_dir, umask=RUN_UMASK)
-    assert out.returncode == 0, out.stderr[-3000:]
+    with umask(RUN_UMASK):
+        train_in_process(run_dir, RECIPE, TINY)
     return run_dir
 
 
@@ -156,9 +157,12 @@ def _edit_config(run_dir, section, key, value):
         ("evaluation", "sensor_noise_zeta", None, 0.125, "evaluation.pt"),
     ],
 )
-def test_resume_refuses_a_checkpoint_of_other_settings(run_copy, section, key, old, new, stale):
+def test_resume_refuses_a_checkpoint_of_other_settings(
+    run_copy, capsys, section, key, old, new, stale
+):
     """config.yaml edited, then resumed with the matching override: the first checkpoint whose
-    stage reads the key is refused, naming it, the key and both values."""
+    stage reads the key is refused, naming it, the key and both values; `veronica train
+    --resume` says so in one line and exits 2."""
     from torchrl_veronica._utils import StaleCheckpointError
     from torchrl_veronica.config import load_config
     from torchrl_veronica.pipeline import run_recipe
@@ -172,9 +176,11 @@ def test_resume_refuses_a_checkpoint_of_other_settings(run_copy, section, key, o
     msg = str(err.value)
     assert str(run_copy / stale) in msg and f"{section}.{key}={old!r}" in msg
     assert f"{section}.{key}={new!r}" in msg and "--run-dir" in msg
-    out = _train(run_copy, "--resume", f"{section}.{key}={new}")
-    assert out.returncode == 2, out.stderr[-3000:]
-    assert str(run_copy / stale) in out.stderr and "Traceback" not in out.stderr
+    capsys.readouterr()
+    args = ["train", str(RECIPE), "--run-dir", str(run_copy), "--resume", *TINY]
+    assert main([*args, f"{section}.{key}={new}"]) == 2
+    line = _one_error_line(capsys)
+    assert str(run_copy / stale) in line and f"{section}.{key}={new!r}" in line
     assert {p: p.stat().st_mtime_ns for p in run_copy.rglob("*.pt")} == before  # nothing redone
 
 

@@ -1,6 +1,10 @@
 """The overrides of the tiny run that tests share (``conftest.tiny_run``, test_pipeline's
-reference run); a module of its own so that test files import it by a name no other conftest
-shadows."""
+reference run) and the helper that trains such runs in the test process; a module of its own so
+that test files import it by a name no other conftest shadows."""
+
+import contextlib
+import os
+from pathlib import Path
 
 #: A finished run of two variants in seconds, evaluated under the four conditions: shared by
 #: the tests that read a run folder (tests/test_pipeline.py's reference run among them).
@@ -35,3 +39,29 @@ def tiny_overrides(changes: dict[str, str | None] | None = None, extra=()) -> li
         elif changes[key] is not None:
             out.append(f"{key}={changes[key]}")
     return out + list(extra)
+
+
+@contextlib.contextmanager
+def umask(mask: int):
+    """The process's umask set to ``mask`` inside the block (restored after)."""
+    old = os.umask(mask)
+    try:
+        yield
+    finally:
+        os.umask(old)
+
+
+def train_in_process(run_dir: Path, recipe: Path, overrides, *extra: str) -> None:
+    """``veronica train RECIPE --run-dir RUN_DIR --no-progress OVERRIDES EXTRA`` in the test
+    process (``torchrl_veronica.cli.main``, the command's own code, without the 5-7 s CPU that a
+    fresh interpreter spends importing torch, torchrl and the package); it must exit 0. The
+    kill hook's variable (``VERONICA_KILL_AFTER_BATCHES``) is unset meanwhile."""
+    from torchrl_veronica.cli import main
+
+    kill = os.environ.pop("VERONICA_KILL_AFTER_BATCHES", None)
+    try:
+        args = ["train", str(recipe), "--run-dir", str(run_dir), "--no-progress"]
+        assert main([*args, *overrides, *extra]) == 0
+    finally:
+        if kill is not None:
+            os.environ["VERONICA_KILL_AFTER_BATCHES"] = kill
