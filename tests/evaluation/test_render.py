@@ -109,3 +109,28 @@ def test_pick_and_place_frames_show_the_held_object():
     assert changed.sum() > 30
     rows, cols = np.nonzero(changed)
     assert np.ptp(rows) < 40 and np.ptp(cols) < 40  # one compact object, not another pose
+
+
+def test_hopper_frames_show_the_ground_and_the_target_from_the_side():
+    from torchrl_veronica.evaluation.render import render_frames
+    from torchrl_veronica.tasks import make_task
+
+    task = make_task("hopper_hop")
+    init = task.sample(1, generator=torch.Generator().manual_seed(0))
+    goal = init["goal"][0]
+    torch.testing.assert_close(
+        task.goal_position(goal.unsqueeze(0)), torch.tensor([[float(goal), 0.0, 0.0]])
+    )
+    states = init["state"][0].expand(2, -1)
+    img = np.asarray(render_frames(task, [("x", states)], goal=goal, width=160, height=120)[0])
+    red = (img[..., 0] > 150) & (img[..., 1] < 80) & (img[..., 2] < 80)
+    assert red.sum() > 3  # the target marker
+    rows, cols = np.nonzero(red)
+    # on the ground, ahead of the hopper (+x is to the right in the side view, yaw 0)
+    grey = (np.ptp(img.astype(int), axis=-1) < 12) & (img.astype(int).sum(-1) < 600)
+    grey[:16], grey[-16:] = False, False  # the labels' text
+    assert cols.mean() > np.nonzero(grey)[1].mean()  # the grey links are left of the target
+    assert rows.mean() > img.shape[0] / 2  # on the ground, below the camera's horizon
+    # the ground plane's blue checker, below the camera's horizon only
+    blue = img[..., 2].astype(int) > img[..., 0].astype(int) + 30
+    assert blue[img.shape[0] // 2 :].mean() > 0.1 and blue[: img.shape[0] // 10].mean() < 0.01

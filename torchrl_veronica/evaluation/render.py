@@ -5,8 +5,9 @@ Frames are drawn by PyBullet's
 TinyRenderer (``getCameraImage`` in a DIRECT client: no display needed) from the robot's URDF,
 every ``stride``-th time step, the baseline on the left and the policy on the right with the
 goal's end-effector position as a red sphere (and, for pick-and-place, the held object as a
-grey cube at the flange while the grasp flag is set); Pillow writes the GIF. The GIF goes to
-``RUN/videos/`` and ``report.md`` links every GIF there (:func:`link_videos`).
+grey cube at the flange while the grasp flag is set; for a task on the ground, the hopper,
+pybullet_data's plane with the target on it, seen from the side); Pillow writes the GIF. The
+GIF goes to ``RUN/videos/`` and ``report.md`` links every GIF there (:func:`link_videos`).
 """
 
 from __future__ import annotations
@@ -40,6 +41,11 @@ class _Scene:
         n = pb.getNumJoints(self.body, physicsClientId=self.cid)
         self.links = range(-1, n)
         self.marker = None
+        if info.ground_friction is not None:  # the hopper: the ground it hops on
+            import pybullet_data
+
+            plane = os.path.join(pybullet_data.getDataPath(), "plane.urdf")
+            pb.loadURDF(plane, useFixedBase=True, physicsClientId=self.cid)
         # pick-and-place: a grey cube at the flange while the grasp flag is set
         self.flag, self.payload, self.flange = info.flag_index, None, None
         names = [
@@ -98,11 +104,12 @@ class _Scene:
 
 
 def _goal_position(task, goal: torch.Tensor):
-    """End-effector position of the goal (reaching tasks), else ``None``."""
-    ee = getattr(task, "end_effector", None)
-    if ee is None:
+    """Where the goal is drawn: the end-effector position of the goal (reaching tasks), the
+    task's ``goal_position`` (the hopper's target on the ground), else ``None``."""
+    where = getattr(task, "goal_position", None) or getattr(task, "end_effector", None)
+    if where is None:
         return None
-    return ee(goal.to(torch.float64).unsqueeze(0))[0].tolist()
+    return where(goal.to(torch.float64).unsqueeze(0))[0].tolist()
 
 
 def render_frames(
@@ -136,8 +143,9 @@ def render_frames(
             scene.place_goal(where)
             lo, hi = np.minimum(lo, where), np.maximum(hi, where)
         pb = scene.pb
-        if yaw is None:  # planar arms (joints 2, 4, 6) and the cart-pole move in the x-z plane
-            yaw = 0.0 if len(scene.joints) <= 3 else 30.0
+        if yaw is None:  # planar arms (joints 2, 4, 6), the cart-pole and the hopper: x-z plane
+            planar = len(scene.joints) <= 3 or task.bullet.ground_friction is not None
+            yaw = 0.0 if planar else 30.0
         view = pb.computeViewMatrixFromYawPitchRoll(
             ((lo + hi) / 2).tolist(), 1.3 * float((hi - lo).max()) + 0.3, yaw, -15.0, 0.0, 2
         )

@@ -104,6 +104,12 @@ class HopperHopTask(Task):
         rest = self.rest_state.to(goal).expand(*goal.shape[:-1], 10)
         return torch.cat([goal, rest[..., 1:]], -1)
 
+    def goal_position(self, goal: torch.Tensor) -> torch.Tensor:
+        """``[..., 3]``: the target on the ground, ``(x*, 0, 0)`` (where renders mark it)."""
+        if goal.shape[-1] != 1:
+            raise ValueError(f"hopper goal must have last dim 1, got shape {tuple(goal.shape)}")
+        return torch.cat([goal, torch.zeros_like(goal).expand(*goal.shape[:-1], 2)], -1)
+
     def task_error(self, state: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
         self._check(state, goal)
         return (state[..., 0] - goal.to(state)[..., 0]).abs()
