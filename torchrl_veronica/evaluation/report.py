@@ -294,6 +294,16 @@ def render_markdown(report: dict) -> str:
                 "",
                 *variant_table(report, _gait_cell),
                 "",
+                *(
+                    [
+                        "Under transition_noise the state noise moves the base height too (up to "
+                        "ζ per step), which lifts heel and toe past the flight clearance: flight "
+                        "phases and apex there are upper bounds.",
+                        "",
+                    ]
+                    if "transition_noise" in report.get("conditions", ())
+                    else []
+                ),
             ]
             if "hopped_percent" in b
             else []
