@@ -18,7 +18,7 @@ def pytest_collection_modifyitems(items):
     """For ``scripts/test.sh``'s pytest-xdist workers (``--dist loadgroup``): the tests that use
     a module's module-scoped fixture run on one worker, so each such fixture (a trained run, an
     export, a task) is built once; every test of a module that uses Ray runs on one worker with
-    the session's one local Ray (``ray_session``). Other tests go to whichever worker is free."""
+    one local Ray (``ray_session``, started once). Other tests go to whichever worker is free."""
 
     def shared(item):
         defs = item._fixtureinfo.name2fixturedefs
@@ -28,6 +28,7 @@ def pytest_collection_modifyitems(items):
         return item.nodeid.split("::")[0]
 
     ray_modules = {module(item) for item in items if "ray_session" in item.fixturenames}
+    _RAY_MODULES[:] = sorted(ray_modules)
     for item in items:
         if "ray_session" in item.fixturenames or shared(item):
             name = "ray" if module(item) in ray_modules else module(item)
@@ -40,23 +41,43 @@ def _seed_and_threads():
     yield
 
 
-@pytest.fixture(scope="session")
+#: whether this process's Ray was started by ``ray_session`` (and is still up)
+_RAY_STARTED = []
+#: the test files with a test that uses ``ray_session`` (the xdist group "ray")
+_RAY_MODULES = []
+
+
+@pytest.fixture
 def ray_session():
-    """A local Ray with 2 CPUs for the sharding tests (an already running session is kept and
-    left running); shut down at the end when this fixture started it."""
+    """A local Ray with 2 CPUs for the sharding tests, started by the first test that asks (an
+    already running session is kept and left running). Shut down when this fixture started it:
+    at the end of the session, or under xdist after the group "ray" (the files that use Ray, run
+    one after the other on one worker), whose daemons would otherwise poll (about 2.6 s of CPU
+    a minute) while the worker runs other tests until the session ends."""
     ray = pytest.importorskip("ray", reason="the ray extra: pip install -e '.[ray]'")
     started = not ray.is_initialized()
     for attempt in range(3) if started else ():
         try:  # on a heavily loaded machine a raylet can miss its 30 s start-up window
             ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+            _RAY_STARTED.append(True)
             break
         except Exception:
             ray.shutdown()
             if attempt == 2:
                 raise
-    yield ray
-    if started:
+    return ray
+
+
+@pytest.hookimpl(trylast=True)
+def pytest_runtest_teardown(item, nextitem):
+    if not _RAY_STARTED:
+        return
+    xdist = os.environ.get("PYTEST_XDIST_WORKER") is not None
+    if nextitem is None or (xdist and nextitem.nodeid.split("::")[0] not in _RAY_MODULES):
+        import ray
+
         ray.shutdown()
+        _RAY_STARTED.clear()
 
 
 def shared_folder(tmp_path_factory, name: str, make) -> Path:
