@@ -87,7 +87,7 @@ def test_report_tables_the_gait(tmp_path):
     assert "| undisturbed | 75 % · 1.00 · 3.5 cm · 0.188 m |" in md
     assert "TO baseline in the simulator: 0 % · 1.00 · 3.5 cm · 0.188 m" in md
     assert "the TO plan in the torch model: 100 % · 1.00 · 6.0 cm · 0.250 m" in md
-    assert "upper bounds" not in md  # no transition noise evaluated: no caveat
+    assert "biased upward" not in md  # no transition noise evaluated: no caveat
     noisy = {
         **results,
         "rollouts": {**results["rollouts"], "transition_noise": results["rollouts"]["undisturbed"]},

@@ -27,11 +27,24 @@ from .schema import (
     TaskConfig,
     TeacherConfig,
 )
-from .vocabulary import BASELINE_MODES, CONDITIONS, METHODS, PPO, VARIANT_LABELS, VARIANTS
+from .vocabulary import (
+    ACTION_UNITS,
+    ADMM_SELECT,
+    BASELINE_MODES,
+    CONDITIONS,
+    EVALUATION_SPLITS,
+    METHODS,
+    PPO,
+    VARIANT_LABELS,
+    VARIANTS,
+)
 
 __all__ = [
+    "ACTION_UNITS",
+    "ADMM_SELECT",
     "BASELINE_MODES",
     "CONDITIONS",
+    "EVALUATION_SPLITS",
     "METHODS",
     "PPO",
     "VARIANTS",

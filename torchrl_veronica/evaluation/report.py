@@ -298,7 +298,8 @@ def render_markdown(report: dict) -> str:
                     [
                         "Under transition_noise the state noise moves the base height too (up to "
                         "ζ per step), which lifts heel and toe past the flight clearance: flight "
-                        "phases and apex there are upper bounds.",
+                        "phases and apex there are inflated (biased upward), not comparable "
+                        "with the other conditions'.",
                         "",
                     ]
                     if "transition_noise" in report.get("conditions", ())

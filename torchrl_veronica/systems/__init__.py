@@ -4,6 +4,7 @@ from .cartpole import CartPole
 from .dynamics import Dynamics
 from .grasp_switched import GraspSwitchedDynamics
 from .hopper import HOPPER_URDF, PlanarHopper
+from .kinematic_tree import KinematicTree
 from .kuka import KUKA_ACTIVE_JOINTS, KukaIiwa
 from .rigid_body_dynamics import RigidBodyDynamics
 from .rigid_body_model import RigidBodyModel
@@ -18,6 +19,7 @@ __all__ = [
     "CartPole",
     "Dynamics",
     "GraspSwitchedDynamics",
+    "KinematicTree",
     "KukaIiwa",
     "PlanarHopper",
     "RigidBodyDynamics",
