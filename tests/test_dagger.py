@@ -41,6 +41,15 @@ def test_covariate_shift_matches_brute_force():
     np.testing.assert_allclose(got.numpy(), ref, rtol=1e-10)
 
 
+def test_covariate_shift_of_a_diverged_state_is_infinite_not_nan():
+    # session 10: one diverged kuka7 rollout made the logged median NaN
+    d = torch.zeros(4, 2, dtype=torch.float64)
+    v = torch.tensor([[3.0, 4.0], [float("nan"), 0.0], [float("inf"), 1.0], [0.0, 1.0]])
+    got = covariate_shift(v.double(), d, torch.ones(2, dtype=torch.float64))
+    assert got.tolist() == [5.0, float("inf"), float("inf"), 1.0]
+    assert float(got.median()) == 5.0  # a number while fewer than half diverged
+
+
 def test_relabel_solves_from_the_states_the_policy_visits():
     task = make_task("cartpole_swingup", horizon=12)
     cfg = TeacherConfig(max_iterations=30, warm_start=True, regularization="control", mu_init=1e-2)

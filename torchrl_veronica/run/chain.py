@@ -307,7 +307,8 @@ class ADMMChain:
         )
         log(
             f"{variant}: DAgger relabeled {int(stats['relabeled'])} visited states "
-            f"(covariate shift median {stats['shift_median']:.3g} std units)"
+            f"(covariate shift median {stats['shift_median']:.3g} std units; "
+            f"{int(stats['diverged_visited'])} visited states diverged)"
         )
         if new.batch_size[0] == 0:
             return extra, stats

@@ -108,15 +108,22 @@ def covariate_shift(visited: torch.Tensor, demo: torch.Tensor, scale: torch.Tens
         scale: ``[nx]`` per-entry scale (e.g. the demonstrations' std).
 
     Returns:
-        ``[M]`` ``min_k ‖(visited − demo_k) / scale‖``, computed in chunks of 4096 visited states.
+        ``[M]`` ``min_k ‖(visited − demo_k) / scale‖``, computed in chunks of 4096 visited states;
+        ``inf`` for a visited state with a non-finite entry (a diverged rollout is infinitely far
+        from the data, so a median over the batch stays a number, not NaN).
 
     Examples:
         >>> covariate_shift(torch.tensor([[1.0, 0.0]]), torch.zeros(3, 2), torch.ones(2))
         tensor([1.])
+        >>> covariate_shift(torch.tensor([[float("nan"), 0.0]]), torch.zeros(3, 2), torch.ones(2))
+        tensor([inf])
     """
     v, d = visited / scale, demo / scale
+    finite = torch.isfinite(v).all(-1)
+    v = torch.where(finite.unsqueeze(-1), v, torch.zeros_like(v))
     out = [torch.cdist(v[i : i + 4096], d).amin(-1) for i in range(0, v.shape[0], 4096)]
-    return torch.cat(out) if out else v.new_zeros(0)
+    dist = torch.cat(out) if out else v.new_zeros(0)
+    return torch.where(finite, dist, torch.inf)
 
 
 class DaggerRelabeler:
@@ -238,7 +245,8 @@ class DaggerRelabeler:
             ``goal``, ``state``, ``trajectory_id``, ``time_index``, ``cost``) and stats
             ``relabeled`` (M), ``unconverged`` (not converged, or not finite), ``nonfinite``
             (solutions with NaN/Inf, always dropped), ``shift_median``/``shift_p90``
-            (covariate shift, when ``demo_states`` is given) and, for ``warm_start="best"``,
+            (covariate shift, when ``demo_states`` is given; ``inf`` for diverged states) and
+            ``diverged_visited`` (visited states with a non-finite entry) and, for ``warm_start="best"``,
             ``chosen_task``/``chosen_policy``/``chosen_demonstration`` (labels per warm start).
         """
         task, T = self.task, self.task.horizon
@@ -262,7 +270,9 @@ class DaggerRelabeler:
             visited = states[:, 1:].reshape(-1, states.shape[-1])
             shift = covariate_shift(visited.double(), demo_states.double(), scale)
             stats["shift_median"] = float(shift.median())
-            stats["shift_p90"] = float(torch.quantile(shift, 0.9))
+            # "higher": a sample, never inf - inf interpolated into NaN
+            stats["shift_p90"] = float(torch.quantile(shift, 0.9, interpolation="higher"))
+            stats["diverged_visited"] = float((~torch.isfinite(shift)).sum())
         finite = torch.isfinite(x0).all(-1)
         x0, goal = x0[finite], goal[finite]
         s = self.solver
