@@ -246,8 +246,9 @@ class DaggerRelabeler:
             ``relabeled`` (M), ``unconverged`` (not converged, or not finite), ``nonfinite``
             (solutions with NaN/Inf, always dropped), ``shift_median``/``shift_p90``
             (covariate shift, when ``demo_states`` is given; ``inf`` for diverged states) and
-            ``diverged_visited`` (visited states with a non-finite entry) and, for ``warm_start="best"``,
-            ``chosen_task``/``chosen_policy``/``chosen_demonstration`` (labels per warm start).
+            ``diverged_visited`` (visited states with a non-finite entry) and, for
+            ``warm_start="best"``, ``chosen_task``/``chosen_policy``/``chosen_demonstration``
+            (labels per warm start).
         """
         task, T = self.task, self.task.horizon
         if self.warm_start in ("demonstration", "best"):
