@@ -1,10 +1,12 @@
 """Trajectory-optimization teachers: quadratic cost, batched box-DDP, the ADMM teacher, the
-solver factory, the Ray-sharded solver and the nearest-neighbour warm start."""
+solver factory, the Ray-sharded solver, the nearest-neighbour warm start and the expert's local
+feedback gains along a demonstration."""
 
 from .admm_teacher import ADMMTeacher
 from .box_ddp import BoxDDP
 from .box_qp import BoxQPResult, box_qp
 from .demonstrations import trajectory_demonstrations
+from .local_feedback import local_feedback_gains
 from .neighbour_warm_start import NeighbourWarmStart
 from .quadratic_cost import QuadraticCost
 from .sharded_solver import ShardedSolver
@@ -19,6 +21,7 @@ __all__ = [
     "ShardedSolver",
     "SolverSettings",
     "box_qp",
+    "local_feedback_gains",
     "make_solver",
     "trajectory_demonstrations",
 ]

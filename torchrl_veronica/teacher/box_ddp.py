@@ -263,8 +263,13 @@ class BoxDDP:
             xs.append(x)
         return torch.stack(xs, 2), torch.stack(us, 2)
 
-    def _backward(self, fx, fu, X, U, goal, x_ref, u_ref, mu, k_warm, boxed, gaps=None):
+    def backward_pass(self, fx, fu, X, U, goal, x_ref, u_ref, mu, k_warm, boxed, gaps=None):
         """One backward pass for a batch; returns ``k, K, dV1, dV2, ok, gap_terms``.
+
+        ``fx [b,T,nx,nx]``, ``fu [b,T,nx,nu]``: the dynamics' Jacobians along ``X [b,T+1,nx]``,
+        ``U [b,T,nu]``; ``goal``, ``x_ref``, ``u_ref``: the cost's goal and ADMM references
+        (``None``: none); ``mu [b]``: the regularization; ``k_warm [b,T,nu]``: the box-QP warm
+        starts; ``boxed [b]``: box-QP (else unconstrained) gains.
 
         With ``gaps [b, T+1, nx]`` (FDDP), ``V_x ← V_x + V_xx f̄_t`` at every node (the
         gradient at the end of the interval, Crocoddyl's ``computeValueFunction``) and
@@ -411,7 +416,7 @@ class BoxDDP:
         The iteration is Crocoddyl's ``SolverDDP::solve`` split the same way, each step batched
         over the problems it concerns: :class:`DDPProblems` (the checked inputs),
         :meth:`_active_problems`, :meth:`_compute_direction` (linearization and
-        :meth:`_backward`), :meth:`_stopping_criteria`, :meth:`_forward_pass` (the line search
+        :meth:`backward_pass`), :meth:`_stopping_criteria`, :meth:`_forward_pass` (the line search
         of ``tryStep``) and :meth:`_accept_step`.
         """
         problems = DDPProblems.from_inputs(
@@ -508,7 +513,7 @@ class BoxDDP:
         fx, fu = fx.detach(), fu.detach()
         ga, xra, ura = problems.select(idx)
         boxa, gapa = it.boxed[idx], rows(it.gaps, idx)
-        ka, Ka, dV1, dV2, ok, gt = self._backward(
+        ka, Ka, dV1, dV2, ok, gt = self.backward_pass(
             fx, fu, Xa, Ua, ga, xra, ura, mua, it.k[idx], boxa, gapa
         )
         retry = (~ok).nonzero().squeeze(-1)
@@ -517,7 +522,7 @@ class BoxDDP:
             retry = retry[mua[retry] <= self.mu_max]
             if retry.numel() == 0:
                 break
-            r = self._backward(
+            r = self.backward_pass(
                 fx[retry], fu[retry], Xa[retry], Ua[retry], rows(ga, retry), rows(xra, retry),
                 rows(ura, retry), mua[retry], ka[retry], boxa[retry], rows(gapa, retry),
             )  # fmt: skip
