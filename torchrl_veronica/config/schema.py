@@ -247,6 +247,11 @@ class LearnerConfig:
             (``LazyTensorStorage``, on the device) or ``"disk"`` (``LazyMemmapStorage`` in a
             temporary folder, for demonstrations larger than memory).
         progress: progress bars (tqdm) while training.
+        feedback_noise: σ of the DDP-feedback augmentation (beyond the paper;
+            :class:`~torchrl_veronica.data.FeedbackNoise`): a share of every minibatch gets its
+            joint positions and velocities perturbed by σ × the demonstrations' std and the
+            label ``u + K δ`` of the expert's local feedback gains; 0 (default) turns it off.
+        feedback_fraction: that share of each minibatch (the rest stay clean demonstrations).
     """
 
     epochs: int = 300
@@ -258,6 +263,8 @@ class LearnerConfig:
     logger: str = "csv"
     storage: str = "memory"
     progress: bool = True
+    feedback_noise: float = 0.0
+    feedback_fraction: float = 0.5
 
 
 @dataclass

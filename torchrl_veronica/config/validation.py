@@ -207,6 +207,8 @@ def validate_recipe(cfg) -> None:
     _number(le, "learner", "averaging_fraction", low=0, strict=False, high=1)
     _choice(le, "learner", "logger", LOGGERS)
     _choice(le, "learner", "storage", STORAGES)
+    _number(le, "learner", "feedback_noise", low=0, strict=False)
+    _number(le, "learner", "feedback_fraction", low=0, strict=True, high=1)
 
     _validate_ppo(cfg.ppo)
 

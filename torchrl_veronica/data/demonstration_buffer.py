@@ -79,6 +79,8 @@ class DemonstrationBuffer:
             round-robin writer); ``None`` grows the storage as needed.
         device: where the memory storage lives (``None``: the CPU), e.g. the policy's GPU, so
             that minibatches are not moved one by one; the disk storage stays on the CPU.
+        transform: a TorchRL ``Transform`` applied to every sampled minibatch (e.g.
+            :class:`~torchrl_veronica.data.FeedbackNoise`); the stored samples stay as they are.
 
     Examples:
         >>> from tensordict import TensorDict
@@ -99,6 +101,7 @@ class DemonstrationBuffer:
         batch_size: int = 256,
         capacity: int | None = None,
         device: str | torch.device | None = None,
+        transform=None,
     ) -> None:
         self.storage_kind = check_choice("storage", storage, ("memory", "disk"))
         if int(batch_size) < 1:
@@ -109,6 +112,7 @@ class DemonstrationBuffer:
         self.capacity = None if capacity is None else int(capacity)
         self.path = None if path is None else Path(path)
         self.device = torch.device("cpu" if device is None else device)
+        self.transform = transform
         self._dims: dict[str, int] | None = None
         self._dtypes: dict[str, torch.dtype] | None = None
         self._allocated = self.capacity or _MIN_CAPACITY
@@ -132,6 +136,7 @@ class DemonstrationBuffer:
             storage=storage,
             sampler=SamplerWithoutReplacement(drop_last=False, shuffle=True),
             batch_size=self.batch_size,
+            transform=self.transform,
         )
 
     @property

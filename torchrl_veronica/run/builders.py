@@ -264,16 +264,45 @@ def variant_teacher(cfg: RecipeConfig, task, policy):
     return teacher
 
 
-def make_buffer(cfg: RecipeConfig, demos: TensorDict, dtype: torch.dtype):
+def make_buffer(cfg: RecipeConfig, demos: TensorDict, dtype: torch.dtype, transform=None):
     """A ``DemonstrationBuffer`` (memory or temporary disk storage) holding ``demos``; the
-    memory storage on their device (moved once, not per batch)."""
+    memory storage on their device (moved once, not per batch); ``transform`` applied to every
+    sampled minibatch."""
     from ..data import DemonstrationBuffer
 
     buffer = DemonstrationBuffer(
-        storage=cfg.learner.storage, batch_size=cfg.learner.batch_size, device=demos.device
+        storage=cfg.learner.storage,
+        batch_size=cfg.learner.batch_size,
+        device=demos.device,
+        transform=transform,
     )
     buffer.extend(demos.apply(lambda t: t.to(dtype) if t.is_floating_point() else t))
     return buffer
+
+
+def with_feedback_noise(cfg: RecipeConfig, task, demos: TensorDict):
+    """``(demos, transform)`` for a policy update: with ``learner.feedback_noise > 0`` the
+    demonstrations ``[N, T]`` gain the expert's local feedback gains along their own states
+    and actions (``teacher.local_feedback_gains``, eq. TO's backward pass) and the transform
+    is a :class:`~torchrl_veronica.data.FeedbackNoise` of σ × the demonstrations' state std on
+    the joint entries; else ``(demos, None)``."""
+    sigma = float(cfg.learner.feedback_noise)
+    if sigma == 0.0:
+        return demos, None
+    from ..data import FeedbackNoise, perturbed_state_mask
+    from ..keys import ACTION, FEEDBACK_GAIN, GOAL, STATE
+    from ..modules import standardization_stats
+    from ..teacher import local_feedback_gains, make_solver
+
+    states, goal = demos.get(STATE), demos.get(GOAL)[:, 0]
+    x_goal = task.goal_state(goal.to(task.dtype))
+    solver = make_solver(task, cfg.teacher)
+    gains, _ = local_feedback_gains(solver, states, demos.get(ACTION), x_goal)
+    _, scale = standardization_stats(states.reshape(-1, states.shape[-1]))
+    std = sigma * scale.to(task.dtype) * perturbed_state_mask(task).to(task.dtype)
+    demos = demos.clone(False)
+    demos.set(FEEDBACK_GAIN, gains)
+    return demos, FeedbackNoise(task, std, fraction=cfg.learner.feedback_fraction)
 
 
 def sample_bytes(task) -> int:

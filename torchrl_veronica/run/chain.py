@@ -39,6 +39,7 @@ from .builders import (
     q_bc,
     sample_bytes,
     variant_teacher,
+    with_feedback_noise,
 )
 from .folder import ChainStage, RunFolder, clock, log, record_time, variant_stage
 from .selection import SCORED_KEYS, SELECT_SCORE, chain_stopped, chain_stops
@@ -179,7 +180,8 @@ class ADMMChain:
         demos, dropped = converged_demonstrations(cfg, self.teacher)
         extra = chain.get("relabeled")
         train = demos if extra is None else torch.cat([demos, extra], 0)
-        buffer = make_buffer(cfg, train, task.dtype)
+        train, transform = with_feedback_noise(cfg, task, train)  # learner.feedback_noise
+        buffer = make_buffer(cfg, train, task.dtype, transform)
         epochs = self.learner.fit(buffer, tag=f"iteration{p}")
         chain["pending"] = {
             "q_bc": q_bc(policy, demos),
