@@ -1,12 +1,15 @@
-# CPU companion of recipes/kuka7_reach.yaml (under an hour on a 2-core CPU): the same task,
-# network, losses and evaluation; scaled down: N = 256 trajectories (paper-scale: 25000),
-# 40 epochs averaged over the last 10 (100 / 25), at most 3 ADMM iterations (15), minibatch
-# 512 (256). Measured times: docs/reproduction.md.
+# CPU companion of recipes/kuka7_reach.yaml (about 50 min per seed on a 2-core CPU): the same
+# task, network, losses and evaluation; scaled down: N = 512 trajectories (paper-scale: 25000),
+# 100 epochs averaged over the last quarter, at most 2 ADMM iterations (15), minibatch 512 (256).
+# Beyond the paper, chosen on the validation starts (docs/reproduction.md §16-17, `none`):
+# standardized action units, and the DDP-feedback augmentation (learner.feedback_noise: half of
+# every minibatch perturbed, labelled u + K dx with the expert's gains): 26 % unstable without
+# it, 9 / 6 / 0 % with sigma = 0.05 / 0.1 / 0.2. More epochs or data without it did not help.
 #   veronica train recipes/kuka7_reach_cpu.yaml --run-dir runs/kuka7_cpu
 seed: 0
 task:
   name: kuka7_reach
-  num_initial_conditions: 256
+  num_initial_conditions: 512
   options:
     position_weight: 100.0
 teacher:
@@ -16,7 +19,7 @@ teacher:
 admm:
   rho_x: 10.0
   rho_u: 1.0
-  max_iterations: 3
+  max_iterations: 2
   patience: 1
 policy:
   kind: residual_mlp
@@ -31,13 +34,15 @@ loss:
   step_size: 1.0e-4
   init_std: 1.0e-3
   follower: sgd
+  action_units: standardized
 learner:
-  epochs: 40
+  epochs: 100
   batch_size: 512
   lr: 1.0e-3
   weight_decay: 1.0e-2
   grad_clip: 1.0
   averaging_fraction: 0.25
+  feedback_noise: 0.2
   progress: false
 evaluation:
   num_initial_conditions: 100
