@@ -4,6 +4,7 @@ that test files import it by a name no other conftest shadows."""
 
 import contextlib
 import os
+import signal
 from pathlib import Path
 
 #: A finished run of two variants in seconds, evaluated under the four conditions: shared by
@@ -51,17 +52,28 @@ def umask(mask: int):
         os.umask(old)
 
 
-def train_in_process(run_dir: Path, recipe: Path, overrides, *extra: str) -> None:
+def train_in_process(
+    run_dir: Path, recipe: Path, overrides, *extra: str, timeout: int = 300
+) -> None:
     """``veronica train RECIPE --run-dir RUN_DIR --no-progress OVERRIDES EXTRA`` in the test
     process (``torchrl_veronica.cli.main``, the command's own code, without the 5-7 s CPU that a
     fresh interpreter spends importing torch, torchrl and the package); it must exit 0. The
-    kill hook's variable (``VERONICA_KILL_AFTER_BATCHES``) is unset meanwhile."""
+    kill hook's variable (``VERONICA_KILL_AFTER_BATCHES``) is unset meanwhile. A run past
+    ``timeout`` seconds raises ``TimeoutError`` (``SIGALRM``), as the subprocess it replaced
+    was killed after 300 s."""
     from torchrl_veronica.cli import main
 
+    def _expired(signum, frame):
+        raise TimeoutError(f"veronica train {recipe} ran past {timeout} s in the test process")
+
     kill = os.environ.pop("VERONICA_KILL_AFTER_BATCHES", None)
+    previous = signal.signal(signal.SIGALRM, _expired)
+    signal.alarm(timeout)
     try:
         args = ["train", str(recipe), "--run-dir", str(run_dir), "--no-progress"]
         assert main([*args, *overrides, *extra]) == 0
     finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, previous)
         if kill is not None:
             os.environ["VERONICA_KILL_AFTER_BATCHES"] = kill
