@@ -9,6 +9,7 @@ import os
 import struct
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -92,20 +93,40 @@ def _wandb_records(path):
             yield buf + chunk
 
 
+def _finished_wandb_records(path, timeout_s: float = 60.0) -> list:
+    """The parsed records of a ``.wandb`` file once its ``exit`` record is written. wandb 0.31's
+    ``finish()`` can return before its service has flushed the offline log (measured: 7 bytes,
+    the header alone, right after ``finish()``; 5.7 kB three seconds later)."""
+    from google.protobuf.message import DecodeError
+    from wandb.proto import wandb_internal_pb2
+
+    deadline = time.monotonic() + timeout_s
+    while True:
+        records = []
+        try:
+            for raw in _wandb_records(path):
+                rec = wandb_internal_pb2.Record()
+                rec.ParseFromString(raw)
+                records.append(rec)
+        except DecodeError:  # a record still being written
+            records = []
+        if any(r.WhichOneof("record_type") == "exit" for r in records):
+            return records
+        assert time.monotonic() < deadline, f"{path} has no exit record after {timeout_s} s"
+        time.sleep(0.2)
+
+
 def wandb_offline_check(tmp_path) -> None:
     """The offline run folder inside ``RUN/logs/wandb`` holds one history row per logged scalar
     with the learner's value and epoch (raises ``AssertionError`` otherwise)."""
-    from wandb.proto import wandb_internal_pb2
-
     logger = _logger("wandb", tmp_path)
     history = _fit(logger)
     logger.experiment.finish()
     runs = sorted((tmp_path / "logs" / "wandb" / "wandb").glob("offline-run-*"))
     assert len(runs) == 1, runs
+    records = _finished_wandb_records(next(runs[0].glob("*.wandb")))
     got: dict[str, list] = {}
-    for raw in _wandb_records(next(runs[0].glob("*.wandb"))):
-        rec = wandb_internal_pb2.Record()
-        rec.ParseFromString(raw)
+    for rec in records:
         if rec.WhichOneof("record_type") != "history":
             continue
         row = {
