@@ -1,11 +1,15 @@
-# CPU companion of recipes/cartpole_swingup.yaml (about an hour per seed on a 2-core CPU):
-# N = 128 swing-ups (paper: 5000), 100 epochs, 6 ADMM iterations with DAgger (beyond the paper:
+# CPU companion of recipes/cartpole_swingup.yaml (about 1000 s per variant on a 2-core CPU):
+# N = 128 swing-ups (paper: 5000), 200 epochs, 6 ADMM iterations with DAgger (beyond the paper:
 # 4 states per trajectory that the policy visits in the torch model are re-solved by the DDP
 # expert and added to the demonstrations), the iteration kept by its mean cost on 64 validation
-# starts, standardized action units, and a 2x64 MLP instead of the paper's 2x8.
+# starts, standardized action units, and a 2x128 MLP instead of the paper's 2x8.
 # Why (docs/reproduction.md §14, on the validation starts, seed 10000, `none` only): plain BC of
 # the 2x8 network swings up 11 % of the starts in the torch model (2x64: 48 %); with DAgger the
 # 2x8 policy is still 74 % unstable in PyBullet after 4 iterations, the 2x64 one 2 %.
+# Session 12 (§18): the DDP's swing-ups from theta0 in [2.8, pi) fell into a local optimum of
+# twice the cost (median 1900 against 700-1000 around them), which the nearest-neighbour warm
+# start removes (teacher.neighbour_seeds: 64); 2x128 and 200 epochs then cut the unstable share
+# under the -0.05 kg mismatch from 92 % to 33 % (undisturbed 3 % either way).
 #   veronica train recipes/cartpole_swingup_cpu.yaml --run-dir runs/cartpole_cpu
 seed: 0
 task:
@@ -18,6 +22,7 @@ teacher:
   regularization: control
   mu_init: 1.0e-2
   box_gains: always
+  neighbour_seeds: 64     # 64 swing-ups first, every other one from its best neighbour (§18)
 admm:
   rho_x: 10.0
   rho_u: 1.0
@@ -28,7 +33,7 @@ admm:
   validation_starts: 64
 policy:
   kind: mlp
-  hidden: [64, 64]
+  hidden: [128, 128]
   activation: tanh
   normalize: true
 loss:
@@ -41,7 +46,7 @@ loss:
   follower: sgd
   action_units: standardized
 learner:
-  epochs: 100
+  epochs: 200
   batch_size: 256
   lr: 1.0e-3
   weight_decay: 1.0e-2

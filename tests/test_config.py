@@ -404,7 +404,8 @@ def test_evaluation_split_picks_the_starts_seed_and_the_report_names_both():
 
 def test_session8_recipe_values():
     """Pick-and-place on the real iiwa 14's torque limits with standardized action units; the
-    cart-pole companion's DAgger / validation / 2x64 settings (docs/reproduction.md §14)."""
+    cart-pole companion's DAgger / validation settings (docs/reproduction.md §14), its 2x128
+    network, 200 epochs and nearest-neighbour warm start (§18)."""
     from pathlib import Path
 
     from torchrl_veronica.tasks import make_task
@@ -417,7 +418,8 @@ def test_session8_recipe_values():
         task = make_task(cfg.task.name, **cfg.task.options)
         assert task.control_high.tolist() == [320.0, 176.0, 40.0]
     cp = load_config(recipes / "cartpole_swingup_cpu.yaml")
-    assert cp.policy.hidden == (64, 64) and cp.admm.relabel_states == 4
+    assert cp.policy.hidden == (128, 128) and cp.admm.relabel_states == 4
+    assert cp.learner.epochs == 200 and cp.teacher.neighbour_seeds == 64
     assert cp.admm.select == "validation" and cp.loss.action_units == "standardized"
     assert (cp.evaluation.split, cp.evaluation.seed, cp.evaluation.validation_seed) == (
         "test",
