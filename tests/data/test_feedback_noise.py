@@ -2,6 +2,8 @@
 ``δ`` the observation moved by, the clean rows stay as stored, flags are never perturbed, and
 the pipeline's update trains on such minibatches."""
 
+from pathlib import Path
+
 import pytest
 import torch
 from tensordict import TensorDict
@@ -96,3 +98,32 @@ def test_the_buffer_applies_it_to_every_minibatch_and_keeps_its_samples():
         moved += int((batch["observation"] != batch["state"]).any(-1).sum())
     assert moved == 5 * 4  # ceil(0.5 * 8) rows of each of the 5 minibatches
     torch.testing.assert_close(buf.as_tensordict()["observation"], td["observation"])
+
+
+def test_the_pipeline_names_demonstrations_whose_gains_failed(monkeypatch, capsys):
+    """``with_feedback_noise`` stores the gains it got and logs how many backward passes failed
+    (a stand-in gain function: one of three trajectories fails)."""
+    import torchrl_veronica.teacher as teacher
+    from torchrl_veronica.config import load_config
+    from torchrl_veronica.run.builders import with_feedback_noise
+
+    recipe = Path(__file__).resolve().parents[2] / "recipes" / "quick.yaml"
+    cfg = load_config(recipe, ["learner.feedback_noise=0.1"])
+    task = make_task(cfg.task.name, **cfg.task.options)
+    n, T, nx, nu = 3, 4, task.state_dim, task.control_dim
+    gen = torch.Generator().manual_seed(0)
+    state = torch.randn(n, T, nx, generator=gen, dtype=task.dtype)
+    goal = torch.randn(n, 1, task.goal_dim, generator=gen, dtype=task.dtype).expand(n, T, -1)
+    demos = TensorDict(
+        {"state": state, "goal": goal, "action": torch.zeros(n, T, nu, dtype=task.dtype)}, [n, T]
+    )
+    gains = torch.randn(n, T, nu, nx, generator=gen, dtype=task.dtype)
+    gains[1] = 0.0
+    ok = torch.tensor([True, False, True])
+    monkeypatch.setattr(teacher, "local_feedback_gains", lambda *a, **k: (gains, ok))
+    out, transform = with_feedback_noise(cfg, task, demos)
+    assert torch.equal(out["feedback_gain"], gains) and isinstance(transform, FeedbackNoise)
+    assert "the backward pass failed on 1 of 3 demonstrations" in capsys.readouterr().err
+    ok[1] = True
+    with_feedback_noise(cfg, task, demos)
+    assert "failed" not in capsys.readouterr().err

@@ -12,7 +12,7 @@ from tensordict import TensorDict
 from .._utils import derive_seed
 from ..config import PPO, RecipeConfig
 from ..keys import ACTION, OBSERVATION
-from .folder import RunFolder
+from .folder import RunFolder, log
 
 __all__ = [
     "LOSS_KEYS",
@@ -285,7 +285,8 @@ def with_feedback_noise(cfg: RecipeConfig, task, demos: TensorDict):
     demonstrations ``[N, T]`` gain the expert's local feedback gains along their own states
     and actions (``teacher.local_feedback_gains``, eq. TO's backward pass) and the transform
     is a :class:`~torchrl_veronica.data.FeedbackNoise` of σ × the demonstrations' state std on
-    the joint entries; else ``(demos, None)``."""
+    the joint entries; else ``(demos, None)``. Logs how many demonstrations' backward pass
+    failed (their gains are zero, so their perturbed labels stay ``u``)."""
     sigma = float(cfg.learner.feedback_noise)
     if sigma == 0.0:
         return demos, None
@@ -297,7 +298,12 @@ def with_feedback_noise(cfg: RecipeConfig, task, demos: TensorDict):
     states, goal = demos.get(STATE), demos.get(GOAL)[:, 0]
     x_goal = task.goal_state(goal.to(task.dtype))
     solver = make_solver(task, cfg.teacher)
-    gains, _ = local_feedback_gains(solver, states, demos.get(ACTION), x_goal)
+    gains, ok = local_feedback_gains(solver, states, demos.get(ACTION), x_goal)
+    if not bool(ok.all()):
+        log(
+            f"feedback noise: the backward pass failed on {int((~ok).sum())} of {ok.numel()} "
+            "demonstrations; their perturbed labels stay u"
+        )
     _, scale = standardization_stats(states.reshape(-1, states.shape[-1]))
     std = sigma * scale.to(task.dtype) * perturbed_state_mask(task).to(task.dtype)
     demos = demos.clone(False)
