@@ -9,7 +9,9 @@
 # Session 12 (§18): the DDP's swing-ups from theta0 in [2.8, pi) fell into a local optimum of
 # twice the cost (median 1900 against 700-1000 around them), which the nearest-neighbour warm
 # start removes (teacher.neighbour_seeds: 64); 2x128 and 200 epochs then cut the unstable share
-# under the -0.05 kg mismatch from 92 % to 33 % (undisturbed 3 % either way).
+# under the -0.05 kg mismatch from 92 % to 33 % on the validation starts (undisturbed 3 % either
+# way). On the test starts it is no better than before: 10.0 +- 3.0 % unstable undisturbed over
+# three seeds, every failure starting at theta0 in [2.55, 3.0], where the DDP changes strategy.
 #   veronica train recipes/cartpole_swingup_cpu.yaml --run-dir runs/cartpole_cpu
 seed: 0
 task:
