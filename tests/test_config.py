@@ -238,6 +238,10 @@ BAD_VALUES = [
         "admm.relabel_env must be 'model' or 'pybullet', got 'mujoco'",
     ),
     ("admm.relabel_noise=-0.1", "admm.relabel_noise must be a finite number >= 0, got -0.1"),
+    (
+        "admm.relabel_starts=new",
+        "admm.relabel_starts must be 'training' or 'fresh', got 'new'",
+    ),
     ("admm.select=best", "admm.select must be 'q_bc', 'last' or 'validation', got 'best'"),
     ("admm.validation_starts=0", "admm.validation_starts must be >= 1, got 0"),
     (
@@ -342,6 +346,24 @@ def test_out_of_range_values_name_section_key_value_and_range(override, message)
 
     with pytest.raises(ValueError, match=f"^{re.escape(message)}$"):
         load_config({"task": {"name": "kuka3_reach"}}, [override])
+
+
+@pytest.mark.parametrize("warm_start", ["demonstration", "best"])
+def test_fresh_relabel_starts_need_a_warm_start_without_a_demonstration(warm_start):
+    """A fresh DAgger start has no demonstration to continue: refused, naming both keys."""
+    import re
+
+    over = ["admm.relabel_states=1", "admm.relabel_starts=fresh"]
+    msg = (
+        "admm.relabel_starts 'fresh' needs admm.relabel_warm_start 'task' or 'policy' (a fresh "
+        f"start has no demonstration), not {warm_start!r}, got 'fresh'"
+    )
+    with pytest.raises(ValueError, match=f"^{re.escape(msg)}$"):
+        load_config(
+            {"task": {"name": "kuka3_reach"}}, [*over, f"admm.relabel_warm_start={warm_start}"]
+        )
+    for ok in ("task", "policy"):
+        load_config({"task": {"name": "kuka3_reach"}}, [*over, f"admm.relabel_warm_start={ok}"])
 
 
 @pytest.mark.parametrize(

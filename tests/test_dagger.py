@@ -400,3 +400,65 @@ def test_relabels_are_the_lqr_controls_from_states_on_the_policys_rollout():
         xs.append(xs[-1] @ A.T + want[:, t] @ B.T)
     np.testing.assert_allclose(demos["state"].double().numpy(), np.stack(xs, 1), rtol=1e-6,
                                atol=1e-7)  # fmt: skip
+
+
+def test_fresh_relabel_starts_are_new_draws_of_the_task_distribution():
+    """`relabel_initial_conditions`: "training" returns the training starts themselves; "fresh"
+    as many new ones, exactly `task.sample` with the given generator (an independent draw)."""
+    from torchrl_veronica.training import relabel_initial_conditions
+
+    task = make_task("cartpole_swingup", horizon=12)
+    train = task.sample(6, generator=torch.Generator().manual_seed(0))
+    assert relabel_initial_conditions(task, train, "training") is train
+    fresh = relabel_initial_conditions(task, train, "fresh", torch.Generator().manual_seed(5))
+    want = task.sample(6, generator=torch.Generator().manual_seed(5))
+    torch.testing.assert_close(fresh["state"], want["state"], rtol=0, atol=0)
+    assert fresh.batch_size == train.batch_size
+    assert not torch.isclose(fresh["state"], train["state"]).all(-1).any()
+    low, high = task.init_low.to(fresh["state"]), task.init_high.to(fresh["state"])
+    assert ((fresh["state"] >= low) & (fresh["state"] <= high)).all()
+    with pytest.raises(ValueError, match=r"one of \['training', 'fresh'\], got 'new'"):
+        relabel_initial_conditions(task, train, "new")
+
+
+def test_chain_relabels_from_fresh_starts_per_iteration(tmp_path, monkeypatch):
+    """With `admm.relabel_starts=fresh` the chain's DAgger rollouts start from one new draw per
+    ADMM iteration (`derive_seed(seed, iteration, "relabel_starts")`), the same for every
+    variant and never the training starts; the default keeps the training starts."""
+    from tiny_recipe import TINY_RUN
+
+    from torchrl_veronica.pipeline import run_recipe
+    from torchrl_veronica.training import derive_seed
+
+    seen = []
+    original = DaggerRelabeler.relabel
+
+    def spy(self, policy, initial, **kw):
+        seen.append((initial["state"].clone(), kw["demo_actions"]))
+        return original(self, policy, initial, **kw)
+
+    monkeypatch.setattr(DaggerRelabeler, "relabel", spy)
+    recipe = "recipes/quick.yaml"
+    over = [o for o in TINY_RUN if not o.startswith(("loss.variants", "evaluation.conditions"))]
+    over += ["loss.variants=[none, stackelberg]", "evaluation.conditions=[undisturbed]"]
+    over += ["admm.relabel_states=1", "admm.max_iterations=3", "admm.patience=3"]
+    run_recipe(recipe, run_dir=tmp_path / "fresh", overrides=[*over, "admm.relabel_starts=fresh"],
+               progress=False)  # fmt: skip
+    from torchrl_veronica._utils import load_checkpoint
+
+    train = load_checkpoint(tmp_path / "fresh" / "checkpoints" / "initial.pt")["initial"]["state"]
+    task = make_task("kuka3_reach", horizon=15)
+    n = seen[0][0].shape[0]
+    for p in (1, 2):
+        want = task.sample(
+            n, generator=torch.Generator().manual_seed(derive_seed(0, p, "relabel_starts"))
+        )["state"]
+        got = [s for s, _ in seen if torch.equal(s.to(want), want)]
+        assert len(got) == 2, f"iteration {p}: both variants from its fresh draw"
+    assert len(seen) == 4 and all(a is None for _, a in seen)
+    assert not any(torch.equal(s.to(train), train) for s, _ in seen)
+    seen.clear()
+    run_recipe(recipe, run_dir=tmp_path / "train", overrides=[*over, "loss.variants=[none]"],
+               progress=False)  # fmt: skip
+    assert len(seen) == 2 and torch.equal(seen[0][0], seen[1][0])
+    assert all(a is not None for _, a in seen)

@@ -141,6 +141,12 @@ class AdmmConfig:
         relabel_env: where those rollouts run: ``"model"`` (the teacher's torch model) or
             ``"pybullet"`` (the evaluation simulator, from the training starts: the expert labels
             the states the policy reaches across the model gap; beyond the paper).
+        relabel_starts: where those rollouts start: ``"training"`` (the training initial
+            conditions) or ``"fresh"`` (as many new starts of the task's distribution, drawn
+            anew every ADMM iteration with their own seed, the same for every variant: the
+            policy fails between its training starts, and the expert then labels the states
+            it fails at; beyond the paper). ``"fresh"`` needs ``relabel_warm_start`` ``"task"``
+            or ``"policy"`` (a fresh start has no demonstration).
         select: which policy a chain keeps: ``"q_bc"`` (the paper: the iteration of the lowest
             Q_BC, and ``patience`` stops the chain) or ``"last"`` (the last iteration's, the
             chain runs ``max_iterations``; for DAgger, whose aggregated data make Q_BC on the
@@ -168,6 +174,7 @@ class AdmmConfig:
     relabel_warm_start: str = "task"
     relabel_noise: float = 0.0
     relabel_env: str = "model"
+    relabel_starts: str = "training"
     select: str = "q_bc"
     validation_starts: int = 256
     validation_env: str = "model"

@@ -24,6 +24,7 @@ from .vocabulary import (
     METHODS,
     PL_METHODS,
     POLICY_KINDS,
+    RELABEL_STARTS,
     ROLLOUT_ENVS,
     STORAGES,
     TASKS,
@@ -165,6 +166,14 @@ def validate_recipe(cfg) -> None:
     _choice(a, "admm", "relabel_warm_start", WARM_STARTS)
     _number(a, "admm", "relabel_noise", low=0)
     _choice(a, "admm", "relabel_env", ROLLOUT_ENVS)
+    _choice(a, "admm", "relabel_starts", RELABEL_STARTS)
+    _check(
+        a.relabel_starts == "training" or a.relabel_warm_start in ("task", "policy"),
+        "admm.relabel_starts",
+        f"'fresh' needs admm.relabel_warm_start 'task' or 'policy' (a fresh start has no "
+        f"demonstration), not {a.relabel_warm_start!r}",
+        a.relabel_starts,
+    )
     _choice(a, "admm", "select", ADMM_SELECT)
     _choice(a, "admm", "pl_method", PL_METHODS)
     _choice(a, "admm", "validation_env", ROLLOUT_ENVS)

@@ -11,7 +11,7 @@ from ..objectives.functional import FOLLOWERS
 from ..objectives.veronica import REGULARIZERS
 from ..tasks import TASKS
 from ..teacher.admm_teacher import PL_METHODS
-from ..training.dagger import WARM_STARTS
+from ..training.dagger import RELABEL_STARTS, WARM_STARTS
 
 __all__ = [
     "ACTION_UNITS",
@@ -29,6 +29,7 @@ __all__ = [
     "PL_METHODS",
     "POLICY_KINDS",
     "PPO",
+    "RELABEL_STARTS",
     "ROLLOUT_ENVS",
     "STORAGES",
     "TASKS",

@@ -284,7 +284,7 @@ class ADMMChain:
         """DAgger stage: relabel policy-visited states with box-DDP; returns the grown extra set
         (``demo_states [N, T, nx]``: the ADMM demonstrations' states, for the covariate shift)."""
         from ..teacher import make_solver
-        from ..training import DaggerRelabeler
+        from ..training import DaggerRelabeler, relabel_initial_conditions
 
         cfg, task, teacher, variant = self.cfg, self.task, self.teacher, self.variant
         relabeler = DaggerRelabeler(
@@ -299,11 +299,19 @@ class ADMMChain:
         gen = torch.Generator().manual_seed(derive_seed(cfg.seed, variant, p, "relabel"))
         torch.manual_seed(derive_seed(cfg.seed, variant, p, "relabel_solve"))
         first_id = teacher.num_trajectories + (0 if extra is None else int(extra.batch_size[0]))
+        fresh = cfg.admm.relabel_starts == "fresh"
+        # fresh starts: one draw per ADMM iteration, the same for every variant
+        starts_gen = torch.Generator().manual_seed(derive_seed(cfg.seed, p, "relabel_starts"))
+        initial = relabel_initial_conditions(
+            task, teacher.initial, cfg.admm.relabel_starts, starts_gen
+        )
         new, stats = relabeler.relabel(
             self.policy,
-            teacher.initial,
+            initial,
             demo_states=demo_states.reshape(-1, task.state_dim),
-            demo_actions=teacher.demonstrations().get(ACTION),  # U^PL, one row per start
+            # U^PL, one row per start (fresh starts have none: validation allows no warm start
+            # that needs it)
+            demo_actions=None if fresh else teacher.demonstrations().get(ACTION),
             generator=gen,
             first_trajectory_id=first_id,
         )

@@ -66,6 +66,7 @@ def report_settings(cfg: RecipeConfig) -> dict:
                 f", DAgger {cfg.admm.relabel_states} state(s)/trajectory (warm start: "
                 f"{cfg.admm.relabel_warm_start}, rollout noise ζ = {cfg.admm.relabel_noise:g}"
                 + (", rollouts in PyBullet" if cfg.admm.relabel_env == "pybullet" else "")
+                + (", from fresh starts" if cfg.admm.relabel_starts == "fresh" else "")
                 + ")"
                 if cfg.admm.relabel_states
                 else ""

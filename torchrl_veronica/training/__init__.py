@@ -10,7 +10,14 @@ None of them reads a recipe: they take plain arguments (:mod:`torchrl_veronica.r
 """
 
 from .._utils import derive_seed
-from .dagger import WARM_STARTS, DaggerRelabeler, covariate_shift, relabel_times
+from .dagger import (
+    RELABEL_STARTS,
+    WARM_STARTS,
+    DaggerRelabeler,
+    covariate_shift,
+    relabel_initial_conditions,
+    relabel_times,
+)
 from .ensemble_learner import EnsembleLearner
 from .learner import DIAGNOSTICS, KILL_AFTER_BATCHES_ENV, PolicyLearner, check_training_settings
 from .ppo import PPOTrainer, TerminalCostReward, make_ppo_policy
@@ -18,6 +25,7 @@ from .ppo import PPOTrainer, TerminalCostReward, make_ppo_policy
 __all__ = [
     "DIAGNOSTICS",
     "KILL_AFTER_BATCHES_ENV",
+    "RELABEL_STARTS",
     "WARM_STARTS",
     "DaggerRelabeler",
     "EnsembleLearner",
@@ -28,5 +36,6 @@ __all__ = [
     "covariate_shift",
     "derive_seed",
     "make_ppo_policy",
+    "relabel_initial_conditions",
     "relabel_times",
 ]

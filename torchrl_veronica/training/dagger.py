@@ -34,10 +34,19 @@ from ..collectors import ROLLOUT_ENVS, make_rollout_env, rollout
 from ..modules import standardization_stats
 from ..teacher.demonstrations import trajectory_demonstrations
 
-__all__ = ["WARM_STARTS", "DaggerRelabeler", "covariate_shift", "relabel_times"]
+__all__ = [
+    "RELABEL_STARTS",
+    "WARM_STARTS",
+    "DaggerRelabeler",
+    "covariate_shift",
+    "relabel_initial_conditions",
+    "relabel_times",
+]
 
 #: Warm starts of the relabel solves (:class:`DaggerRelabeler`).
 WARM_STARTS = ("task", "policy", "demonstration", "best")
+#: Where the visiting rollouts start (``admm.relabel_starts``, :func:`relabel_initial_conditions`).
+RELABEL_STARTS = ("training", "fresh")
 #: Warm starts tried by ``warm_start="best"`` (the lowest-cost solution is kept).
 BEST_OF = ("task", "policy", "demonstration")
 #: Environments of the visiting rollouts (:class:`DaggerRelabeler`).
@@ -65,6 +74,35 @@ def demonstration_continuation(actions: torch.Tensor, times: torch.Tensor) -> to
     idx = (times.unsqueeze(-1) + torch.arange(T, device=times.device)).clamp(max=T - 1)
     rows = torch.arange(n, device=times.device).view(n, 1, 1).expand(n, k, T)
     return actions[rows, idx.to(actions.device)].reshape(n * k, T, actions.shape[-1])
+
+
+def relabel_initial_conditions(
+    task, training: TensorDict, starts: str, generator: torch.Generator | None = None
+) -> TensorDict:
+    """Where the DAgger rollouts of one ADMM iteration start.
+
+    ``starts="training"``: the training initial conditions ``training`` themselves (Ross et
+    al.'s DAgger on the demonstrations' starts). ``"fresh"``: as many new ones, drawn from the
+    task's start distribution with ``generator`` (one draw per ADMM iteration, beyond the
+    paper): a policy fits its training starts and fails between them, so rollouts from its
+    training starts rarely visit the states it fails at; rollouts from new starts do, and the
+    expert labels them (the cart-pole's near-miss swings, ``docs/reproduction.md`` §19).
+
+    Examples:
+        >>> from torchrl_veronica.tasks import make_task
+        >>> task = make_task("kuka3_reach", horizon=5)
+        >>> train = task.sample(3, generator=torch.Generator().manual_seed(0))
+        >>> relabel_initial_conditions(task, train, "training") is train
+        True
+        >>> new = relabel_initial_conditions(task, train, "fresh", torch.Generator().manual_seed(1))
+        >>> new.batch_size, bool((new["state"] != train["state"]).any())
+        (torch.Size([3]), True)
+    """
+    if starts == "training":
+        return training
+    if starts != "fresh":
+        raise ValueError(f"starts must be one of {list(RELABEL_STARTS)}, got {starts!r}")
+    return task.sample(int(training.batch_size[0]), generator=generator)
 
 
 def relabel_times(
