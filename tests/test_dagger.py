@@ -421,6 +421,7 @@ def test_fresh_relabel_starts_are_new_draws_of_the_task_distribution():
         relabel_initial_conditions(task, train, "new")
 
 
+@pytest.mark.slow  # three tiny pipeline runs (6 s): CI (VERONICA_SLOW=1)
 def test_chain_relabels_from_fresh_starts_per_iteration(tmp_path, monkeypatch):
     """With `admm.relabel_starts=fresh` the chain's DAgger rollouts start from one new draw per
     ADMM iteration (`derive_seed(seed, iteration, "relabel_starts")`), the same for every

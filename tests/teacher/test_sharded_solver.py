@@ -81,6 +81,7 @@ def test_contiguous_shares_cover_the_batch_in_order():
     assert contiguous_shares(4, 1) == [slice(0, 4)]
 
 
+@pytest.mark.slow  # starts Ray workers (14 s): CI (VERONICA_SLOW=1)
 def test_sharded_solve_equals_in_process_solve(kuka3, ray_session):
     task, initial = kuka3
     ddp = make_solver(task, _settings())
