@@ -1,5 +1,6 @@
 """Batched, differentiable dynamics in plain torch (no torchrl import)."""
 
+from .angles import goal_residual, wrap_to_pi
 from .cartpole import CartPole
 from .dynamics import Dynamics
 from .grasp_switched import GraspSwitchedDynamics
@@ -26,7 +27,9 @@ __all__ = [
     "RigidBodyModel",
     "SoftContact",
     "UrdfArm",
+    "goal_residual",
     "offset_link_masses",
     "resolve_urdf",
+    "wrap_to_pi",
     "write_simulator_urdf",
 ]

@@ -154,6 +154,7 @@ def cartpole_swingup(
     Qf=(100.0, 1000.0, 100.0, 100.0),
     init_low=(-0.5, torch.pi - 0.6, -0.5, -0.5),
     init_high=(0.5, torch.pi + 0.6, 0.5, 0.5),
+    wrap_angle: bool = False,
 ) -> CartPoleSwingUpTask:
     """Cart-pole swing-up, ``T = 60`` steps of ``dt = 0.05`` s (3 s), ``|u| ≤ 20`` N.
 
@@ -165,8 +166,17 @@ def cartpole_swingup(
     sampled problems, 200 iterations max): every trajectory ends upright (``cos θ_T > 0.99``),
     median pole-tip error 3 cm, 90 % below 13 cm (mostly cart offset), cart within ±3.5 m.
 
+    ``wrap_angle``: the cost's pole-angle residual is wrapped to ``[-π, π)``
+    (``periodic_state = (1,)``), so ``θ = 2π`` is as upright as ``θ = 0`` and each start may swing
+    up either way round. Default ``False``: the raw ``θ`` is tracked to 0, which makes every
+    start swing up towards ``θ = 0``; from the half of the start box beyond ``θ0 ≈ 2.8`` the
+    optimum then changes strategy (first force −20 instead of +20 N), a jump a smooth policy
+    blurs (docs/reproduction.md §19).
+
     The URDF is :func:`swingup_urdf` (pybullet_data's cart-pole with a physical pole inertia).
     """
+    if not isinstance(wrap_angle, bool):
+        raise ValueError(f"wrap_angle must be true or false, got {wrap_angle!r}")
     force_limit = check_positive("force_limit", force_limit)
     urdf = swingup_urdf()
     model = RigidBodyModel.from_urdf(urdf)
@@ -195,4 +205,5 @@ def cartpole_swingup(
         init_low=init_low,
         init_high=init_high,
         description=cartpole_swingup.__doc__,
+        periodic_state=(1,) if wrap_angle else (),
     )

@@ -17,6 +17,7 @@ from tensordict import TensorDict
 
 from ..keys import GOAL, STATE
 from ..systems import Dynamics, RigidBodyModel
+from ..systems.angles import check_periodic_indices, goal_residual
 
 
 @dataclass(frozen=True)
@@ -123,6 +124,9 @@ class Task:
         goal_dim: size ``ng`` of the goal (0: fixed goal).
         bullet: what the PyBullet env needs (:class:`BulletInfo`).
         description: human-readable summary (sampling ranges, units).
+        periodic_state: state indices of angles whose goal residual is wrapped to ``[-π, π)``
+            in the cost (:func:`~torchrl_veronica.systems.angles.goal_residual`); the teacher's
+            :class:`~torchrl_veronica.teacher.QuadraticCost` gets the same. Default: none.
     """
 
     name: str
@@ -134,6 +138,7 @@ class Task:
     goal_dim: int
     bullet: BulletInfo
     description: str = ""
+    periodic_state: tuple[int, ...] = ()
 
     def __post_init__(self) -> None:
         if int(self.horizon) != self.horizon or self.horizon < 1:
@@ -144,6 +149,7 @@ class Task:
         self.Qf = _as_weight("Qf", self.Qf, self.state_dim)
         if int(self.goal_dim) < 0:
             raise ValueError(f"goal_dim must be >= 0, got {self.goal_dim!r}")
+        self.periodic_state = check_periodic_indices(self.periodic_state, self.state_dim)
 
     # ----------------------------------------------------------------- sizes & limits
     @property
@@ -274,18 +280,21 @@ class Task:
 
     # ----------------------------------------------------------------- costs & error
     def stage_cost(self, x: torch.Tensor, u: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
-        """``x̂ᵀ Q x̂ + uᵀ R u`` with ``x̂ = x - x_goal`` (paper eq. TO), shape ``[...]``."""
+        """``x̂ᵀ Q x̂ + uᵀ R u`` with ``x̂ = x - x_goal`` (paper eq. TO), shape ``[...]``.
+
+        Entries in :attr:`periodic_state` of ``x̂`` are wrapped to ``[-π, π)``.
+        """
         self._check(x, goal)
         if u.shape[-1] != self.control_dim:
             raise ValueError(f"u must have last dim {self.control_dim}, got shape {tuple(u.shape)}")
-        xh = x - self.goal_state(goal.to(x))
+        xh = goal_residual(x, self.goal_state(goal.to(x)), self.periodic_state)
         Q, R = self.Q.to(x), self.R.to(u)
         return ((xh @ Q) * xh).sum(-1) + ((u @ R) * u).sum(-1)
 
     def terminal_cost(self, x: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
         """``x̂ᵀ Q_f x̂`` with ``x̂ = x - x_goal``, shape ``[...]``."""
         self._check(x, goal)
-        xh = x - self.goal_state(goal.to(x))
+        xh = goal_residual(x, self.goal_state(goal.to(x)), self.periodic_state)
         return ((xh @ self.Qf.to(x)) * xh).sum(-1)
 
     def task_error(self, state: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:

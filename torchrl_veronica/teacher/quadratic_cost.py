@@ -1,7 +1,8 @@
 """Quadratic goal-tracking cost with the ADMM residual terms (paper Appendix A, eq. admm_to).
 
 Running cost ``ℓ(x, u) = x̂ᵀQx̂ + uᵀRu + ρx/2‖x − x_PL + λx‖² + ρu/2‖u − u_PL + λu‖²`` and
-terminal cost ``ℓ_f(x) = x̂ᵀQf x̂ + ρx/2‖x − x_PL + λx‖²`` with ``x̂ = x − x_goal``.
+terminal cost ``ℓ_f(x) = x̂ᵀQf x̂ + ρx/2‖x − x_PL + λx‖²`` with ``x̂ = x − x_goal`` (angles listed in
+``periodic`` wrapped to ``[-π, π)``).
 
 Convention (documented choice): the state residual applies to every state of the trajectory,
 ``t = 0 … T`` (the constraint ``X^TO = X^PL`` of eq. admm_joint_opt covers the whole state
@@ -13,6 +14,8 @@ as ``x_ref = x_PL − λx`` and ``u_ref = u_PL − λu`` so the terms read ``ρ/
 from __future__ import annotations
 
 import torch
+
+from ..systems.angles import check_periodic_indices, goal_residual
 
 __all__ = ["QuadraticCost"]
 
@@ -41,6 +44,10 @@ class QuadraticCost(torch.nn.Module):
         Qf: terminal state weight ``[nx, nx]`` (or diagonal).
         x_goal: goal state ``[nx]`` (shared) or ``[B, nx]`` (per problem); ``None`` means zero.
             Every method also accepts an ``x_goal`` overriding this one.
+        periodic: state indices of angles whose goal residual ``x̂`` is wrapped to ``[-π, π)``
+            (:func:`~torchrl_veronica.systems.angles.goal_residual`): the cost is then periodic
+            in them; derivatives keep their form (the wrap's derivative is 1 a.e.). The ADMM
+            residuals ``x − x_ref`` are not wrapped (both are continuous trajectories).
 
     All methods take trajectories batched as ``x [B, T, nx]``, ``u [B, T, nu]`` (stage) or
     ``x [B, nx]`` (terminal) and work in the dtype/device of ``x``.
@@ -51,10 +58,11 @@ class QuadraticCost(torch.nn.Module):
         3.0
     """
 
-    def __init__(self, Q, R, Qf, x_goal=None) -> None:
+    def __init__(self, Q, R, Qf, x_goal=None, periodic=()) -> None:
         super().__init__()
         Q = _matrix("Q", Q)
         nx = Q.shape[0]
+        self.periodic = check_periodic_indices(periodic, nx)
         R = _matrix("R", R)
         Qf = _matrix("Qf", Qf, nx)
         self.state_dim = nx
@@ -88,7 +96,7 @@ class QuadraticCost(torch.nn.Module):
     # ------------------------------------------------------------------ values
     def stage(self, x, u, x_goal=None, x_ref=None, u_ref=None, rho_x=0.0, rho_u=0.0):
         """Running cost ``[B, T]`` for ``x [B, T, nx]``, ``u [B, T, nu]``."""
-        xh = x - self._goal(x, x_goal, stage=True)
+        xh = goal_residual(x, self._goal(x, x_goal, stage=True), self.periodic)
         Q, R = self.Q.to(x), self.R.to(x)
         c = torch.einsum("...i,ij,...j->...", xh, Q, xh) + torch.einsum(
             "...i,ij,...j->...", u, R, u
@@ -101,7 +109,7 @@ class QuadraticCost(torch.nn.Module):
 
     def terminal(self, x, x_goal=None, x_ref=None, rho_x=0.0):
         """Terminal cost ``[B]`` for ``x [B, nx]``."""
-        xh = x - self._goal(x, x_goal, stage=False)
+        xh = goal_residual(x, self._goal(x, x_goal, stage=False), self.periodic)
         c = torch.einsum("...i,ij,...j->...", xh, self.Qf.to(x), xh)
         if x_ref is not None and rho_x:
             c = c + 0.5 * rho_x * (x - x_ref).square().sum(-1)
@@ -124,7 +132,7 @@ class QuadraticCost(torch.nn.Module):
         Gradients have the shape of ``x``/``u``; Hessians are ``[nx, nx]``, ``[nu, nu]`` and
         ``[nu, nx]`` (constant in ``(x, u)``, broadcast over the batch).
         """
-        xh = x - self._goal(x, x_goal, stage=True)
+        xh = goal_residual(x, self._goal(x, x_goal, stage=True), self.periodic)
         Q, R = self.Q.to(x), self.R.to(x)
         l_x = 2.0 * xh @ Q
         l_u = 2.0 * u @ R
@@ -141,7 +149,7 @@ class QuadraticCost(torch.nn.Module):
 
     def terminal_derivatives(self, x, x_goal=None, x_ref=None, rho_x=0.0):
         """Analytic ``(l_x [B, nx], l_xx [nx, nx])`` of :meth:`terminal`."""
-        xh = x - self._goal(x, x_goal, stage=False)
+        xh = goal_residual(x, self._goal(x, x_goal, stage=False), self.periodic)
         Qf = self.Qf.to(x)
         l_x = 2.0 * xh @ Qf
         l_xx = 2.0 * Qf

@@ -60,7 +60,7 @@ def make_solver(task, settings: SolverSettings) -> BoxDDP | ShardedSolver | Neig
     warm = getattr(task, "initial_actions", None) if settings.warm_start else None
     ddp = BoxDDP(
         task.dynamics,
-        QuadraticCost(task.Q, task.R, task.Qf),
+        QuadraticCost(task.Q, task.R, task.Qf, periodic=getattr(task, "periodic_state", ())),
         task.horizon,
         control_low=task.control_low,
         control_high=task.control_high,
