@@ -66,3 +66,39 @@ def test_cartpole_heuristic_warm_start():
     assert (task.task_error(final, init4["goal"]) < 0.1).all()
     with pytest.raises(ValueError, match="state"):
         task.initial_actions(torch.zeros(4))
+
+
+def test_cartpole_wrapped_angle_cost_lets_each_start_swing_up_either_way_round():
+    """``wrap_angle=True``: the cost is symmetric under the mirror ``(x, θ, ẋ, θ̇, u) ->
+    (-x, 2π - θ, -ẋ, -θ̇, -u)`` as the dynamics are, so the DDP's solves from mirrored starts
+    are mirror images of equal cost (with the raw cost they are not); the start left of hanging
+    ends upright at θ = 2π, which the raw cost would charge 1000·4π² at T."""
+    import math
+
+    from torchrl_veronica.teacher import make_solver
+
+    task = make_task("cartpole_swingup", wrap_angle=True)
+    raw = make_task("cartpole_swingup")
+    s = torch.tensor([[0.2, math.pi - 0.4, 0.1, -0.3]], dtype=torch.float64)
+    mirror = torch.tensor([-1.0, -1.0, -1.0, -1.0], dtype=torch.float64)
+    x0 = torch.cat([s, s * mirror + torch.tensor([0.0, 2 * math.pi, 0.0, 0.0])])
+    goal = torch.zeros(2, 0, dtype=torch.float64)
+
+    class Settings:  # the cart-pole recipe's teacher, without the neighbour warm start
+        max_iterations, tolerance, mu_init = 100, 1e-8, 1e-2
+        regularization, box_gains, warm_start = "control", "always", True
+
+    out = make_solver(task, Settings()).solve(x0, x_goal=task.goal_state(goal))
+    assert out["converged"].all()
+    X, U = out["state"], out["action"]
+    torch.testing.assert_close(out["cost"][1], out["cost"][0], rtol=1e-6, atol=0.0)
+    torch.testing.assert_close(U[1], -U[0], rtol=0.0, atol=1e-4)
+    torch.testing.assert_close(X[1, :, 1], 2 * math.pi - X[0, :, 1], rtol=0.0, atol=1e-5)
+    assert abs(float(X[0, -1, 1]) - 2 * math.pi) < 0.1 and abs(float(X[1, -1, 1])) < 0.1
+    # the evaluation's cost (Task.stage_cost / terminal_cost) is the solver's task cost
+    stage = task.stage_cost(X[:, :-1], U, goal[:, None].expand(2, task.horizon, 0))
+    total = stage.sum(-1) + task.terminal_cost(X[:, -1], goal)
+    torch.testing.assert_close(total, out["task_cost"], rtol=1e-10, atol=0.0)
+    assert float(raw.terminal_cost(X[:1, -1], goal[:1])) > 1000 * (2 * math.pi - 0.1) ** 2
+    with pytest.raises(ValueError, match="wrap_angle must be true or false, got 'yes'"):
+        make_task("cartpole_swingup", wrap_angle="yes")
