@@ -39,6 +39,7 @@ def setup():
     return task, initial, policies, baseline
 
 
+@pytest.mark.slow  # starts Ray workers: CI (VERONICA_SLOW=1)
 @pytest.mark.parametrize("plot_index", [1, 4])
 def test_sharded_evaluation_equals_in_process(setup, ray_session, plot_index):
     task, initial, policies, baseline = setup

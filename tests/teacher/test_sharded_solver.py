@@ -93,6 +93,7 @@ def test_sharded_solve_equals_in_process_solve(kuka3, ray_session):
     _assert_equal_to_shares(out, lambda s: ddp.solve(x0[s], x_goal=goal[s]), N, 3)
 
 
+@pytest.mark.slow  # starts Ray workers: CI (VERONICA_SLOW=1)
 def test_warm_starts_and_admm_targets_travel_with_their_problems(kuka3, ray_session):
     task, initial = kuka3
     ddp = make_solver(task, _settings(warm_start=False))
@@ -121,6 +122,7 @@ def test_warm_starts_and_admm_targets_travel_with_their_problems(kuka3, ray_sess
     assert bool((ref["cost"] > ref["task_cost"]).all())
 
 
+@pytest.mark.slow  # starts Ray workers: CI (VERONICA_SLOW=1)
 def test_per_problem_cost_goal_and_shared_goal(kuka3, ray_session):
     task, initial = kuka3
     goals = task.goal_state(initial["goal"])
@@ -136,6 +138,7 @@ def test_per_problem_cost_goal_and_shared_goal(kuka3, ray_session):
     )
 
 
+@pytest.mark.slow  # starts Ray workers: CI (VERONICA_SLOW=1)
 def test_admm_teacher_with_a_sharded_solver(kuka3, ray_session):
     task, initial = kuka3
     plain = ADMMTeacher(task, make_solver(task, _settings()), rho_x=2.0, rho_u=1.0)
@@ -152,6 +155,7 @@ def test_admm_teacher_with_a_sharded_solver(kuka3, ray_session):
     _assert_same(sharded.solution, plain.solution)
 
 
+@pytest.mark.slow  # starts Ray workers: CI (VERONICA_SLOW=1)
 def test_bad_arguments_and_worker_errors(kuka3, ray_session):
     task, initial = kuka3
     ddp = make_solver(task, _settings())
@@ -172,6 +176,7 @@ def test_bad_arguments_and_worker_errors(kuka3, ray_session):
         sharded.solve(x0, u_init=torch.zeros(N, task.horizon + 1, task.control_dim))
 
 
+@pytest.mark.slow  # starts Ray workers: CI (VERONICA_SLOW=1)
 def test_fddp_initial_states_travel_with_their_problems(kuka3, ray_session):
     """BoxDDP(multiple_shooting=True): x_init (ADMM's X^PL) is split with the problems, and the
     sharded solver says it is multiple shooting (so ADMMTeacher passes X^PL)."""
