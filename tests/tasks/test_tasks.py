@@ -361,6 +361,29 @@ def test_observation_layout_says_where_each_entry_comes_from(name):
     layout = task.observation_layout()
     if name in LAYOUTS:
         assert [(e["name"], e["kind"], e["unit"]) for e in layout] == LAYOUTS[name]
+    _check_layout(task, layout)
+
+
+def test_wrapped_cartpole_observes_cos_and_sin_of_the_pole_angle():
+    """``wrap_angle=True``: ``[x, cos θ, sin θ, ẋ, θ̇]``, all measured, periodic in θ."""
+    task = make_task("cartpole_swingup", wrap_angle=True)
+    layout = task.observation_layout()
+    assert [(e["name"], e["kind"], e["unit"]) for e in layout] == [
+        ("q[slider_to_cart]", "q", "m"),
+        ("cos(q[cart_to_pole])", "cos_q", "1"),
+        ("sin(q[cart_to_pole])", "sin_q", "1"),
+        ("qd[slider_to_cart]", "qd", "m/s"),
+        ("qd[cart_to_pole]", "qd", "rad/s"),
+    ]
+    _check_layout(task, layout)
+    e = torch.zeros(1, 0, dtype=task.dtype)
+    s = torch.tensor([[0.3, 0.7, -0.2, 1.5]], dtype=task.dtype)
+    turned = s + torch.tensor([[0.0, 2 * math.pi, 0.0, 0.0]], dtype=task.dtype)
+    torch.testing.assert_close(task.observation(turned, e), task.observation(s, e))
+    assert task.observation(s, e)[0, 1] == pytest.approx(math.cos(0.7))
+
+
+def _check_layout(task, layout):
     assert len(layout) == task.obs_dim
     state = torch.arange(1, task.state_dim + 1, dtype=task.dtype)[None] / 8
     goal = -torch.arange(1, task.goal_dim + 1, dtype=task.dtype)[None] / 4
@@ -372,6 +395,9 @@ def test_observation_layout_says_where_each_entry_comes_from(name):
             want = state[0, joints.index(e["joint"])]
         elif e["kind"] == "qd":
             want = state[0, len(joints) + joints.index(e["joint"])]
+        elif e["kind"] in ("cos_q", "sin_q"):
+            f = torch.cos if e["kind"] == "cos_q" else torch.sin
+            want = f(state[0, joints.index(e["joint"])])
         elif e["kind"] == "goal":
             want = goal[0, next(goals)]
         else:
@@ -379,7 +405,7 @@ def test_observation_layout_says_where_each_entry_comes_from(name):
             want = state[0, -1]
         assert obs[i] == want, (i, e)
     assert next(goals, None) is None
-    kinds = torch.tensor([e["kind"] in ("q", "qd") for e in layout])
+    kinds = torch.tensor([e["kind"] in ("q", "qd", "cos_q", "sin_q") for e in layout])
     assert torch.equal(kinds, task.measured_mask)
 
 

@@ -64,19 +64,50 @@ def swingup_urdf() -> str:
 class CartPoleSwingUpTask(Task):
     """Cart-pole swing-up: ``x = [x_cart, θ, ẋ_cart, θ̇]``, ``u = [cart force]`` (N).
 
-    ``θ = 0`` is upright (the URDF pole points along +z), ``θ = π`` hanging; the angle is not
-    wrapped. The goal is fixed (``goal_dim = 0``, goal tensors ``[n, 0]``): upright, cart at the
-    origin, at rest, i.e. ``x_goal = 0``. The policy input is the state (``obs_dim = 4``).
+    ``θ = 0`` is upright (the URDF pole points along +z), ``θ = π`` hanging; the state's angle is
+    not wrapped. The goal is fixed (``goal_dim = 0``, goal tensors ``[n, 0]``): upright, cart at
+    the origin, at rest, i.e. ``x_goal = 0``. The policy input is the state (``obs_dim = 4``),
+    or with ``angle_features`` ``[x, cos θ, sin θ, ẋ, θ̇]`` (``obs_dim = 5``), periodic in θ, so a
+    pole that comes round past upright is seen as what it is.
 
     Task error (metres): distance between the pole tip and its upright position above the
     origin, ``‖(x_cart + L sin θ, L cos θ) - (0, L)‖`` with ``L = 1 m``; 0 only at the goal,
     ``2 L`` hanging with the cart at 0.
     """
 
-    def __init__(self, *, init_low, init_high, **kw) -> None:
+    def __init__(self, *, init_low, init_high, angle_features: bool = False, **kw) -> None:
         super().__init__(**kw)
         self.init_low, self.init_high = as_box("initial state", init_low, init_high, 4)
+        self.angle_features = bool(angle_features)
         self._lqr_gain: torch.Tensor | None = None
+
+    @property
+    def obs_dim(self) -> int:
+        return 5 if self.angle_features else 4
+
+    def observation(self, state: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
+        """``state`` (``[..., 4]``), or ``[x, cos θ, sin θ, ẋ, θ̇]`` with ``angle_features``."""
+        if not self.angle_features:
+            return super().observation(state, goal)
+        self._check(state, goal)
+        x, th, v, w = state.unbind(-1)
+        return torch.stack([x, torch.cos(th), torch.sin(th), v, w], -1)
+
+    def observation_layout(self) -> list[dict[str, str]]:
+        layout = super().observation_layout()
+        if not self.angle_features:
+            return layout
+        pole = layout[1]["joint"]
+        trig = [
+            {"name": f"{f}(q[{pole}])", "kind": f"{f}_q", "unit": "1", "joint": pole}
+            for f in ("cos", "sin")
+        ]
+        return [layout[0], *trig, *layout[2:]]
+
+    @property
+    def measured_mask(self) -> torch.Tensor:
+        """Every observation entry is measured state (``cos θ``, ``sin θ`` too)."""
+        return torch.ones(self.obs_dim, dtype=torch.bool)
 
     def _upright_lqr_gain(self) -> torch.Tensor:
         """Discrete LQR gain ``[1, 4]`` of the model linearized upright (``Q``, ``R = 1e-2``)."""
@@ -166,12 +197,15 @@ def cartpole_swingup(
     sampled problems, 200 iterations max): every trajectory ends upright (``cos θ_T > 0.99``),
     median pole-tip error 3 cm, 90 % below 13 cm (mostly cart offset), cart within ±3.5 m.
 
-    ``wrap_angle``: the cost's pole-angle residual is wrapped to ``[-π, π)``
-    (``periodic_state = (1,)``), so ``θ = 2π`` is as upright as ``θ = 0`` and each start may swing
-    up either way round. Default ``False``: the raw ``θ`` is tracked to 0, which makes every
-    start swing up towards ``θ = 0``; from the half of the start box beyond ``θ0 ≈ 2.8`` the
-    optimum then changes strategy (first force −20 instead of +20 N), a jump a smooth policy
-    blurs (docs/reproduction.md §19).
+    ``wrap_angle``: θ is treated as an angle on the circle. The cost's pole-angle residual is
+    wrapped to ``[-π, π)`` (``periodic_state = (1,)``), so ``θ = 2π`` is as upright as ``θ = 0``
+    and each start may swing up either way round, and the policy observes ``cos θ, sin θ``
+    instead of θ (``angle_features``): with the wrapped cost but the raw θ as input, the policy
+    sees two uprights 2π apart and spins off whenever it overshoots one (92 % unstable under
+    the −0.05 kg mismatch on the validation starts, docs/reproduction.md §20). Default
+    ``False``: the raw θ is tracked to 0, so every start swings up towards θ = 0; below
+    θ0 ≈ 2.8 the optimum then changes strategy (first force +20 instead of −20 N), a jump a
+    smooth policy blurs (docs/reproduction.md §19).
 
     The URDF is :func:`swingup_urdf` (pybullet_data's cart-pole with a physical pole inertia).
     """
@@ -206,4 +240,5 @@ def cartpole_swingup(
         init_high=init_high,
         description=cartpole_swingup.__doc__,
         periodic_state=(1,) if wrap_angle else (),
+        angle_features=wrap_angle,
     )

@@ -218,7 +218,8 @@ class Task:
     def observation_layout(self) -> list[dict[str, str]]:
         """What each observation entry is, in order: ``{"name", "kind", "unit"}`` (and
         ``"joint"`` for joint entries), ``kind`` one of ``q``, ``qd`` (joint position and
-        velocity), ``goal``, ``flag``; for a policy's users (``veronica export`` writes it).
+        velocity), ``cos_q``, ``sin_q`` (of a joint position), ``goal``, ``flag``; for a policy's
+        users (``veronica export`` writes it).
 
         Default: :meth:`state_layout` ⊕ :meth:`goal_layout`, as :meth:`observation`.
 
