@@ -1,22 +1,26 @@
-# CPU companion of recipes/cartpole_swingup.yaml (about 1000 s per variant on a 2-core CPU):
-# N = 128 swing-ups (paper: 5000), 200 epochs, 6 ADMM iterations with DAgger (beyond the paper:
+# CPU companion of recipes/cartpole_swingup.yaml (about 500 s per variant on a 2-core CPU):
+# N = 128 swing-ups (paper: 5000), 200 epochs, 4 ADMM iterations with DAgger (beyond the paper:
 # 4 states per trajectory that the policy visits in the torch model are re-solved by the DDP
 # expert and added to the demonstrations), the iteration kept by its mean cost on 64 validation
 # starts, standardized action units, and a 2x128 MLP instead of the paper's 2x8.
-# Why (docs/reproduction.md §14, on the validation starts, seed 10000, `none` only): plain BC of
-# the 2x8 network swings up 11 % of the starts in the torch model (2x64: 48 %); with DAgger the
-# 2x8 policy is still 74 % unstable in PyBullet after 4 iterations, the 2x64 one 2 %.
-# Session 12 (§18): the DDP's swing-ups from theta0 in [2.8, pi) fell into a local optimum of
-# twice the cost (median 1900 against 700-1000 around them), which the nearest-neighbour warm
-# start removes (teacher.neighbour_seeds: 64); 2x128 and 200 epochs then cut the unstable share
-# under the -0.05 kg mismatch from 92 % to 33 % on the validation starts (undisturbed 3 % either
-# way). On the test starts it is no better than before: 10.0 +- 3.0 % unstable undisturbed over
-# three seeds, every failure starting at theta0 in [2.55, 3.0], where the DDP changes strategy.
+# The pole angle is an angle on the circle (task option wrap_angle, session 14, §20): the cost
+# wraps the angle residual, so a start may swing up either way round, and the policy observes
+# cos/sin of the angle. With the raw angle tracked to 0 (sessions 8-13) the optimum changes
+# strategy inside the start box (theta0 ~ 2.8), every policy blurred that jump, and 7-13 % of
+# the test starts failed undisturbed; wrapped, `none` failed on 1 % of the validation starts
+# (PyBullet) and 0.2 % of 1000 development starts (model), against 3 % and 4.0 % before.
+# The validation mean cost is flat after the 4th ADMM iteration (730 / 731 / 733 at 4 / 5 / 6).
+# Still open: the -0.05 kg mismatch (half the pole's mass) makes the faster swing-ups overshoot
+# the top and spin: 95 % unstable on the validation starts (33 % with the raw angle).
+# Earlier choices (§14, §18, validation starts): 2x128 and 200 epochs, the nearest-neighbour
+# warm start of the teacher (teacher.neighbour_seeds: 64).
 #   veronica train recipes/cartpole_swingup_cpu.yaml --run-dir runs/cartpole_cpu
 seed: 0
 task:
   name: cartpole_swingup
   num_initial_conditions: 128
+  options:
+    wrap_angle: true      # periodic angle cost and cos/sin observation (§20)
 teacher:
   max_iterations: 100
   tolerance: 1.0e-6
@@ -28,7 +32,7 @@ teacher:
 admm:
   rho_x: 10.0
   rho_u: 1.0
-  max_iterations: 6
+  max_iterations: 4
   patience: 1
   relabel_states: 4
   select: validation
