@@ -2,10 +2,16 @@
 # 2x8 MLP, AdamW lr 1e-3, SGD follower lr_adv 5e-3, K=1, eps=5e-3, alpha=1,
 # 300 epochs with model averaging over the last 75, rho_x in {1, 10, 50}, rho_u = 1,
 # ADMM until Q_BC stops decreasing (5-15 iterations), N = 5000 trajectories (T = task horizon).
+# The pole angle is an angle on the circle (wrap_angle: the paper gives no cost): with the raw
+# angle tracked to 0, the paper's 2x8 network left 74 % of the starts unstable even with DAgger
+# (docs/reproduction.md §14); wrapped and observed as cos/sin, the same network at N = 128 failed
+# on 2 % of the validation starts (§20).
 seed: 0
 task:
   name: cartpole_swingup
   num_initial_conditions: 5000
+  options:
+    wrap_angle: true
 teacher:
   max_iterations: 100
   tolerance: 1.0e-6
