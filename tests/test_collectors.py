@@ -94,6 +94,12 @@ def test_constant_policy_has_zero_variation_and_mismatch_changes_outcome(task, i
     # the constant policy replays exactly the baseline's open-loop controls
     torch.testing.assert_close(und["cost"], res["baseline"]["cost"])
     assert not torch.allclose(und["cost"], mis["cost"])
+    # the baseline under each condition: its open-loop 1.5 N is the constant policy's action
+    under = res["baseline_rollouts"]
+    assert set(under) == {"undisturbed", "model_mismatch"}
+    torch.testing.assert_close(under["undisturbed"]["cost"], res["baseline"]["cost"])
+    torch.testing.assert_close(under["model_mismatch"]["cost"], mis["cost"])
+    torch.testing.assert_close(under["model_mismatch"]["task_error"], mis["task_error"])
     assert set(res["traces"]) == {"baseline", "const"}
     assert res["traces"]["const"]["action"].shape == (task.horizon, 1)
 
@@ -108,10 +114,19 @@ def test_noise_conditions_same_draws_for_every_variant(task, initial):
     lin = torch.nn.Linear(task.obs_dim, task.control_dim).to(task.dtype)
     policy = TensorDictModule(lin, ["observation"], ["action"])
     baseline = TensorDict({"action": torch.zeros(B, task.horizon, 1), "cost": torch.zeros(B)}, [B])
-    res = evaluate_policies(task, {"a": policy, "b": policy}, initial, cfg, baseline=baseline)
+    zero = _constant_policy(task, 0.0)
+    policies = {"a": policy, "b": policy, "zero": zero}
+    res = evaluate_policies(task, policies, initial, cfg, baseline=baseline)
     for cond in cfg.conditions:
         a, b = res["rollouts"][cond]["a"], res["rollouts"][cond]["b"]
         assert torch.equal(a["cost"], b["cost"])
+        # the baseline (zero controls) gets the variants' noise draws: equal to the zero policy
+        z, base = res["rollouts"][cond]["zero"], res["baseline_rollouts"][cond]
+        torch.testing.assert_close(base["cost"], z["cost"])
+    assert not torch.allclose(
+        res["baseline_rollouts"]["transition_noise"]["cost"],
+        res["baseline_rollouts"]["sensor_noise"]["cost"],
+    )  # transition noise moves the zero-control rollout, sensor noise does not
     # sensor noise: what the policy saw is within zeta of the true observation
     env = make_condition_env(task, B, "sensor_noise", cfg)
     try:

@@ -1,6 +1,7 @@
 import json
 import re
 
+import numpy as np
 import pytest
 import torch
 
@@ -140,3 +141,27 @@ def test_unconverged_baseline_solves_are_counted_and_left_out_of_the_threshold()
     assert old["baseline"]["max_cost"] == 50.0 and old["baseline"]["unconverged"] == 0
     assert old["results"]["undisturbed"]["none"]["unstable_percent"] == 0.0
     assert "did not converge" not in render_markdown(old)
+
+
+def test_the_baseline_under_each_condition_is_tabulated_with_the_same_threshold():
+    results = _fake_results()
+    g = torch.Generator().manual_seed(3)
+    under = {
+        cond: {"cost": torch.rand(20, generator=g) * 5, "task_error": torch.rand(20, generator=g)}
+        for cond in results["rollouts"]
+    }
+    report = build_report({**results, "baseline_rollouts": under}, unstable_factor=2.0)
+    base_max = results["baseline"]["cost"].max().item()
+    md = render_markdown(report)
+    section = md.split("## The TO baseline under each condition (for reference)")[1].split("##")[0]
+    for cond, m in under.items():
+        want = 100.0 * (m["cost"] > 2.0 * base_max).double().mean().item()
+        e = report["baseline"]["conditions"][cond]
+        assert e["unstable_percent"] == want and e["num_rollouts"] == 20
+        assert e["task_error"]["median"] == pytest.approx(float(np.median(m["task_error"].numpy())))
+        line = next(r for r in section.splitlines() if r.startswith(f"| {cond} |"))
+        assert line == f"| {cond} | {want:.1f} | {format_number(e['task_error']['median'])} |"
+    # an evaluation written before this table existed still renders, without it
+    old = build_report(results, unstable_factor=2.0)
+    assert "conditions" not in old["baseline"]
+    assert "under each condition" not in render_markdown(old)

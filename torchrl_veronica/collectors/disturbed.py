@@ -127,7 +127,8 @@ def evaluate_policies(
     progress: bool = False,
     share: tuple[int, int, int] | None = None,
 ) -> dict:
-    """Roll every policy out under every condition, plus the open-loop TO baseline.
+    """Roll every policy out under every condition, plus the TO baseline (undisturbed, where it
+    sets the instability threshold, and under every condition, for reference).
 
     Args:
         task: the ``Task``.
@@ -144,31 +145,36 @@ def evaluate_policies(
 
     Returns:
         ``{"baseline": metrics, "rollouts": {condition: {variant: metrics}},
-        "traces": {name: {"state", "action"}}}`` with per-rollout metrics ``[B]``; traces are
+        "baseline_rollouts": {condition: metrics}, "traces": {name: {"state", "action"}}}``
+        with per-rollout metrics ``[B]`` (``baseline``: undisturbed, with the solve's
+        ``ddp_cost`` and ``converged``; ``baseline_rollouts``: the same policy under each
+        condition, as the variants, for reference; it sets no threshold); traces are
         the undisturbed rollouts of initial condition ``cfg.plot_index``. Tasks with a grasp
         flag (pick-and-place) add ``"grasp_traces"`` (:func:`grasp_traces`).
     """
     num = initial.batch_size[0]
     steps = task.horizon
-    results: dict = {"rollouts": {}, "traces": {}}
+    results: dict = {"rollouts": {}, "traces": {}, "baseline_rollouts": {}}
     start = 0 if share is None else share[0]
     if share is not None and share[1] - share[0] != num:
         raise ValueError(f"share {share} has {share[1] - share[0]} rows, initial has {num}")
     idx = cfg.plot_index - start
     traces = 0 <= idx < num
 
-    env = make_condition_env(task, num, "undisturbed", cfg, share)
-    try:
-        torch.manual_seed(derive_seed(cfg.seed, "baseline"))
-        open_loop = getattr(cfg, "baseline", "tracking") == "open_loop"
+    open_loop = getattr(cfg, "baseline", "tracking") == "open_loop"
+
+    def baseline_policy():  # a fresh one per rollout (it counts its steps)
         if not open_loop and FEEDBACK_GAIN in baseline.keys() and STATE in baseline.keys():
-            pi = TrackingPolicy(
+            return TrackingPolicy(
                 baseline.get(ACTION), baseline.get(STATE), baseline.get(FEEDBACK_GAIN),
                 task.control_low, task.control_high,
             )  # fmt: skip
-        else:  # controls only (or evaluation.baseline = "open_loop"): replay them
-            pi = OpenLoopPolicy(baseline.get(ACTION))
-        traj = rollout(env, pi, initial, steps)
+        return OpenLoopPolicy(baseline.get(ACTION))  # controls only, or "open_loop"
+
+    env = make_condition_env(task, num, "undisturbed", cfg, share)
+    try:
+        torch.manual_seed(derive_seed(cfg.seed, "baseline"))
+        traj = rollout(env, baseline_policy(), initial, steps)
         m = rollout_metrics(task, traj)
     finally:
         env.close()
@@ -199,6 +205,13 @@ def evaluate_policies(
                 results["rollouts"][condition][variant] = {
                     k: v for k, v in m.items() if k not in ("states", "actions")
                 }
+            # the TO baseline under the same disturbance (after the variants, with their noise
+            # seed): how much of it the teacher's own feedback law withstands
+            torch.manual_seed(derive_seed(cfg.seed, condition))
+            m = rollout_metrics(task, rollout(env, baseline_policy(), initial, steps))
+            results["baseline_rollouts"][condition] = {
+                k: v for k, v in m.items() if k not in ("states", "actions")
+            }
         finally:
             env.close()
     if traces and getattr(task.bullet, "flag_index", None) is not None:

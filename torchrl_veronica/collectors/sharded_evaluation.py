@@ -78,6 +78,7 @@ def evaluate_policies_sharded(
         "rollouts": _concat([p["rollouts"] for p in parts]),
         "traces": owner["traces"],
         "baseline": _concat([p["baseline"] for p in parts]),
+        "baseline_rollouts": _concat([p["baseline_rollouts"] for p in parts]),
     }
     if "grasp_traces" in owner:
         out["grasp_traces"] = owner["grasp_traces"]

@@ -101,6 +101,16 @@ def build_report(
                 report["baseline"][prefix + k] = summarize(torch.as_tensor(base[prefix + k]))
         if prefix + "hopped" in base:
             report["baseline"][f"{prefix}hopped_percent"] = _percent(base[prefix + "hopped"])
+    under = results.get("baseline_rollouts") or {}  # absent in evaluations before session 14
+    if under:
+        report["baseline"]["conditions"] = {}
+    for cond, m in under.items():
+        unstable = unstable_mask(torch.as_tensor(m["cost"]), baseline_max, unstable_factor)
+        report["baseline"]["conditions"][cond] = {
+            "unstable_percent": 100.0 * unstable.double().mean().item(),
+            "num_rollouts": int(unstable.numel()),
+            **{k: summarize(torch.as_tensor(m[k])) for k in ("cost", "task_error")},
+        }
     for cond, per_variant in results["rollouts"].items():
         report["results"][cond] = {}
         for variant, m in per_variant.items():
@@ -201,6 +211,27 @@ def variant_table(report: dict, cell) -> list[str]:
     return lines
 
 
+def _baseline_conditions(b: dict) -> list[str]:
+    """The TO baseline's own rollouts under each condition: a reference for the variants'."""
+    per = b.get("conditions")
+    if not per:
+        return []
+    return [
+        "## The TO baseline under each condition (for reference)",
+        "",
+        "The policy of the first line, rolled out as the variants are; unstable: the same "
+        "threshold.",
+        "",
+        "| | unstable % | task error (median) |",
+        "|---|---|---|",
+        *(
+            f"| {cond} | {e['unstable_percent']:.1f} | {format_number(e['task_error']['median'])} |"
+            for cond, e in per.items()
+        ),
+        "",
+    ]
+
+
 def _gait_cell(e: dict) -> str:
     """``hopped % · flights · apex cm · forward m`` of one report cell (or of the baseline)."""
     if "hopped_percent" not in e:
@@ -265,6 +296,7 @@ def render_markdown(report: dict) -> str:
         "",
         *variant_table(report, lambda e: f"{e['unstable_percent']:.1f}"),
         "",
+        *_baseline_conditions(b),
         *(
             [
                 "## Rollouts ending upright (%)",
