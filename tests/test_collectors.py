@@ -120,13 +120,12 @@ def test_noise_conditions_same_draws_for_every_variant(task, initial):
     for cond in cfg.conditions:
         a, b = res["rollouts"][cond]["a"], res["rollouts"][cond]["b"]
         assert torch.equal(a["cost"], b["cost"])
-        # the baseline (zero controls) gets the variants' noise draws: equal to the zero policy
-        z, base = res["rollouts"][cond]["zero"], res["baseline_rollouts"][cond]
-        torch.testing.assert_close(base["cost"], z["cost"])
-    assert not torch.allclose(
-        res["baseline_rollouts"]["transition_noise"]["cost"],
-        res["baseline_rollouts"]["sensor_noise"]["cost"],
-    )  # transition noise moves the zero-control rollout, sensor noise does not
+    # the baseline (zero controls) gets the variants' transition-noise draws: equal to the zero
+    # policy's rollout; under sensor noise (its feedback reads the true state) it is not rolled
+    z, base = res["rollouts"]["transition_noise"]["zero"], res["baseline_rollouts"]
+    torch.testing.assert_close(base["transition_noise"]["cost"], z["cost"])
+    assert set(base) == {"transition_noise"}
+    assert not torch.allclose(base["transition_noise"]["cost"], res["baseline"]["cost"])
     # sensor noise: what the policy saw is within zeta of the true observation
     env = make_condition_env(task, B, "sensor_noise", cfg)
     try:

@@ -148,7 +148,8 @@ def evaluate_policies(
         "baseline_rollouts": {condition: metrics}, "traces": {name: {"state", "action"}}}``
         with per-rollout metrics ``[B]`` (``baseline``: undisturbed, with the solve's
         ``ddp_cost`` and ``converged``; ``baseline_rollouts``: the same policy under each
-        condition, as the variants, for reference; it sets no threshold); traces are
+        condition but sensor noise, as the variants, for reference; it sets no threshold);
+        traces are
         the undisturbed rollouts of initial condition ``cfg.plot_index``. Tasks with a grasp
         flag (pick-and-place) add ``"grasp_traces"`` (:func:`grasp_traces`).
     """
@@ -206,7 +207,10 @@ def evaluate_policies(
                     k: v for k, v in m.items() if k not in ("states", "actions")
                 }
             # the TO baseline under the same disturbance (after the variants, with their noise
-            # seed): how much of it the teacher's own feedback law withstands
+            # seed): how much of it the teacher's own feedback law withstands. Not under sensor
+            # noise: its feedback reads the true state, so that rollout is the undisturbed one.
+            if condition == "sensor_noise":
+                continue
             torch.manual_seed(derive_seed(cfg.seed, condition))
             m = rollout_metrics(task, rollout(env, baseline_policy(), initial, steps))
             results["baseline_rollouts"][condition] = {

@@ -220,7 +220,7 @@ def _baseline_conditions(b: dict) -> list[str]:
         "## The TO baseline under each condition (for reference)",
         "",
         "The policy of the first line, rolled out as the variants are; unstable: the same "
-        "threshold.",
+        "threshold. Not under sensor noise: its feedback reads the simulator's true state.",
         "",
         "| | unstable % | task error (median) |",
         "|---|---|---|",
