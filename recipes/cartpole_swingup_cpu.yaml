@@ -10,8 +10,10 @@
 # the test starts failed undisturbed; wrapped, `none` failed on 1 % of the validation starts
 # (PyBullet) and 0.2 % of 1000 development starts (model), against 3 % and 4.0 % before.
 # The validation mean cost is flat after the 4th ADMM iteration (730 / 731 / 733 at 4 / 5 / 6).
+# Test starts, three seeds, every variant: <= 2 % unstable undisturbed and under noise.
 # Still open: the -0.05 kg mismatch (half the pole's mass) makes the faster swing-ups overshoot
-# the top and spin: 95 % unstable on the validation starts (33 % with the raw angle).
+# the top and spin: 88-96 % unstable (33 % on the validation starts with the raw angle); the TO
+# baseline's own feedback fails on 66 % of the test starts under it.
 # Earlier choices (§14, §18, validation starts): 2x128 and 200 epochs, the nearest-neighbour
 # warm start of the teacher (teacher.neighbour_seeds: 64).
 #   veronica train recipes/cartpole_swingup_cpu.yaml --run-dir runs/cartpole_cpu
