@@ -488,7 +488,9 @@ def test_kills_in_every_stage_then_resume_equal_uninterrupted(reference_run, tmp
     # (the last ADMM iteration has no PL and dual updates)
     want = {"to": 1 + V * (P - 1), "pl": V * (P - 1), "dual": V * (P - 1), "q_bc": V * P}
     want["dumps"] = 1
-    want.update(baseline=1, rollout=1 + V * C, optimisation_steps=V * P * steps)
+    # rollouts: the baseline undisturbed, every variant in every condition, the baseline in
+    # every condition but sensor noise (its feedback reads the true state)
+    want.update(baseline=1, rollout=1 + V * C + (C - 1), optimisation_steps=V * P * steps)
     for spec, _ in kills:
         stage, n = spec.split(":")
         want[stage] += int(n) if stage == "rollout" else 1

@@ -254,7 +254,8 @@ def test_sigkills_at_random_points_of_every_stage_resume_to_the_same_report(tmp_
         2,
         2,
     )
-    assert (calls["baseline"], calls["rollout"]) == (1, 1 + 2 * 2)
+    # the baseline undisturbed, 2 variants x 2 conditions, the baseline under both conditions
+    assert (calls["baseline"], calls["rollout"]) == (1, 1 + 2 * 2 + 2)
     want = (ref_dir / "report.json").read_bytes()
 
     scenarios = _draw_kill_points(calls, random.Random(25))
