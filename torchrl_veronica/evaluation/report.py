@@ -105,24 +105,13 @@ def build_report(
     if under:
         report["baseline"]["conditions"] = {}
     for cond, m in under.items():
-        unstable = unstable_mask(torch.as_tensor(m["cost"]), baseline_max, unstable_factor)
-        report["baseline"]["conditions"][cond] = {
-            "unstable_percent": 100.0 * unstable.double().mean().item(),
-            "num_rollouts": int(unstable.numel()),
-            **{k: summarize(torch.as_tensor(m[k])) for k in ("cost", "task_error")},
-        }
+        report["baseline"]["conditions"][cond] = _rollout_entry(m, baseline_max, unstable_factor)
     for cond, per_variant in results["rollouts"].items():
         report["results"][cond] = {}
         for variant, m in per_variant.items():
             if variant not in report["variants"]:
                 report["variants"].append(variant)
-            entry = {k: summarize(torch.as_tensor(m[k])) for k in _METRICS + _GAIT if k in m}
-            unstable = unstable_mask(torch.as_tensor(m["cost"]), baseline_max, unstable_factor)
-            entry["unstable_percent"] = 100.0 * unstable.double().mean().item()
-            entry["num_rollouts"] = int(unstable.numel())
-            for flag in _FLAGS:
-                if flag in m:
-                    entry[f"{flag}_percent"] = _percent(m[flag])
+            entry = _rollout_entry(m, baseline_max, unstable_factor)
             if "wrist_torque_std" in m and "grasp" in m:  # pick-and-place: free and loaded
                 std = torch.as_tensor(m["wrist_torque_std"]).double()
                 held = torch.as_tensor(m["grasp"]) >= 0.5
@@ -137,6 +126,19 @@ def build_report(
     if training:
         report["training"] = {k: dict(v) for k, v in training.items()}
     return report
+
+
+def _rollout_entry(m: dict, baseline_max: float, unstable_factor: float) -> dict:
+    """One report cell from per-rollout metrics ``m``: every metric summarized, the unstable
+    percentage against ``unstable_factor × baseline_max``, the rollout count, flag percentages."""
+    entry = {k: summarize(torch.as_tensor(m[k])) for k in _METRICS + _GAIT if k in m}
+    unstable = unstable_mask(torch.as_tensor(m["cost"]), baseline_max, unstable_factor)
+    entry["unstable_percent"] = 100.0 * unstable.double().mean().item()
+    entry["num_rollouts"] = int(unstable.numel())
+    for flag in _FLAGS:
+        if flag in m:
+            entry[f"{flag}_percent"] = _percent(m[flag])
+    return entry
 
 
 def baseline_threshold_cost(base: dict) -> tuple[float, int]:

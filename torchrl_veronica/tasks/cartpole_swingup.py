@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 import os
 import re
 import tempfile
@@ -13,7 +12,7 @@ import scipy.linalg
 import torch
 
 from .._utils import atomic_write, check_positive
-from ..systems import RigidBodyDynamics, RigidBodyModel
+from ..systems import RigidBodyDynamics, RigidBodyModel, wrap_to_pi
 from .registry import register
 from .task import BulletInfo, Task, as_box, uniform_box
 
@@ -149,7 +148,7 @@ class CartPoleSwingUpTask(Task):
                 energy = 0.5 * inertia * w * w + m * g * l_c * (torch.cos(th) - 1.0)
                 accel = 20.0 * energy * w * torch.cos(th) - 3.0 * xc - v
                 u_pump = (CART_MASS + m) * accel
-                th_up = torch.remainder(th + math.pi, 2 * math.pi) - math.pi
+                th_up = wrap_to_pi(th)
                 u_lqr = -(torch.stack([xc, th_up, v, w], -1) @ K.T).squeeze(-1)
                 u = torch.where(torch.cos(th) > 0.7, u_lqr, u_pump).unsqueeze(-1)
                 u = torch.maximum(torch.minimum(u, high), low)
