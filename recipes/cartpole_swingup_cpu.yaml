@@ -11,9 +11,12 @@
 # (PyBullet) and 0.2 % of 1000 development starts (model), against 3 % and 4.0 % before.
 # The validation mean cost is flat after the 4th ADMM iteration (730 / 731 / 733 at 4 / 5 / 6).
 # Test starts, three seeds, every variant: <= 2 % unstable undisturbed and under noise.
-# Still open: the -0.05 kg mismatch (half the pole's mass) makes the faster swing-ups overshoot
-# the top and spin: 88-96 % unstable (33 % on the validation starts with the raw angle); the TO
-# baseline's own feedback fails on 66 % of the test starts under it.
+# The -0.05 kg mismatch (half the pole's mass) made the R = 1e-3 swing-ups overshoot the top and
+# spin: 88-96 % unstable on the test starts, the TO baseline's own feedback 66 %. Session 15
+# (§21, validation starts, `none`): with R = 1e-1 the teacher's own feedback fails on 5 %, but a
+# policy cloned from it on 93 %; teaching it the DDP's gains (learner.feedback_noise 0.1) gives
+# 0 / 0 / 0 / 4 % (undisturbed / sensor / transition / mismatch; 0.2: 0 / 0 / 0 / 7 %), at a
+# 59 mm median pole-tip error undisturbed (R = 1e-3: 3 mm).
 # Earlier choices (§14, §18, validation starts): 2x128 and 200 epochs, the nearest-neighbour
 # warm start of the teacher (teacher.neighbour_seeds: 64).
 #   veronica train recipes/cartpole_swingup_cpu.yaml --run-dir runs/cartpole_cpu
@@ -23,6 +26,7 @@ task:
   num_initial_conditions: 128
   options:
     wrap_angle: true      # periodic angle cost and cos/sin observation (§20)
+    R: 1.0e-1             # costlier control: the teacher's own feedback withstands -0.05 kg (§21)
 teacher:
   max_iterations: 100
   tolerance: 1.0e-6
@@ -60,6 +64,7 @@ learner:
   weight_decay: 1.0e-2
   grad_clip: null
   averaging_fraction: 0.25
+  feedback_noise: 0.1     # teach the DDP's gains: u + K dx on perturbed states (§21)
   progress: false
 evaluation:
   num_initial_conditions: 100
