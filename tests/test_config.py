@@ -445,7 +445,7 @@ def test_session8_recipe_values():
     assert cp.admm.select == "validation" and cp.loss.action_units == "standardized"
     # session 15 (§21): the costlier control and the DDP-gain augmentation, on the circle
     assert cp.task.options == {"wrap_angle": True, "R": 0.1} and cp.learner.feedback_noise == 0.1
-    assert make_task(cp.task.name, **cp.task.options).R.flatten().tolist() == [0.1]
+    assert make_task(cp.task.name, **cp.task.options).R.flatten().tolist() == pytest.approx([0.1])
     assert (cp.evaluation.split, cp.evaluation.seed, cp.evaluation.validation_seed) == (
         "test",
         20000,
