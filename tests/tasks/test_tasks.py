@@ -241,6 +241,26 @@ def test_cartpole_task_error_pole_tip_distance(tasks):
         assert abs(float(got) - ref) < 1e-6  # PyBullet's link state is single precision
 
 
+def test_cartpole_reached_is_the_pole_balanced_on_any_revolution(tasks):
+    """Hand-made states: upright at 0 and at 2π (cart anywhere) succeed; 0.3 rad off, hanging,
+    or spinning through upright at 5 rad/s do not; just inside both bounds does."""
+    task = tasks["cartpole_swingup"]
+    states = torch.tensor(
+        [
+            [0.0, 0.0, 0.0, 0.0],
+            [2.0, 2 * math.pi + 0.1, 1.0, -0.5],
+            [0.0, -0.3, 0.0, 0.0],
+            [0.0, math.pi, 0.0, 0.0],
+            [0.0, 0.0, 0.0, 5.0],
+            [0.0, 0.199, 0.0, -0.999],
+        ],
+        dtype=torch.float64,
+    )
+    got = task.reached(states, torch.zeros(6, 0, dtype=torch.float64))
+    assert got.tolist() == [True, True, False, False, False, True]
+    assert not hasattr(task, "upright")  # DAgger's fall test (``relabel_times``) stays off
+
+
 def test_cartpole_urdf_pole_inertia_is_the_box_value(tasks):
     task = tasks["cartpole_swingup"]
     cid = p.connect(p.DIRECT)

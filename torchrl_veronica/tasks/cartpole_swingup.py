@@ -71,8 +71,15 @@ class CartPoleSwingUpTask(Task):
 
     Task error (metres): distance between the pole tip and its upright position above the
     origin, ``‖(x_cart + L sin θ, L cos θ) - (0, L)‖`` with ``L = 1 m``; 0 only at the goal,
-    ``2 L`` hanging with the cart at 0.
+    ``2 L`` hanging with the cart at 0. :meth:`reached` says whether a swing-up succeeded: the
+    pole balanced at the end, wherever the cart is (the task error tells how far off it is).
     """
+
+    #: A swing-up succeeded (:meth:`reached`) when the pole ends within this angle (rad, any
+    #: revolution) of upright ...
+    balance_angle: float = 0.2
+    #: ... turning slower than this (rad/s): a pole that spins past upright has not succeeded.
+    balance_rate: float = 1.0
 
     def __init__(self, *, init_low, init_high, angle_features: bool = False, **kw) -> None:
         super().__init__(**kw)
@@ -164,6 +171,13 @@ class CartPoleSwingUpTask(Task):
         if goal.shape[-1] != 0:
             raise ValueError(f"cartpole goal must have last dim 0, got shape {tuple(goal.shape)}")
         return goal.new_zeros(*goal.shape[:-1], self.state_dim)
+
+    def reached(self, state: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
+        """``bool [...]``: the pole balanced, within :attr:`balance_angle` of upright (θ wrapped
+        to [−π, π), so 2π is upright too) and turning slower than :attr:`balance_rate`."""
+        self._check(state, goal)
+        angle = wrap_to_pi(state[..., 1]).abs()
+        return (angle <= self.balance_angle) & (state[..., 3].abs() <= self.balance_rate)
 
     def task_error(self, state: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
         self._check(state, goal)
