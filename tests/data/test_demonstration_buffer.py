@@ -83,6 +83,20 @@ def test_dumps_loads_round_trip_exactly(storage, tmp_path):
         back.extend(_demos(obs=5))
 
 
+@pytest.mark.parametrize("storage", ["memory", "disk"])
+def test_dumps_loads_a_zero_width_goal(storage, tmp_path):
+    """A task without a goal (the cart-pole: ``goal [N, 0]``): torchrl writes no memory map for
+    the empty entry, and loading gives it back, empty, beside the other keys unchanged."""
+    buf = DemonstrationBuffer(storage=storage, path=tmp_path / "scratch", batch_size=6)
+    buf.extend(_demos(ng=0))
+    buf.dumps(tmp_path / "demos")
+    back = DemonstrationBuffer.loads(tmp_path / "demos").as_tensordict()
+    a = buf.as_tensordict()
+    assert back["goal"].shape == (35, 0) and back["goal"].dtype == a["goal"].dtype
+    for k in a.keys():
+        assert torch.equal(a[k], back[k]), k
+
+
 def test_interrupted_write_leaves_previous_copy(tmp_path, monkeypatch):
     path = tmp_path / "demos"
     buf = DemonstrationBuffer(batch_size=4)

@@ -351,6 +351,9 @@ def _read_storage(folder: Path, length: int) -> TensorDict:
             )
         file = folder / f"{key}.memmap"
         expected = torch.Size(shape).numel() * torch.empty((), dtype=dtype).element_size()
+        if expected == 0 and shape and shape[0] >= length:  # e.g. the cart-pole's goal [N, 0]:
+            out[key] = torch.empty(length, *shape[1:], dtype=dtype)  # torchrl writes no file
+            continue
         size = file.stat().st_size if file.is_file() else -1
         if size != expected or not shape or shape[0] < length:
             raise ValueError(
