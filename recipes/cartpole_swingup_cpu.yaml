@@ -10,13 +10,15 @@
 # the test starts failed undisturbed; wrapped, `none` failed on 1 % of the validation starts
 # (PyBullet) and 0.2 % of 1000 development starts (model), against 3 % and 4.0 % before.
 # The validation mean cost is flat after the 4th ADMM iteration (730 / 731 / 733 at 4 / 5 / 6).
-# Test starts, three seeds, every variant: <= 2 % unstable undisturbed and under noise.
+# Test starts, three seeds, every variant (session 14): <= 2 % unstable undisturbed and under noise.
 # The -0.05 kg mismatch (half the pole's mass) made the R = 1e-3 swing-ups overshoot the top and
 # spin: 88-96 % unstable on the test starts, the TO baseline's own feedback 66 %. Session 15
 # (§21, validation starts, `none`): with R = 1e-1 the teacher's own feedback fails on 5 %, but a
 # policy cloned from it on 93 %; teaching it the DDP's gains (learner.feedback_noise 0.1) gives
 # 0 / 0 / 0 / 4 % (undisturbed / sensor / transition / mismatch; 0.2: 0 / 0 / 0 / 7 %), at a
-# 59 mm median pole-tip error undisturbed (R = 1e-3: 3 mm).
+# 59 mm median pole-tip error undisturbed (R = 1e-3: 17 mm). Test starts, three seeds: every variant
+# 0 % unstable undisturbed and under noise; under the mismatch 22-39 % on average, 0-94 % with the
+# training seed (SAR 22 +- 21 %, the TO baseline 7 %).
 # Earlier choices (§14, §18, validation starts): 2x128 and 200 epochs, the nearest-neighbour
 # warm start of the teacher (teacher.neighbour_seeds: 64).
 #   veronica train recipes/cartpole_swingup_cpu.yaml --run-dir runs/cartpole_cpu
