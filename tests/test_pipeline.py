@@ -87,6 +87,7 @@ def test_smoke_run_writes_the_run_folder(reference_run):
     ]
 
 
+@pytest.mark.slow  # 7-10 s: CI (VERONICA_SLOW=1); the README suite stays under 2 min
 def test_kill_mid_epoch_then_resume_equals_uninterrupted(reference_run, tmp_path, capsys):
     """A `veronica train` process SIGKILLed in the middle of an epoch; `--resume` (in this
     process: what it reads is only the folder the killed one left) redoes nothing finished and

@@ -179,6 +179,7 @@ def test_one_update_follows_the_advantages_computed_by_hand():
     assert surrogate > 0.005 and moved.abs().mean() > 1e-3, (surrogate, moved.abs().mean())
 
 
+@pytest.mark.slow  # 7-10 s: CI (VERONICA_SLOW=1); the README suite stays under 2 min
 def test_ppo_lowers_the_cost_of_its_deterministic_policy_on_short_kuka3_reaching():
     """10 batches of 64 × 20 frames: the mean cost of the deterministic policy over 32 fixed
     starts (torch model) drops by more than a quarter. Measured (seed 0): 3.75e4 → 2.35e4

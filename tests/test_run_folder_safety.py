@@ -281,6 +281,7 @@ def test_a_truncated_checkpoint_is_one_named_error(run_copy, capsys, name, comma
     assert load_checkpoint(path) is not None
 
 
+@pytest.mark.slow  # 7-10 s: CI (VERONICA_SLOW=1); the README suite stays under 2 min
 def test_a_second_process_on_a_run_folder_is_refused_while_the_first_runs(run_copy, capsys):
     from torchrl_veronica._utils import LOCK_FILE, RunFolderLockedError, run_folder_lock
 

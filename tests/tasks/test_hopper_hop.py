@@ -138,6 +138,7 @@ def test_mass_mismatch_and_noise_transforms(task):
     tenv.close()
 
 
+@pytest.mark.slow  # 7-10 s: CI (VERONICA_SLOW=1); the README suite stays under 2 min
 def test_ddp_from_the_designed_hop_lowers_the_cost_and_flies(task):
     """Box-DDP from the designed hop (float64, 2 problems, 8 iterations) lowers the task cost
     and its solution leaves the ground (both contacts > 5 mm up) for several steps, landing

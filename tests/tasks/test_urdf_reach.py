@@ -126,6 +126,7 @@ def test_task_error_equals_pybullet_forward_kinematics():
     np.testing.assert_allclose(got, want, rtol=0, atol=1e-6)  # PyBullet: float32 poses
 
 
+@pytest.mark.slow  # 7-10 s: CI (VERONICA_SLOW=1); the README suite stays under 2 min
 def test_box_ddp_reaches_the_goal():
     """Reach-and-hold (running position weight 100) from the computed-torque PD warm start:
     every problem converges and ends within 1 mm of the goal, inside the torque limits."""

@@ -35,6 +35,7 @@ def test_kuka3_reach_ends_within_1cm():
     assert (out["action"].abs() <= task.control_high + 1e-6).all()
 
 
+@pytest.mark.slow  # 7-10 s: CI (VERONICA_SLOW=1); the README suite stays under 2 min
 def test_cartpole_heuristic_warm_start():
     """The task's swing-up heuristic stays in the force limits and brings the pole up on the
     model; DDP warm-started from it and the ``"control"`` LM schedule ends upright."""
