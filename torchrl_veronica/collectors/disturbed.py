@@ -149,9 +149,8 @@ def evaluate_policies(
         with per-rollout metrics ``[B]`` (``baseline``: undisturbed, with the solve's
         ``ddp_cost`` and ``converged``; ``baseline_rollouts``: the same policy under each
         condition but sensor noise, as the variants, for reference; it sets no threshold);
-        traces are
-        the undisturbed rollouts of initial condition ``cfg.plot_index``. Tasks with a grasp
-        flag (pick-and-place) add ``"grasp_traces"`` (:func:`grasp_traces`).
+        traces are the undisturbed rollouts of initial condition ``cfg.plot_index``. Tasks
+        with a grasp flag (pick-and-place) add ``"grasp_traces"`` (:func:`grasp_traces`).
     """
     num = initial.batch_size[0]
     steps = task.horizon
